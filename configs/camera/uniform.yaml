@@ -1,0 +1,6 @@
+# n_views uniform over angle_range (deg); a 180-deg range is half-open.
+preset: uniform
+image_size: 128
+n_views: 7
+angle_range: [-45.0, 45.0]
+resampling: true

@@ -1,0 +1,34 @@
+"""The ``lift`` command: one entry, subcommands implemented in the library.
+
+Each subcommand is ``"module:function"``; the function takes the remaining argv
+list and returns an exit code. Imports are lazy so ``lift --help`` stays fast.
+"""
+from __future__ import annotations
+
+import importlib
+import sys
+
+COMMANDS = {
+    "demo": ("lift_dl.demo:main", "run the main job on the embedded default"),
+    "bench": ("lift_dl.bench:main", "benchmarks: operator | fista | data"),
+    "check-stability": ("lift_dl.stability:main", "stiff and extreme cases, as a table"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print("usage: lift <command> [args]\n\ncommands:")
+        for name, (_, help_) in COMMANDS.items():
+            print(f"  {name:<18}{help_}")
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"lift: unknown command {name!r}; known: {', '.join(COMMANDS)}", file=sys.stderr)
+        return 2
+    module, func = COMMANDS[name][0].split(":")
+    return int(getattr(importlib.import_module(module), func)(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,376 @@
+"""The LIFT camera: lenslet angles, sensor sampling and light-field coordinates.
+
+Conventions (DESIGN.md, used everywhere in LIFT-DL):
+
+* Image ``x[..., r, c]`` of size N x N, row 0 at the top. World coordinates in
+  pixel units: ``X = c - (N-1)/2`` (right), ``Y = (N-1)/2 - r`` (up).
+* A view's angle theta is measured from the +Y axis, counter-clockwise positive.
+  Rays run along ``(-sin theta, cos theta)``; the detector coordinate is
+  ``t = X cos theta + Y sin theta``.
+* Resampling (Supplementary Eq. 5): with ``resampling=True`` the sinogram bins are
+  the physical sensor pixels of each lenslet's sub-image. A sensor pixel of pitch
+  ``p`` covers ``p * cos(theta)`` of t (the sign follows cos theta: the sensor line
+  is fixed while the projection direction turns). With ``resampling=False`` the
+  bins are those of an ideal detector perpendicular to the rays (spacing ``p``).
+* Misalignment shift ``delta_i`` (sensor pixels) and refocus shear ``s`` (Eq. 7,
+  bin shift ``s * u_i``) move view i's projection by ``delta_i + s*u_i`` bins
+  towards higher bin indices: bin b sees ``t = dt_i * (b - (n_bins-1)/2 - delta_i - s*u_i)``.
+
+The authors' calibration angles ``Angle`` (degrees) are mapped into this convention
+by ``theta = Angle - 90``: their code rotates the image by ``90 - Angle`` and sums
+columns, i.e. an Angle of 90 integrates along the vertical axis (theta = 0 here).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, Sequence
+
+import numpy as np
+
+#: With resampling on, views need ``|cos theta| >= COS_MIN``: below it the
+#: sub-image of a lenslet grows past 10x the image width on the sensor and the
+#: bin spacing collapses (theta within ~5.7 deg of +-90 deg cannot be recorded).
+COS_MIN = 0.1
+MIN_IMAGE_SIZE = 8
+
+#: The authors' calibrated lenslet angles (their convention, degrees).
+AUTHOR_ANGLES = {
+    "lift7_dof": (49.4, 60.6, 77.0, 87.1, 97.6, 113.2, 135.0),
+    "lift7_depth": (135.0, 45.0, 105.2, 91.8, 58.0, 71.5, 116.6),
+}
+
+
+def author_angle_to_theta(angle_deg: float) -> float:
+    """Map an authors' calibration ``Angle`` (deg) to our theta (deg)."""
+    return float(angle_deg) - 90.0
+
+
+def _as_tuple(values, n: int, name: str, default: float = 0.0) -> tuple[float, ...]:
+    if values is None:
+        return tuple([default] * n)
+    out = tuple(float(v) for v in np.asarray(values, dtype=float).reshape(-1))
+    if len(out) != n:
+        raise ValueError(f"{name} has {len(out)} entries, expected one per view ({n})")
+    return out
+
+
+@dataclass(frozen=True)
+class LiftGeometry:
+    """One LIFT camera.
+
+    Args:
+        image_size: N, the reconstruction grid is N x N.
+        angles_deg: view angle theta of every lenslet, degrees (see module doc).
+        n_bins: detector bins per view; default covers the image diagonal for every view.
+        pixel_pitch: sensor pixel pitch in image-pixel units.
+        resampling: apply the LIFT cos(theta) resampling factor (True) or model an
+            ideal perpendicular detector (False).
+        lenslet_positions: u_i, light-field (angular) coordinate of each lenslet,
+            default the centred lenslet index ``i - (n-1)/2``.
+        shifts: per-lenslet misalignment, sensor pixels.
+        psf: optional per-lenslet 1D PSF along the sensor (views x taps, odd taps,
+            centred); applied as a convolution along the bins after projection.
+        shear: refocus shear s (Eq. 7); view i is shifted by ``s * u_i`` bins.
+        sensor_centers: sensor pixel (0-based, may be fractional) of each view's
+            sub-image centre; default: sub-images side by side.
+        sensor_length: pixels on the sensor line; default ``n_views * n_bins``.
+        name: preset name, informational (not part of the fingerprint).
+    """
+
+    image_size: int
+    angles_deg: tuple[float, ...]
+    n_bins: int | None = None
+    pixel_pitch: float = 1.0
+    resampling: bool = True
+    lenslet_positions: tuple[float, ...] | None = None
+    shifts: tuple[float, ...] | None = None
+    psf: tuple[tuple[float, ...], ...] | None = None
+    shear: float = 0.0
+    sensor_centers: tuple[float, ...] | None = None
+    sensor_length: int | None = None
+    name: str = field(default="custom", compare=False)
+
+    def __post_init__(self) -> None:
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
+        if isinstance(self.image_size, bool) or int(self.image_size) != self.image_size:
+            raise ValueError(f"image_size must be an integer, got {self.image_size!r}")
+        set_("image_size", int(self.image_size))
+        if self.image_size < MIN_IMAGE_SIZE:
+            raise ValueError(f"image_size must be >= {MIN_IMAGE_SIZE}, got {self.image_size}")
+        angles = tuple(float(a) for a in np.asarray(self.angles_deg, dtype=float).reshape(-1))
+        if len(angles) == 0:
+            raise ValueError("a LIFT camera needs at least one view (angles_deg is empty)")
+        if not all(math.isfinite(a) for a in angles):
+            raise ValueError(f"angles_deg must be finite, got {angles}")
+        set_("angles_deg", angles)
+        n = len(angles)
+        if not (math.isfinite(self.pixel_pitch) and self.pixel_pitch > 0):
+            raise ValueError(f"pixel_pitch must be a positive finite number, got {self.pixel_pitch}")
+        set_("pixel_pitch", float(self.pixel_pitch))
+        set_("resampling", bool(self.resampling))
+        if not math.isfinite(self.shear):
+            raise ValueError(f"shear must be finite, got {self.shear}")
+        set_("shear", float(self.shear))
+        set_("lenslet_positions", _as_tuple(self.lenslet_positions, n, "lenslet_positions")
+             if self.lenslet_positions is not None
+             else tuple(float(i - (n - 1) / 2) for i in range(n)))
+        set_("shifts", _as_tuple(self.shifts, n, "shifts"))
+        for name in ("lenslet_positions", "shifts"):
+            if not all(math.isfinite(v) for v in getattr(self, name)):
+                raise ValueError(f"{name} must be finite, got {getattr(self, name)}")
+        if self.resampling:
+            cos = np.abs(np.cos(np.deg2rad(angles)))
+            bad = [a for a, c in zip(angles, cos) if c < COS_MIN]
+            if bad:
+                raise ValueError(
+                    f"view angle(s) {bad} deg have |cos theta| < {COS_MIN}: with resampling on, "
+                    "a lenslet turned this close to +-90 deg cannot be recorded on the sensor line "
+                    "(its sub-image would exceed 10x the image width); use a Dove prism or camera "
+                    "rotation to reach these angles")
+        if self.psf is not None:
+            psf = np.asarray(self.psf, dtype=float)
+            if psf.ndim == 1:
+                psf = np.broadcast_to(psf, (n, psf.size))
+            if psf.ndim != 2 or psf.shape[0] != n or psf.shape[1] % 2 == 0:
+                raise ValueError(f"psf must be (views={n}, odd taps), got shape {psf.shape}")
+            if not np.all(np.isfinite(psf)):
+                raise ValueError("psf must be finite")
+            set_("psf", tuple(tuple(float(v) for v in row) for row in psf))
+        if self.n_bins is None:
+            diag = math.sqrt(2.0) * self.image_size + 2.0
+            set_("n_bins", int(math.ceil(diag / float(np.min(np.abs(self.bin_spacing()))))))
+        if int(self.n_bins) != self.n_bins or self.n_bins < 1:
+            raise ValueError(f"n_bins must be a positive integer, got {self.n_bins}")
+        set_("n_bins", int(self.n_bins))
+        if self.sensor_centers is None:
+            set_("sensor_centers", tuple(float(v * self.n_bins + (self.n_bins - 1) / 2) for v in range(n)))
+        else:
+            set_("sensor_centers", _as_tuple(self.sensor_centers, n, "sensor_centers"))
+        if self.sensor_length is None:
+            end = max(self.sensor_centers) + (self.n_bins - 1) / 2 + 1
+            set_("sensor_length", int(math.ceil(end - 1e-9)))
+        set_("sensor_length", int(self.sensor_length))
+        if self.sensor_length < 1 or not all(math.isfinite(c) for c in self.sensor_centers):
+            raise ValueError("sensor_centers must be finite and sensor_length positive")
+
+    # ------------------------------------------------------------------ presets
+    @classmethod
+    def preset(cls, name: str, image_size: int = 128, **kwargs: Any) -> "LiftGeometry":
+        """A named camera at any N.
+
+        Names: ``lift7_limited`` (7 views uniform over [-45, 45] deg, the paper's camera),
+        ``lift7_full`` (7 views uniform over [0, 180)), ``uniform`` (``n_views``,
+        ``angle_range`` in degrees; a range spanning 180 deg is half-open),
+        ``lift7_dof`` and ``lift7_depth`` (the authors' calibrated arrangements,
+        mapped by :func:`author_angle_to_theta`). Extra keyword arguments are fields.
+        """
+        if name == "lift7_limited":
+            return cls.uniform(7, (-45.0, 45.0), image_size, name=name, **kwargs)
+        if name == "lift7_full":
+            return cls.uniform(7, (0.0, 180.0), image_size, name=name, **kwargs)
+        if name == "uniform":
+            n_views = kwargs.pop("n_views", 7)
+            angle_range = kwargs.pop("angle_range", (-45.0, 45.0))
+            return cls.uniform(n_views, angle_range, image_size, **kwargs)
+        if name in AUTHOR_ANGLES:
+            angles = tuple(author_angle_to_theta(a) for a in AUTHOR_ANGLES[name])
+            return cls(image_size=image_size, angles_deg=angles, name=name, **kwargs)
+        raise ValueError(f"unknown geometry preset {name!r}; known: {sorted(PRESETS)}")
+
+    @classmethod
+    def uniform(cls, n_views: int, angle_range: Sequence[float], image_size: int = 128,
+                **kwargs: Any) -> "LiftGeometry":
+        """``n_views`` angles uniform over ``angle_range`` (deg). A range of 180 deg
+        or more is half-open (the end equals the start); otherwise both ends are views."""
+        if int(n_views) != n_views or n_views < 1:
+            raise ValueError(f"n_views must be a positive integer, got {n_views}")
+        lo, hi = (float(a) for a in angle_range)
+        if not (math.isfinite(lo) and math.isfinite(hi)) or hi < lo:
+            raise ValueError(f"angle_range must be finite (lo, hi) with hi >= lo, got {angle_range}")
+        if hi - lo >= 180.0 - 1e-9 or n_views == 1:
+            angles = lo + (hi - lo) * np.arange(n_views) / n_views if n_views > 1 else np.array([lo])
+            if n_views == 1 and hi - lo < 180.0:
+                angles = np.array([(lo + hi) / 2])
+        else:
+            angles = np.linspace(lo, hi, int(n_views))
+        kwargs.setdefault("name", f"uniform{n_views}_{lo:g}_{hi:g}")
+        return cls(image_size=image_size, angles_deg=tuple(angles.tolist()), **kwargs)
+
+    # --------------------------------------------------------------- transforms
+    def with_dove_prism(self) -> "LiftGeometry":
+        """Supplementary Note 2.3: a Dove prism turns the image by 90 deg, so every
+        lenslet also records the view turned by 90 deg; the view count doubles.
+        Both halves share the lenslets' u_i, shifts and PSF. The turned views are
+        recorded through the prism onto their own sensor stretch, so the sensor
+        layout is rebuilt side by side."""
+        return self._stack([0.0, 90.0], "dove")
+
+    def with_rotations(self, k: int) -> "LiftGeometry":
+        """Camera rotation / camera array: k rotations by 180/k deg of this camera
+        give k * n views (7 x 3 = 21). Each rotation has its own sensor stretch."""
+        if int(k) != k or k < 1:
+            raise ValueError(f"k must be a positive integer, got {k}")
+        return self._stack([180.0 * i / k for i in range(int(k))], f"rot{k}")
+
+    def _stack(self, offsets: Sequence[float], tag: str) -> "LiftGeometry":
+        angles = [((a + o + 90.0) % 180.0) - 90.0 for o in offsets for a in self.angles_deg]
+        m = len(offsets)
+        psf = None if self.psf is None else tuple(self.psf) * m
+        # The camera turns as a whole: the ideal detector (resampling off) covers any
+        # angle; with resampling on, a turned view's sensor spacing follows its new angle.
+        return LiftGeometry(
+            image_size=self.image_size, angles_deg=tuple(angles), n_bins=None,
+            pixel_pitch=self.pixel_pitch, resampling=self.resampling,
+            lenslet_positions=tuple(self.lenslet_positions) * m, shifts=tuple(self.shifts) * m,
+            psf=psf, shear=self.shear, name=f"{self.name}+{tag}")
+
+    def with_shear(self, shear: float) -> "LiftGeometry":
+        """The same camera refocused by shear s (Eq. 7)."""
+        return replace(self, shear=float(shear))
+
+    # -------------------------------------------------------------- properties
+    @property
+    def n_views(self) -> int:
+        return len(self.angles_deg)
+
+    def view_angles(self) -> np.ndarray:
+        """Angles theta, radians, shape (views,)."""
+        return np.deg2rad(np.asarray(self.angles_deg, dtype=np.float64))
+
+    def bin_spacing(self) -> np.ndarray:
+        """Signed t-spacing of consecutive bins per view, shape (views,)."""
+        if self.resampling:
+            return self.pixel_pitch * np.cos(self.view_angles())
+        return np.full(self.n_views, self.pixel_pitch)
+
+    def bin_offsets(self) -> np.ndarray:
+        """Shift of every view in bins (misalignment + shear * u), shape (views,)."""
+        return np.asarray(self.shifts) + self.shear * np.asarray(self.lenslet_positions)
+
+    def bin_centers(self) -> np.ndarray:
+        """t of every bin centre (pixel units), shape (views, bins)."""
+        b = np.arange(self.n_bins, dtype=np.float64) - (self.n_bins - 1) / 2
+        return self.bin_spacing()[:, None] * (b[None, :] - self.bin_offsets()[:, None])
+
+    def psf_array(self) -> np.ndarray | None:
+        """Per-view 1D PSF, shape (views, taps), or None."""
+        return None if self.psf is None else np.asarray(self.psf, dtype=np.float64)
+
+    # ------------------------------------------------------------ sensor layout
+    def sensor_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """Linear-interpolation table from the sensor line to the sinogram.
+
+        Returns ``(index, weight)``, each (views, bins, 2): sinogram bin (v, b) reads
+        ``sum_k weight[v,b,k] * line[index[v,b,k]]``; pixels off the sensor weigh 0.
+        """
+        pos = np.asarray(self.sensor_centers)[:, None] + (
+            np.arange(self.n_bins) - (self.n_bins - 1) / 2)[None, :]
+        lo = np.floor(pos + 1e-9)
+        frac = np.clip(pos - lo, 0.0, 1.0)
+        idx = np.stack([lo, lo + 1], -1).astype(np.int64)
+        w = np.stack([1 - frac, frac], -1)
+        valid = (idx >= 0) & (idx < self.sensor_length)
+        return np.where(valid, idx, 0), np.where(valid, w, 0.0)
+
+    def sensor_to_sinogram(self, line):
+        """Sensor line (..., sensor_length) -> sinogram (..., views, bins). Numpy or torch."""
+        return _sensor_gather(self, line)
+
+    def sinogram_to_sensor(self, sino):
+        """Transpose of :meth:`sensor_to_sinogram`: (..., views, bins) -> (..., sensor_length).
+        For the default side-by-side layout the two are exact inverses."""
+        return _sensor_scatter(self, sino)
+
+    # ---------------------------------------------------------- serialisation
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (lists, floats, ints): YAML/JSON/Hydra-friendly."""
+        d = asdict(self)
+        for k, v in d.items():
+            if isinstance(v, tuple):
+                d[k] = [list(r) if isinstance(r, tuple) else r for r in v]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "LiftGeometry":
+        """Inverse of :meth:`to_dict`; also accepts a Hydra/OmegaConf mapping and a
+        preset form ``{"preset": name, "image_size": N, ...}``."""
+        d = {k: v for k, v in dict(d).items()}
+        if "preset" in d:
+            name = d.pop("preset")
+            size = d.pop("image_size", 128)
+            d = {k: v for k, v in d.items() if v is not None}
+            if "angle_range" in d:
+                d["angle_range"] = tuple(d["angle_range"])
+            return cls.preset(name, image_size=size, **d)
+        known = set(cls.__dataclass_fields__)
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown geometry field(s) {sorted(unknown)}; known: {sorted(known)}")
+        if d.get("psf") is not None:
+            d["psf"] = tuple(tuple(r) for r in d["psf"])
+        return cls(**d)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> "LiftGeometry":
+        return cls.from_dict(json.loads(text))
+
+    def to_yaml(self) -> str:
+        import yaml
+        return yaml.safe_dump(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_yaml(cls, text: str) -> "LiftGeometry":
+        import yaml
+        return cls.from_dict(yaml.safe_load(text))
+
+    def fingerprint(self) -> str:
+        """Stable 16-hex-digit hash of everything that changes the operator
+        (numbers rounded to 1e-9, the name left out)."""
+        d = self.to_dict()
+        d.pop("name")
+
+        def rnd(v):
+            if isinstance(v, float):
+                return round(v, 9) + 0.0
+            if isinstance(v, list):
+                return [rnd(x) for x in v]
+            return v
+
+        text = json.dumps({k: rnd(v) for k, v in d.items()}, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+PRESETS = ("lift7_limited", "lift7_full", "uniform", *AUTHOR_ANGLES)
+
+
+def _sensor_gather(g: LiftGeometry, line):
+    import torch
+    if line.shape[-1] != g.sensor_length:
+        raise ValueError(f"sensor line has {line.shape[-1]} pixels, geometry expects {g.sensor_length}")
+    if isinstance(line, np.ndarray):
+        return _sensor_gather(g, torch.from_numpy(line)).numpy()
+    idx, w = g.sensor_table()
+    it = torch.as_tensor(idx, device=line.device)
+    wt = torch.as_tensor(w, dtype=line.dtype, device=line.device)
+    return (line[..., it] * wt).sum(-1)
+
+
+def _sensor_scatter(g: LiftGeometry, sino):
+    import torch
+    if tuple(sino.shape[-2:]) != (g.n_views, g.n_bins):
+        raise ValueError(f"sinogram ends in {tuple(sino.shape[-2:])}, geometry expects "
+                         f"(views={g.n_views}, bins={g.n_bins})")
+    if isinstance(sino, np.ndarray):
+        return _sensor_scatter(g, torch.from_numpy(sino)).numpy()
+    idx, w = g.sensor_table()
+    lead = sino.shape[:-2]
+    wt = torch.as_tensor(w, dtype=sino.dtype, device=sino.device)
+    it = torch.as_tensor(idx.reshape(-1), device=sino.device)
+    vals = (sino[..., None] * wt).reshape(*lead, -1)
+    return sino.new_zeros(*lead, g.sensor_length).index_add(-1, it, vals)

@@ -1,0 +1,252 @@
+"""The LIFT forward model A and its exact transpose A^T.
+
+A is a sparse matrix built once per geometry: every pixel (a unit square) spreads
+its value over the bins of every view with its exact footprint, i.e. the pixel's
+projected profile (a trapezoid, the convolution of boxes of widths |cos theta| and
+|sin theta|) averaged over each bin's width. That is the line integral of the
+pixel-constant image averaged across the bin. Misalignment shifts and the refocus
+shear move the bin centres; a per-lenslet PSF is a banded matrix applied after the
+projection. ``A_adjoint`` uses the transposed matrix, so <Ax, y> = <x, A^T y> holds
+to round-off by construction.
+
+Two evaluation paths hold the same numbers:
+
+* sparse CSR matmul (``A``, ``A_adjoint``): fast, batched over any leading dims;
+* a dense gather table (``A_adjoint_dense``): gather, multiply, sum only, for
+  modules exported to ONNX (the DANN's adjoint layer).
+"""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+import warnings
+from torch import nn
+
+from .geometry import LiftGeometry
+
+_FRAME_BLOCK = 64  # frames per sparse matmul on CPU (cache-sized blocks)
+_NARROW = 1e-6  # a box narrower than this (pixel units) is treated as a delta
+
+
+def _box3(x: np.ndarray, widths: list[float]) -> np.ndarray:
+    """Convolution of unit-area boxes of the given widths, evaluated at x."""
+    ws = [w for w in widths if w > _NARROW]
+    if not ws:
+        raise ValueError("at least one box must have a width")
+    ramp = {1: lambda u: (u > 0).astype(u.dtype), 2: lambda u: np.maximum(u, 0.0),
+            3: lambda u: 0.5 * np.maximum(u, 0.0) ** 2}[len(ws)]
+    total = np.zeros_like(x)
+    for signs in np.ndindex(*([2] * len(ws))):
+        e = [1 if s == 0 else -1 for s in signs]
+        total += math.prod(e) * ramp(x + sum(ei * wi for ei, wi in zip(e, ws)) / 2)
+    return total / math.prod(ws)
+
+
+def projection_matrix(g: LiftGeometry) -> sp.csr_matrix:
+    """A as a float64 CSR matrix of shape (views * bins, N * N)."""
+    n = g.image_size
+    c = np.arange(n) - (n - 1) / 2
+    X = np.tile(c, n)                 # pixel j = r * N + c, row-major
+    Y = np.repeat(-c, n)
+    rows, cols, vals = [], [], []
+    spacing, offsets = g.bin_spacing(), g.bin_offsets()
+    cb = (g.n_bins - 1) / 2
+    for v, theta in enumerate(g.view_angles()):
+        ca, sa, dt = abs(math.cos(theta)), abs(math.sin(theta)), float(spacing[v])
+        t = X * math.cos(theta) + Y * math.sin(theta)
+        beta = t / dt + cb + offsets[v]                     # continuous bin index of pixel j
+        half = (ca + sa + abs(dt)) / (2 * abs(dt))          # kernel half-support in bins
+        k = np.arange(-int(math.ceil(half)) - 1, int(math.ceil(half)) + 2)
+        b = np.floor(beta)[:, None] + k[None, :]
+        w = _box3((beta[:, None] - b) * abs(dt), [ca, sa, abs(dt)])
+        keep = (w > 0) & (b >= 0) & (b < g.n_bins)
+        jj = np.broadcast_to(np.arange(n * n)[:, None], b.shape)
+        rows.append(v * g.n_bins + b[keep].astype(np.int64))
+        cols.append(jj[keep])
+        vals.append(w[keep])
+    shape = (g.n_views * g.n_bins, n * n)
+    A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=shape)
+    psf = g.psf_array()
+    if psf is not None:
+        A = (_psf_matrix(psf, g.n_bins) @ A).tocsr()
+    A.eliminate_zeros()
+    A.sort_indices()
+    return A
+
+
+def _psf_matrix(psf: np.ndarray, n_bins: int) -> sp.csr_matrix:
+    """Block-diagonal 'same' convolution along the bins, one kernel per view."""
+    half = psf.shape[1] // 2
+    offsets = list(range(-half, half + 1))     # y[b] = sum_d psf[half + d] x[b - d]
+    blocks = [sp.diags([np.full(n_bins - abs(k), row[half - k]) for k in offsets], offsets,
+                       shape=(n_bins, n_bins)) for row in psf]
+    return sp.block_diag(blocks, format="csr")
+
+
+@lru_cache(maxsize=16)
+def _cached_matrix(g: LiftGeometry) -> sp.csr_matrix:
+    return projection_matrix(g)
+
+
+class _SparseLinear(torch.autograd.Function):
+    """y = M x for x (B, cols); the gradient uses the stored transpose."""
+
+    @staticmethod
+    def forward(ctx, x, op, transpose):
+        ctx.op, ctx.transpose = op, transpose
+        return op._matmul(x, transpose)
+
+    @staticmethod
+    def backward(ctx, grad):
+        return _SparseLinear.apply(grad, ctx.op, not ctx.transpose), None, None
+
+
+class LiftOperator(nn.Module):
+    """Linear LIFT physics: ``A`` (..., N, N) -> (..., views, bins) and its transpose.
+
+    Args:
+        geometry: the camera.
+
+    Shape:
+        ``A``: (..., N, N) -> (..., V, B); ``A_adjoint``: (..., V, B) -> (..., N, N).
+        Leading dims broadcast; float32 and float64; differentiable in both directions.
+    """
+
+    def __init__(self, geometry: LiftGeometry):
+        super().__init__()
+        if not isinstance(geometry, LiftGeometry):
+            raise TypeError(f"LiftOperator needs a LiftGeometry, got {type(geometry).__name__}")
+        self.geometry = geometry
+        self.matrix = _cached_matrix(geometry)
+        self._torch_mats: dict = {}
+        self._gather: dict = {}
+
+    # ------------------------------------------------------------- internals
+    def _mats(self, device, dtype):
+        key = (str(device), dtype)
+        if key not in self._torch_mats:
+            def to_torch(m):
+                m = m.tocsr()
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # "sparse CSR is beta": we use mm only
+                    return torch.sparse_csr_tensor(
+                        torch.from_numpy(m.indptr.astype(np.int64)),
+                        torch.from_numpy(m.indices.astype(np.int64)),
+                        torch.from_numpy(m.data).to(dtype), size=m.shape, device=device,
+                        check_invariants=False)
+            self._torch_mats[key] = (to_torch(self.matrix), to_torch(self.matrix.T))
+        return self._torch_mats[key]
+
+    def _matmul(self, x2d: torch.Tensor, transpose: bool) -> torch.Tensor:
+        """(B, cols) -> (B, rows); frames go through in blocks that stay in cache."""
+        M = self._mats(x2d.device, x2d.dtype)[1 if transpose else 0]
+        if x2d.shape[0] <= _FRAME_BLOCK or x2d.is_cuda:
+            return torch.sparse.mm(M, x2d.t()).t()
+        out = x2d.new_empty(x2d.shape[0], M.shape[0])
+        for i in range(0, x2d.shape[0], _FRAME_BLOCK):
+            out[i:i + _FRAME_BLOCK] = torch.sparse.mm(M, x2d[i:i + _FRAME_BLOCK].t()).t()
+        return out
+
+    def _check(self, x: torch.Tensor, tail: tuple[int, ...], what: str) -> torch.Tensor:
+        if not isinstance(x, torch.Tensor):
+            x = torch.as_tensor(x)
+        if x.dim() < len(tail) or tuple(x.shape[-len(tail):]) != tail:
+            raise ValueError(f"{what} must end in shape {tail} for geometry "
+                             f"{self.geometry.name} ({self.geometry.fingerprint()}), got {tuple(x.shape)}")
+        if not x.is_floating_point():
+            x = x.float()
+        return x
+
+    # ---------------------------------------------------------------- public
+    @property
+    def image_shape(self) -> tuple[int, int]:
+        return (self.geometry.image_size, self.geometry.image_size)
+
+    @property
+    def data_shape(self) -> tuple[int, int]:
+        return (self.geometry.n_views, self.geometry.n_bins)
+
+    def A(self, x: torch.Tensor) -> torch.Tensor:
+        """Project images (..., N, N) to sinograms (..., views, bins)."""
+        x = self._check(x, self.image_shape, "image")
+        lead = x.shape[:-2]
+        y = _SparseLinear.apply(x.reshape(-1, x.shape[-1] * x.shape[-2]), self, False)
+        return y.reshape(*lead, *self.data_shape)
+
+    def A_adjoint(self, y: torch.Tensor) -> torch.Tensor:
+        """Back-project sinograms (..., views, bins) to images (..., N, N), exact A^T."""
+        y = self._check(y, self.data_shape, "sinogram")
+        lead = y.shape[:-2]
+        x = _SparseLinear.apply(y.reshape(-1, y.shape[-1] * y.shape[-2]), self, True)
+        return x.reshape(*lead, *self.image_shape)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.A(x)
+
+    def A_adjoint_dense(self, y: torch.Tensor) -> torch.Tensor:
+        """Same as ``A_adjoint`` with gather/multiply/sum only (ONNX-exportable)."""
+        index, weight = self.gather_table(y.device, y.dtype)
+        flat = y.reshape(*y.shape[:-2], -1)
+        x = (flat[..., index] * weight).sum(-1)
+        return x.reshape(*y.shape[:-2], *self.image_shape)
+
+    def gather_table(self, device=None, dtype=torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+        """(index, weight), each (N*N, K): pixel j of A^T y is sum_k weight[j,k] * y_flat[index[j,k]]."""
+        key = (str(device), dtype)
+        if key not in self._gather:
+            At = self.matrix.T.tocsr()
+            counts = np.diff(At.indptr)
+            K = max(int(counts.max()), 1)
+            P = At.shape[0]
+            slot = np.arange(At.nnz) - np.repeat(At.indptr[:-1], counts)
+            row = np.repeat(np.arange(P), counts)
+            index = np.zeros((P, K), np.int64)
+            weight = np.zeros((P, K), np.float64)
+            index[row, slot] = At.indices
+            weight[row, slot] = At.data
+            self._gather[key] = (torch.from_numpy(index).to(device),
+                                 torch.from_numpy(weight).to(device=device, dtype=dtype))
+        return self._gather[key]
+
+    def norm(self, max_iter: int = 200, tol: float = 1e-7) -> float:
+        """Largest eigenvalue of A^T A (the Lipschitz constant of the data term's
+        gradient), by power iteration in float64; cached per geometry."""
+        return _operator_norm(self.geometry, max_iter, tol)
+
+    def adjointness_error(self, batch: int = 4, dtype=torch.float64, seed: int = 0) -> float:
+        """|<Ax,y> - <x,A^T y>| / (|Ax| |y|) for random x, y."""
+        gen = torch.Generator().manual_seed(seed)
+        x = torch.randn(batch, *self.image_shape, generator=gen, dtype=dtype)
+        y = torch.randn(batch, *self.data_shape, generator=gen, dtype=dtype)
+        ax = self.A(x)
+        lhs, rhs = (ax * y).sum(), (x * self.A_adjoint(y)).sum()
+        return float((lhs - rhs).abs() / (ax.norm() * y.norm()))
+
+    def extra_repr(self) -> str:
+        g = self.geometry
+        return (f"{g.name}: N={g.image_size}, views={g.n_views}, bins={g.n_bins}, "
+                f"nnz={self.matrix.nnz}, fingerprint={g.fingerprint()}")
+
+
+@lru_cache(maxsize=64)
+def _operator_norm(g: LiftGeometry, max_iter: int, tol: float) -> float:
+    A = _cached_matrix(g)
+    rng = np.random.default_rng(0)
+    v = rng.standard_normal(A.shape[1])
+    v /= np.linalg.norm(v)
+    lam = 0.0
+    for _ in range(max_iter):
+        w = A.T @ (A @ v)
+        new = float(np.linalg.norm(w))
+        if new == 0.0:
+            return 0.0
+        v = w / new
+        if abs(new - lam) <= tol * new:
+            lam = new
+            break
+        lam = new
+    return lam
