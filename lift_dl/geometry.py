@@ -296,8 +296,16 @@ class LiftGeometry:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "LiftGeometry":
         """Inverse of :meth:`to_dict`; also accepts a Hydra/OmegaConf mapping and a
-        preset form ``{"preset": name, "image_size": N, ...}``."""
+        preset form ``{"preset": name, "image_size": N, ...}``, optionally with
+        ``transform: dove`` and/or ``rotations: k`` (applied in that order)."""
         d = {k: v for k, v in dict(d).items()}
+        transform, rotations = d.pop("transform", None), d.pop("rotations", None)
+        if transform is not None or rotations is not None:
+            g = cls.from_dict(d)
+            if transform not in (None, "dove"):
+                raise ValueError(f"unknown geometry transform {transform!r}; known: 'dove'")
+            g = g.with_dove_prism() if transform == "dove" else g
+            return g.with_rotations(int(rotations)) if rotations else g
         if "preset" in d:
             name = d.pop("preset")
             size = d.pop("image_size", 128)
