@@ -77,6 +77,9 @@ class LiftGeometry:
         sensor_centers: sensor pixel (0-based, may be fractional) of each view's
             sub-image centre; default: sub-images side by side.
         sensor_length: pixels on the sensor line; default ``n_views * n_bins``.
+        lenslet_angles_deg: each lenslet's angle relative to the sensor line, which
+            sets the resampling factor cos(lenslet angle); default ``angles_deg``.
+            It differs from the view angle behind a Dove prism or a turned camera.
         name: preset name, informational (not part of the fingerprint).
     """
 
@@ -91,6 +94,7 @@ class LiftGeometry:
     shear: float = 0.0
     sensor_centers: tuple[float, ...] | None = None
     sensor_length: int | None = None
+    lenslet_angles_deg: tuple[float, ...] | None = None
     name: str = field(default="custom", compare=False)
 
     def __post_init__(self) -> None:
@@ -121,9 +125,14 @@ class LiftGeometry:
         for name in ("lenslet_positions", "shifts"):
             if not all(math.isfinite(v) for v in getattr(self, name)):
                 raise ValueError(f"{name} must be finite, got {getattr(self, name)}")
+        set_("lenslet_angles_deg", angles if self.lenslet_angles_deg is None
+             else _as_tuple(self.lenslet_angles_deg, n, "lenslet_angles_deg"))
+        if not all(math.isfinite(a) for a in self.lenslet_angles_deg):
+            raise ValueError(f"lenslet_angles_deg must be finite, got {self.lenslet_angles_deg}")
         if self.resampling:
-            cos = np.abs(np.cos(np.deg2rad(angles)))
-            bad = [a for a, c in zip(angles, cos) if c < COS_MIN]
+            lens = self.lenslet_angles_deg
+            cos = np.abs(np.cos(np.deg2rad(lens)))
+            bad = [a for a, c in zip(lens, cos) if c < COS_MIN]
             if bad:
                 raise ValueError(
                     f"view angle(s) {bad} deg have |cos theta| < {COS_MIN}: with resampling on, "
@@ -216,13 +225,14 @@ class LiftGeometry:
         return self._stack([180.0 * i / k for i in range(int(k))], f"rot{k}")
 
     def _stack(self, offsets: Sequence[float], tag: str) -> "LiftGeometry":
-        angles = [((a + o + 90.0) % 180.0) - 90.0 for o in offsets for a in self.angles_deg]
+        angles = [a + o for o in offsets for a in self.angles_deg]  # no wrap: t keeps the sensor's direction
         m = len(offsets)
         psf = None if self.psf is None else tuple(self.psf) * m
-        # The camera turns as a whole: the ideal detector (resampling off) covers any
-        # angle; with resampling on, a turned view's sensor spacing follows its new angle.
+        # The image (Dove prism) or the camera turns; each lenslet keeps its angle to
+        # its own sensor line, so the resampling factor stays that of the lenslet.
         return LiftGeometry(
             image_size=self.image_size, angles_deg=tuple(angles), n_bins=None,
+            lenslet_angles_deg=tuple(self.lenslet_angles_deg) * m,
             pixel_pitch=self.pixel_pitch, resampling=self.resampling,
             lenslet_positions=tuple(self.lenslet_positions) * m, shifts=tuple(self.shifts) * m,
             psf=psf, shear=self.shear, name=f"{self.name}+{tag}")
@@ -243,7 +253,7 @@ class LiftGeometry:
     def bin_spacing(self) -> np.ndarray:
         """Signed t-spacing of consecutive bins per view, shape (views,)."""
         if self.resampling:
-            return self.pixel_pitch * np.cos(self.view_angles())
+            return self.pixel_pitch * np.cos(np.deg2rad(np.asarray(self.lenslet_angles_deg)))
         return np.full(self.n_views, self.pixel_pitch)
 
     def bin_offsets(self) -> np.ndarray:
