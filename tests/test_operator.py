@@ -1,0 +1,197 @@
+import numpy as np
+import pytest
+import torch
+
+from lift_dl.geometry import LiftGeometry
+from lift_dl.operator import LiftOperator
+from lift_dl.phantoms import (ellipse_projections, random_ellipses, rasterize_ellipses,
+                              shepp_logan_ellipses)
+
+
+def geometries(n=32):
+    base = dict(image_size=n)
+    nonideal = dict(shifts=[0.3, -1.2, 0.0, 2.5, -0.7, 0.1, 1.0], psf=[0.1, 0.2, 0.4, 0.2, 0.1], shear=0.35)
+    out = []
+    for name in ["lift7_limited", "lift7_full", "lift7_dof", "lift7_depth"]:
+        out.append(LiftGeometry.preset(name, **base))
+        out.append(LiftGeometry.preset(name, **base, **nonideal))
+        out.append(LiftGeometry.preset(name, **base, resampling=False, **nonideal))
+    lim = LiftGeometry.preset("lift7_limited", **base, **nonideal)
+    out += [lim.with_dove_prism(), lim.with_rotations(3),
+            LiftGeometry.preset("uniform", image_size=n, n_views=64, angle_range=(0, 180), resampling=False)]
+    return out
+
+
+@pytest.mark.parametrize("g", geometries(), ids=lambda g: f"{g.name}-{g.fingerprint()[:6]}")
+def test_adjointness_every_preset(g):
+    op = LiftOperator(g)
+    assert op.adjointness_error(dtype=torch.float64) < 1e-12
+    assert op.adjointness_error(dtype=torch.float32) < 1e-5
+
+
+@pytest.mark.parametrize("name", ["lift7_limited", "lift7_full"])
+@pytest.mark.parametrize("resampling", [True, False])
+@pytest.mark.parametrize("phantom", ["shepp_logan", "random0", "random1", "random2"])
+def test_analytic_ellipse_projections(name, resampling, phantom):
+    n = 128
+    g = LiftGeometry.preset(name, image_size=n, resampling=resampling)
+    e = shepp_logan_ellipses(n) if phantom == "shepp_logan" else random_ellipses(n, 6, seed=int(phantom[-1]))
+    x = torch.from_numpy(rasterize_ellipses(e, n))
+    y = LiftOperator(g).A(x).numpy()
+    ya = ellipse_projections(e, g)
+    assert np.linalg.norm(y - ya) / np.linalg.norm(ya) < 0.04
+
+
+def test_analytic_with_shift_and_shear():
+    # shifts and shear move the bin centres; the analytic reference follows bin_centers()
+    g = LiftGeometry.preset("lift7_limited", image_size=128, shifts=[3.0, -2.5, 0, 1, 0, 0, -4], shear=0.8)
+    e = random_ellipses(128, 6, seed=5)
+    y = LiftOperator(g).A(torch.from_numpy(rasterize_ellipses(e, 128))).numpy()
+    ya = ellipse_projections(e, g)
+    assert np.linalg.norm(y - ya) / np.linalg.norm(ya) < 0.04
+
+
+def test_off_centre_point_lands_where_analytic_says():
+    # catches sign / flip / offset errors that symmetric phantoms hide
+    g = LiftGeometry.preset("lift7_dof", image_size=64)
+    e = np.array([[1.0, 6.0, 4.0, 17.0, 9.0, 30.0]])
+    y = LiftOperator(g).A(torch.from_numpy(rasterize_ellipses(e, 64, 8))).numpy()
+    ya = ellipse_projections(e, g)
+    com = (y * np.arange(g.n_bins)).sum(1) / y.sum(1)
+    com_a = (ya * np.arange(g.n_bins)).sum(1) / ya.sum(1)
+    theta = g.view_angles()
+    exact = (17.0 * np.cos(theta) + 9.0 * np.sin(theta)) / g.bin_spacing() + (g.n_bins - 1) / 2
+    np.testing.assert_allclose(com, exact, atol=1e-6)      # centroid projects exactly
+    np.testing.assert_allclose(com, com_a, atol=0.15)      # sampled analytic profile agrees
+    assert np.all(np.abs(com - (g.n_bins - 1) / 2) > 5)  # truly off-centre in every view
+
+
+def test_mass_is_conserved_per_view():
+    g = LiftGeometry.preset("lift7_full", image_size=32)
+    x = torch.rand(32, 32, dtype=torch.float64)
+    y = LiftOperator(g).A(x)
+    per_view = (y * torch.from_numpy(np.abs(g.bin_spacing()))[:, None]).sum(-1)
+    np.testing.assert_allclose(per_view.numpy(), float(x.sum()), rtol=1e-12)
+
+
+def test_psf_is_a_convolution_along_bins():
+    psf = [0.05, 0.25, 0.4, 0.2, 0.1]
+    g0 = LiftGeometry.preset("lift7_limited", image_size=24)
+    g1 = LiftGeometry.preset("lift7_limited", image_size=24, psf=psf)
+    x = torch.rand(24, 24, dtype=torch.float64)
+    y0, y1 = LiftOperator(g0).A(x).numpy(), LiftOperator(g1).A(x).numpy()
+    for v in range(7):
+        np.testing.assert_allclose(y1[v], np.convolve(y0[v], psf, mode="same"), atol=1e-12)
+
+
+def test_integer_shift_rolls_the_projection():
+    g0 = LiftGeometry.preset("lift7_limited", image_size=24)
+    g1 = LiftGeometry.preset("lift7_limited", image_size=24, shifts=[2, 0, 0, 0, 0, 0, -3])
+    x = torch.rand(24, 24, dtype=torch.float64)
+    y0, y1 = LiftOperator(g0).A(x), LiftOperator(g1).A(x)
+    torch.testing.assert_close(y1[0, 2:], y0[0, :-2])
+    torch.testing.assert_close(y1[6, :-3], y0[6, 3:])
+    torch.testing.assert_close(y1[3], y0[3])
+
+
+def test_leading_dims_and_dtypes():
+    g = LiftGeometry.preset("lift7_limited", image_size=16)
+    op = LiftOperator(g)
+    x = torch.rand(2, 3, 16, 16, dtype=torch.float64)
+    y = op.A(x)
+    assert y.shape == (2, 3, 7, g.n_bins) and y.dtype == torch.float64
+    torch.testing.assert_close(y[1, 2], op.A(x[1, 2]))
+    y32 = op.A(x.float())
+    assert y32.dtype == torch.float32
+    torch.testing.assert_close(y32.double(), y, rtol=1e-5, atol=1e-5)
+    z = op.A_adjoint(y)
+    assert z.shape == x.shape
+    big = torch.rand(130, 16, 16, dtype=torch.float64)  # more frames than one cache block
+    torch.testing.assert_close(op.A(big)[129], op.A(big[129]))
+    torch.testing.assert_close(op.A_adjoint(op.A(big))[70], op.A_adjoint(op.A(big[70])))
+
+
+def test_gradcheck_both_ways():
+    g = LiftGeometry.preset("lift7_limited", image_size=8, n_bins=13, psf=[0.25, 0.5, 0.25], shear=0.2)
+    op = LiftOperator(g)
+    x = torch.rand(2, 8, 8, dtype=torch.float64, requires_grad=True)
+    y = torch.rand(2, 7, 13, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(op.A, (x,))
+    assert torch.autograd.gradcheck(op.A_adjoint, (y,))
+    assert torch.autograd.gradgradcheck(op.A, (x,))
+
+
+def test_dense_adjoint_matches_sparse():
+    g = LiftGeometry.preset("lift7_full", image_size=32, psf=[0.2, 0.6, 0.2], shifts=[0.5] * 7)
+    op = LiftOperator(g)
+    y = torch.randn(3, 7, g.n_bins, dtype=torch.float64)
+    torch.testing.assert_close(op.A_adjoint_dense(y), op.A_adjoint(y), rtol=1e-12, atol=1e-12)
+
+
+def test_dense_adjoint_exports_to_onnx(tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    g = LiftGeometry.preset("lift7_limited", image_size=32)
+    op = LiftOperator(g)
+
+    class Back(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            index, weight = op.gather_table()
+            self.register_buffer("index", index)
+            self.register_buffer("weight", weight)
+
+        def forward(self, y):
+            flat = y.reshape(y.shape[0], -1)
+            return (flat[:, self.index] * self.weight).sum(-1).reshape(-1, 32, 32)
+
+    path = tmp_path / "adjoint.onnx"
+    y = torch.randn(4, 7, g.n_bins)
+    torch.onnx.export(Back(), (y,), str(path), input_names=["y"], output_names=["x"],
+                      dynamic_axes={"y": {0: "frames"}, "x": {0: "frames"}}, dynamo=False)
+    import onnx
+    model = onnx.load(str(path))
+    onnx.checker.check_model(model, full_check=True)
+    assert {n.op_type for n in model.graph.node} <= {"Reshape", "Gather", "Mul", "ReduceSum", "Shape",
+                                                        "Constant", "Slice", "Concat", "Unsqueeze", "Squeeze"}
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    y2 = torch.randn(9, 7, g.n_bins)
+    out = sess.run(None, {"y": y2.numpy()})[0]
+    np.testing.assert_allclose(out, op.A_adjoint(y2).numpy(), atol=1e-5, rtol=1e-5)
+
+
+def test_norm_is_largest_eigenvalue():
+    g = LiftGeometry.preset("lift7_limited", image_size=16)
+    op = LiftOperator(g)
+    A = op.matrix.toarray()
+    assert op.norm() == pytest.approx(np.linalg.eigvalsh(A.T @ A)[-1], rel=1e-5)
+    assert op.norm() is not None and LiftOperator(g).norm() == op.norm()  # cached per geometry
+
+
+def test_table_memory_n128_and_n512_works():
+    g = LiftGeometry.preset("lift7_limited", image_size=128)
+    op = LiftOperator(g)
+    x = torch.rand(128, 128)
+    op.A_adjoint(op.A(x))
+    index, weight = op.gather_table()
+    m = op.matrix
+    sparse_bytes = 2 * (m.data.nbytes + m.indices.nbytes + m.indptr.nbytes)   # scipy + transpose view
+    torch_bytes = sum(t.values().nbytes + t.col_indices().nbytes + t.crow_indices().nbytes
+                      for t in op._mats("cpu", torch.float32))
+    total = sparse_bytes + torch_bytes + index.nbytes + weight.nbytes
+    assert total < 50e6, total
+    g512 = LiftGeometry.preset("lift7_limited", image_size=512)
+    op512 = LiftOperator(g512)
+    y = op512.A(torch.ones(512, 512))
+    assert torch.isfinite(y).all() and y.shape == (7, g512.n_bins)
+
+
+def test_bad_inputs():
+    g = LiftGeometry.preset("lift7_limited", image_size=16)
+    op = LiftOperator(g)
+    with pytest.raises(ValueError, match=r"image must end in shape \(16, 16\)"):
+        op.A(torch.zeros(15, 16))
+    with pytest.raises(ValueError, match="sinogram must end in shape"):
+        op.A_adjoint(torch.zeros(7, g.n_bins + 1))
+    with pytest.raises(TypeError, match="needs a LiftGeometry"):
+        LiftOperator({"image_size": 16})
+    assert op.A(torch.ones(16, 16, dtype=torch.int64)).dtype == torch.float32
