@@ -144,6 +144,8 @@ class LiftOperator(nn.Module):
     def _matmul(self, x2d: torch.Tensor, transpose: bool) -> torch.Tensor:
         """(B, cols) -> (B, rows); frames go through in blocks that stay in cache."""
         M = self._mats(x2d.device, x2d.dtype)[1 if transpose else 0]
+        if x2d.shape[0] == 1:
+            return torch.mv(M, x2d[0])[None]       # one frame: SpMV avoids the matmul set-up
         if x2d.shape[0] <= _FRAME_BLOCK or x2d.is_cuda:
             return torch.sparse.mm(M, x2d.t()).t()
         out = x2d.new_empty(x2d.shape[0], M.shape[0])
