@@ -1,0 +1,173 @@
+import numpy as np
+import pytest
+import torch
+
+from lift_dl.geometry import LiftGeometry
+from lift_dl.models import DANN, AdjointLayer, UNet
+from lift_dl.operator import LiftOperator
+
+G32 = LiftGeometry.preset("lift7_limited", image_size=32)
+SMALL = {"depth": 2, "base_width": 4}
+
+
+def _sino(g=G32, n=3, seed=0):
+    x = torch.rand(n, g.image_size, g.image_size, generator=torch.Generator().manual_seed(seed))
+    return LiftOperator(g).A(x)
+
+
+# ----------------------------------------------------------------------------- UNet
+@pytest.mark.parametrize("depth,size", [(1, 8), (2, 24), (3, 32)])
+def test_unet_shapes_and_gradients(depth, size):
+    net = UNet(depth=depth, base_width=4)
+    x = torch.randn(2, 1, size, size, requires_grad=True)
+    out = net(x)
+    assert out.shape == x.shape
+    out.square().mean().backward()
+    assert x.grad is not None and x.grad.abs().sum() > 0
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters())
+
+
+def test_unet_residual_output_is_input_plus_head():
+    net = UNet(depth=2, base_width=4)
+    torch.nn.init.zeros_(net.head.weight)
+    torch.nn.init.zeros_(net.head.bias)
+    x = torch.randn(2, 1, 16, 16)
+    torch.testing.assert_close(net(x), x)
+    plain = UNet(depth=2, base_width=4, residual=False)
+    plain.load_state_dict(net.state_dict())
+    assert plain(x).abs().max() == 0
+
+
+def test_unet_bad_input():
+    with pytest.raises(ValueError, match="divisible by 8"):
+        UNet(depth=3)(torch.randn(1, 1, 20, 20))
+    with pytest.raises(ValueError, match=r"expects \(B, 1, H, W\)"):
+        UNet(depth=1)(torch.randn(1, 16, 16))
+    with pytest.raises(ValueError, match="depth must be a positive integer"):
+        UNet(depth=0)
+    with pytest.raises(ValueError, match="in_channels == out_channels"):
+        UNet(in_channels=2, out_channels=1)
+
+
+# --------------------------------------------------------------------- AdjointLayer
+def test_adjoint_layer_is_the_calibrated_matched_adjoint():
+    layer = AdjointLayer(G32)
+    op = LiftOperator(G32)
+    y = torch.randn(4, G32.n_views, G32.n_bins)
+    torch.testing.assert_close(layer.back_project(y), layer.calibration * op.A_adjoint(y), atol=1e-5, rtol=1e-5)
+    # <b(y), x> = c <y, A x>: the layer is the transpose of the projector, not an approximation
+    layer64 = layer.double()
+    y64, x64 = y.double(), torch.randn(4, 32, 32, dtype=torch.float64)
+    lhs = (layer64.back_project(y64) * x64).sum()
+    rhs = layer.calibration * (y64 * op.A(x64)).sum()
+    assert abs(float(lhs - rhs)) < 1e-6 * float(rhs.abs())
+    # calibration: the back-projection of a flat image has mean one
+    ones = op.A(torch.ones(32, 32, dtype=torch.float64))[None]
+    assert abs(float(layer64.back_project(ones).mean()) - 1.0) < 1e-6
+
+
+def test_adjoint_layer_sensor_line_equals_sinogram():
+    layer = AdjointLayer(G32)
+    y = _sino()
+    line = G32.sinogram_to_sensor(y)
+    assert line.shape == (3, G32.sensor_length)
+    z1, s1 = layer(y)
+    z2, s2 = layer(line)
+    torch.testing.assert_close(z1, z2)
+    torch.testing.assert_close(s1, s2)
+
+
+def test_adjoint_layer_normalisation_removes_photon_level():
+    layer = AdjointLayer(G32)
+    y = _sino()
+    z, s = layer(y)
+    assert z.shape == (3, 1, 32, 32) and s.shape == (3, 1, 1, 1)
+    torch.testing.assert_close(z.abs().mean(dim=(-2, -1)), torch.ones(3, 1))
+    z10, s10 = layer(10 * y)
+    torch.testing.assert_close(z10, z)
+    torch.testing.assert_close(s10, 10 * s)
+    z0, s0 = layer(torch.zeros_like(y))
+    assert z0.abs().max() == 0 and s0.abs().max() == 0
+
+
+def test_learned_view_weights_start_at_one_and_train():
+    fixed, learned = AdjointLayer(G32), AdjointLayer(G32, learn_view_weights=True)
+    assert list(fixed.parameters()) == []
+    y = _sino()
+    torch.testing.assert_close(learned(y)[0], fixed(y)[0])
+    (learned.back_project(y) * torch.randn(3, 32, 32)).sum().backward()
+    assert learned.view_logits.grad.abs().min() > 0
+
+
+# ----------------------------------------------------------------------------- DANN
+def test_dann_shapes_and_scale_equivariance():
+    model = DANN(G32, SMALL)
+    y = _sino(n=4)
+    model.train()
+    out = model(y)
+    assert out.shape == (4, 32, 32)
+    out.mean().backward()
+    assert all(p.grad is not None for p in model.parameters())
+    model.eval()
+    with torch.no_grad():
+        ref = model(y)
+        torch.testing.assert_close(model(10 * y), 10 * ref, rtol=1e-4, atol=1e-6)
+        torch.testing.assert_close(model(1e-3 * y), 1e-3 * ref, rtol=1e-4, atol=1e-9)
+        assert model(torch.zeros_like(y)).abs().max() == 0
+        assert model(y[0]).shape == (32, 32)
+        assert model(y.reshape(2, 2, *y.shape[1:])).shape == (2, 2, 32, 32)
+        torch.testing.assert_close(model(G32.sinogram_to_sensor(y)), ref)
+
+
+def test_dann_refuses_other_geometries_input():
+    model = DANN(G32, SMALL)
+    other = LiftGeometry.preset("lift7_limited", image_size=48)
+    with pytest.raises(ValueError, match=r"lift7_limited \(" + G32.fingerprint()):
+        model(torch.zeros(2, other.n_views, other.n_bins))
+    with pytest.raises(ValueError, match="sensor line"):
+        model(torch.zeros(2, 5))
+    bad = _sino()
+    bad[1, 2, 3] = float("nan")
+    with pytest.raises(ValueError, match="NaN or Inf"):
+        model(bad)
+    with pytest.raises(ValueError, match="floating-point"):
+        model(torch.zeros(2, G32.n_views, G32.n_bins, dtype=torch.int64))
+    with pytest.raises(ValueError, match="not divisible"):
+        DANN(LiftGeometry.preset("lift7_limited", image_size=36), {"depth": 3})
+
+
+def test_dann_weights_carry_their_geometry():
+    model = DANN(G32, SMALL)
+    state = model.state_dict()
+    clone = DANN.from_config(model.config())
+    clone.load_state_dict(state)
+    y = _sino()
+    model.eval(), clone.eval()
+    torch.testing.assert_close(clone(y), model(y))
+    wrong = DANN(LiftGeometry.preset("lift7_full", image_size=32), SMALL)
+    with pytest.raises(ValueError, match=f"trained for geometry lift7_limited \\({G32.fingerprint()}\\)"):
+        wrong.load_state_dict(state)
+    foreign = {k: v for k, v in state.items() if k != "geometry_record"}
+    with pytest.raises(ValueError, match="no DANN geometry record"):
+        clone.load_state_dict(foreign)
+
+
+def test_dann_exports_to_onnx_with_dynamic_batch(tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    torch.manual_seed(0)
+    model = DANN(G32, SMALL, learn_view_weights=True)
+    model.train()
+    for _ in range(2):  # non-trivial batch-norm statistics
+        model(_sino(n=4, seed=1))
+    model.eval()
+    path = tmp_path / "dann.onnx"
+    y = _sino(n=2)
+    torch.onnx.export(model, (y,), str(path), input_names=["y"], output_names=["x"],
+                      dynamic_axes={"y": {0: "frames"}, "x": {0: "frames"}}, dynamo=False)
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    y5 = _sino(n=5, seed=2)
+    out = sess.run(None, {"y": y5.numpy()})[0]
+    with torch.no_grad():
+        ref = model(y5).numpy()
+    assert out.shape == (5, 32, 32)
+    assert np.abs(out - ref).max() <= 1e-4
