@@ -1,0 +1,13 @@
+# ONNX export of a trained DANN (export/export_onnx.py).
+checkpoint: null     # DIR/checkpoints/best.ckpt
+output: null         # DIR/dann.onnx
+layout: sinogram     # sinogram: (frames, V, B); sensor: (frames, sensor_length)
+data: null           # optional dataset .h5 whose frames verify the export
+frames: 32
+atol: 1.0e-4
+hydra:
+  run:
+    dir: .
+  output_subdir: null
+  job:
+    chdir: false

@@ -1,0 +1,195 @@
+"""ONNX export of a trained DANN, its verification, and loading for inference.
+
+The exported graph is the whole DANN, adjoint layer included (gather, multiply,
+sum, conv only), in eval mode, with a dynamic leading (frames) axis. The file's
+metadata holds everything an acquisition loop needs to refuse data it was not
+made for: the geometry (JSON) and fingerprint, the input layout, the
+normalisation, the training run id and the LIFT-DL version.
+
+Every export is verified before it replaces anything: ``onnx.checker`` full check,
+then onnxruntime against eager torch on held-out frames (max abs difference at
+most ``atol``, 1e-4 in float32). A failing export leaves any earlier file untouched.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .geometry import LiftGeometry
+
+INPUT_LAYOUTS = ("sinogram", "sensor")
+NORMALISATION = ("back-projection scaled by a per-frame mean |A^T y| (photon-level free); "
+                 "the output is multiplied back by it")
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+        return version("lift-dl")
+    except Exception:  # running from a source tree without installation
+        return "unknown"
+
+
+def input_shape(geometry: LiftGeometry, layout: str) -> tuple[int, ...]:
+    """Trailing input dims for a layout: (V, B) for sinograms, (sensor_length,) for lines."""
+    if layout not in INPUT_LAYOUTS:
+        raise ValueError(f"unknown input layout {layout!r}; known: {INPUT_LAYOUTS}")
+    return (geometry.n_views, geometry.n_bins) if layout == "sinogram" else (geometry.sensor_length,)
+
+
+def export_onnx(model: torch.nn.Module, path: str | os.PathLike, layout: str = "sinogram",
+                run_id: str = "", verify_frames: torch.Tensor | None = None, atol: float = 1e-4,
+                opset: int = 17) -> dict[str, Any]:
+    """Export ``model`` (a DANN) to ``path`` atomically and verify it.
+
+    Args:
+        model: the DANN (its ``geometry`` sets the input shape).
+        path: the .onnx file to write.
+        layout: "sinogram" (frames, V, B) or "sensor" (frames, sensor_length).
+        run_id: training run id stored in the metadata.
+        verify_frames: held-out inputs for the onnxruntime-vs-torch check; random
+            non-negative frames when None.
+        atol: largest allowed max abs difference between onnxruntime and torch.
+
+    Returns:
+        The verification record: ``max_abs_diff``, ``frames``, ``path``, metadata.
+    """
+    import onnx
+
+    path = Path(path)
+    g: LiftGeometry = model.geometry
+    tail = input_shape(g, layout)
+    model = model.eval()
+    if verify_frames is None:
+        verify_frames = torch.rand((8, *tail), generator=torch.Generator().manual_seed(0))
+    verify_frames = torch.as_tensor(verify_frames, dtype=torch.float32)
+    if tuple(verify_frames.shape[1:]) != tail:
+        raise ValueError(f"verify_frames must be (frames, {', '.join(map(str, tail))}) for layout "
+                         f"{layout!r}, got {tuple(verify_frames.shape)}")
+    metadata = {"lift_dl.geometry": g.to_json(), "lift_dl.fingerprint": g.fingerprint(),
+                "lift_dl.input_layout": layout, "lift_dl.input_shape": json.dumps(["frames", *tail]),
+                "lift_dl.output_shape": json.dumps(["frames", g.image_size, g.image_size]),
+                "lift_dl.normalisation": NORMALISATION, "lift_dl.run_id": str(run_id),
+                "lift_dl.version": _version()}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".onnx.tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        example = verify_frames[:2]
+        with torch.no_grad():
+            torch.onnx.export(model, (example,), tmp, input_names=["data"], output_names=["image"],
+                              dynamic_axes={"data": {0: "frames"}, "image": {0: "frames"}},
+                              opset_version=opset, dynamo=False)
+        proto = onnx.load(tmp)
+        for k, v in metadata.items():
+            entry = proto.metadata_props.add()
+            entry.key, entry.value = k, v
+        onnx.save(proto, tmp)
+        onnx.checker.check_model(tmp, full_check=True)
+        diff = _max_abs_diff(tmp, model, verify_frames)
+        if not diff <= atol:
+            raise RuntimeError(f"ONNX export failed verification: onnxruntime differs from torch by "
+                               f"{diff:.3g} > {atol:g}; {path} was not replaced")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return {"path": str(path), "max_abs_diff": diff, "frames": int(verify_frames.shape[0]), **metadata}
+
+
+def _max_abs_diff(path: str, model: torch.nn.Module, frames: torch.Tensor) -> float:
+    session = OnnxModel(path).session
+    got = session.run(None, {"data": frames.numpy()})[0]
+    with torch.no_grad():
+        want = model(frames).numpy()
+    return float(np.max(np.abs(got - want)))
+
+
+@dataclass
+class OnnxModel:
+    """An exported DANN opened for inference, with its metadata checked.
+
+    Raises ValueError for a missing, truncated or foreign file (no LIFT-DL metadata)
+    and names the file; a missing external-data file is reported the same way.
+    """
+
+    path: str
+    threads: int = 0
+    providers: tuple[str, ...] | None = None
+
+    def __post_init__(self):
+        import onnx
+        import onnxruntime as ort
+
+        p = Path(self.path)
+        if not p.is_file():
+            raise ValueError(f"ONNX model {p} does not exist")
+        try:
+            proto = onnx.load(str(p), load_external_data=False)
+            onnx.checker.check_model(proto)
+        except Exception as err:
+            raise ValueError(f"{p} is not a readable ONNX model (truncated or corrupt?): {err}") from None
+        missing = [t.name for t in proto.graph.initializer if t.data_location == onnx.TensorProto.EXTERNAL
+                   and not (p.parent / {e.key: e.value for e in t.external_data}.get("location", "")).is_file()]
+        if missing:
+            raise ValueError(f"{p}: external-data file(s) for {missing[:3]} are missing next to the model")
+        meta = {e.key: e.value for e in proto.metadata_props}
+        if "lift_dl.geometry" not in meta:
+            raise ValueError(f"{p} carries no LIFT-DL metadata (lift_dl.geometry); it was not exported by "
+                             "`export/export_onnx.py`")
+        self.metadata = meta
+        self.geometry = LiftGeometry.from_json(meta["lift_dl.geometry"])
+        if self.geometry.fingerprint() != meta.get("lift_dl.fingerprint"):
+            raise ValueError(f"{p}: geometry metadata does not match its fingerprint; the file was altered")
+        self.layout = meta.get("lift_dl.input_layout", "sinogram")
+        options = ort.SessionOptions()
+        if self.threads:
+            options.intra_op_num_threads = int(self.threads)
+        available = ort.get_available_providers()
+        providers = list(self.providers or [q for q in ("CUDAExecutionProvider", "CPUExecutionProvider")
+                                            if q in available])
+        try:
+            self.session = ort.InferenceSession(str(p), options, providers=providers)
+        except Exception as err:
+            raise ValueError(f"onnxruntime cannot open {p}: {err}") from None
+
+    @property
+    def input_shape(self) -> tuple[int, ...]:
+        return input_shape(self.geometry, self.layout)
+
+    def __call__(self, frames: np.ndarray) -> np.ndarray:
+        """(T, *input_shape) float32 -> (T, N, N)."""
+        frames = np.ascontiguousarray(frames, dtype=np.float32)
+        if tuple(frames.shape[1:]) != self.input_shape or frames.ndim != 1 + len(self.input_shape):
+            raise ValueError(f"{self.path} expects frames of shape (T, {', '.join(map(str, self.input_shape))}) "
+                             f"({self.layout}, geometry {self.geometry.fingerprint()}), got {frames.shape}")
+        return self.session.run(None, {"data": frames})[0]
+
+
+def export_checkpoint(checkpoint: str | os.PathLike, output: str | os.PathLike, layout: str = "sinogram",
+                      data: str | os.PathLike | None = None, frames: int = 32, atol: float = 1e-4) -> dict:
+    """Export a training checkpoint's DANN; verify on ``frames`` held-out frames of
+    ``data`` (a dataset .h5 of the same geometry) or on random frames when None."""
+    from .models import DANN
+
+    ckpt = Path(checkpoint)
+    if not ckpt.is_file():
+        raise ValueError(f"checkpoint {ckpt} does not exist")
+    model = DANN.from_checkpoint(ckpt)
+    verify = None
+    if data is not None:
+        from .data import LiftDataset
+        ds = LiftDataset(data, geometry=model.geometry)
+        picks = [ds[i][0] for i in range(min(frames, len(ds)))]
+        verify = torch.stack(picks)
+        if layout == "sensor":
+            verify = model.geometry.sinogram_to_sensor(verify)
+    run_id = ckpt.resolve().parent.parent.name
+    return export_onnx(model, output, layout=layout, run_id=run_id, verify_frames=verify, atol=atol)
