@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -83,7 +84,10 @@ def export_onnx(model: torch.nn.Module, path: str | os.PathLike, layout: str = "
     os.close(fd)
     try:
         example = verify_frames[:2]
-        with torch.no_grad():
+        with torch.no_grad(), warnings.catch_warnings():
+            # the TorchScript exporter is deprecated upstream but is the one that keeps
+            # the graph to plain ops and a dynamic frames axis here
+            warnings.simplefilter("ignore", DeprecationWarning)
             torch.onnx.export(model, (example,), tmp, input_names=["data"], output_names=["image"],
                               dynamic_axes={"data": {0: "frames"}, "image": {0: "frames"}},
                               opset_version=opset, dynamo=False)
@@ -133,13 +137,16 @@ class OnnxModel:
             raise ValueError(f"ONNX model {p} does not exist")
         try:
             proto = onnx.load(str(p), load_external_data=False)
-            onnx.checker.check_model(proto)
         except Exception as err:
             raise ValueError(f"{p} is not a readable ONNX model (truncated or corrupt?): {err}") from None
         missing = [t.name for t in proto.graph.initializer if t.data_location == onnx.TensorProto.EXTERNAL
                    and not (p.parent / {e.key: e.value for e in t.external_data}.get("location", "")).is_file()]
         if missing:
             raise ValueError(f"{p}: external-data file(s) for {missing[:3]} are missing next to the model")
+        try:
+            onnx.checker.check_model(str(p))
+        except Exception as err:
+            raise ValueError(f"{p} is not a readable ONNX model (truncated or corrupt?): {err}") from None
         meta = {e.key: e.value for e in proto.metadata_props}
         if "lift_dl.geometry" not in meta:
             raise ValueError(f"{p} carries no LIFT-DL metadata (lift_dl.geometry); it was not exported by "
