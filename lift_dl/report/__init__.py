@@ -1,0 +1,1 @@
+"""Reports: error against run time, ablation tables and plots, montages."""

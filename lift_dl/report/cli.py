@@ -1,0 +1,28 @@
+"""``lift report``: error-runtime | ablation."""
+from __future__ import annotations
+
+import argparse
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="lift report")
+    sub = p.add_subparsers(dest="what", required=True)
+    er = sub.add_parser("error-runtime", help="PSNR/SSIM against ms per frame: FBP, FISTA-TV, DANN torch/ONNX")
+    er.add_argument("--checkpoint", required=True)
+    er.add_argument("--data", required=True, help="test split .h5 of the model's geometry")
+    er.add_argument("--output", required=True, help="folder for error_runtime.csv/.md/.png")
+    er.add_argument("--onnx", help="exported model (default: export the checkpoint into --output)")
+    er.add_argument("--frames", type=int, default=200)
+    er.add_argument("--fista-weight", type=float, help="default: the weight tuned by the training run")
+    args = p.parse_args(argv)
+    try:
+        if args.what == "error-runtime":
+            from .error_runtime import run
+            rows = run(args.checkpoint, args.data, args.output, args.onnx, args.frames, args.fista_weight)
+            for r in rows:
+                print(f"{r['method']:<11} {str(r['iterations']):>4}  PSNR {r['psnr']:6.2f} dB  "
+                      f"SSIM {r['ssim']:.3f}  {r['ms_per_frame']:9.3f} ms/frame")
+            print(f"wrote {args.output}/error_runtime.csv, .md, .png")
+    except ValueError as err:
+        p.exit(2, f"lift report: {err}\n")
+    return 0
