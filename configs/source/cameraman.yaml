@@ -1,0 +1,2 @@
+# scikit-image's cameraman photograph (a cluttered evaluation image, Supplementary Fig. 7).
+name: cameraman

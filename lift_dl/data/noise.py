@@ -1,0 +1,131 @@
+"""Measurement noise (Supplementary Note 5.2) and measurement simulation.
+
+Photon level K is the average number of photons per measurement pixel. A clean
+measurement y (one sample, in the operator's units) is scaled so its mean maps to
+K photons, ``q = y * K / mean(y)``; the camera records
+``c = Poisson(q + b) + read_noise * N(0, 1)`` with b background photons per pixel;
+the returned measurement is ``(c - b) * mean(y) / K``: back in the clean units, so
+noisy and clean data are comparable and the background's mean is removed (as a
+recorded dark frame would) while its shot noise stays. ``photons=None`` is
+noiseless. With a range ``(lo, hi)`` each sample draws its own K log-uniformly
+(every octave equally likely).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..operator import LiftOperator
+
+
+class NoiseModel:
+    """Shot noise at a photon level, optional Gaussian read noise and background.
+
+    Args:
+        photons: None (noiseless), K > 0, or a range (lo, hi) drawn per sample.
+        read_noise: standard deviation of the Gaussian read noise, photons.
+        background: mean background photons per pixel.
+    """
+
+    def __init__(self, photons: float | tuple[float, float] | None = None, read_noise: float = 0.0,
+                 background: float = 0.0):
+        if photons is not None:
+            lo, hi = (photons, photons) if np.isscalar(photons) else tuple(photons)
+            lo, hi = float(lo), float(hi)
+            if not (math.isfinite(lo) and math.isfinite(hi)) or lo <= 0 or hi < lo:
+                raise ValueError(f"photons must be None, a number > 0 or a range (lo, hi) with "
+                                 f"0 < lo <= hi, got {photons!r}")
+            photons = lo if lo == hi else (lo, hi)
+        for k, v in (("read_noise", read_noise), ("background", background)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{k} must be a finite number >= 0, got {v!r}")
+            if photons is None and v > 0:
+                raise ValueError(f"{k}={v} needs a photon level (photons is None: noiseless)")
+        self.photons, self.read_noise, self.background = photons, float(read_noise), float(background)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None) -> "NoiseModel":
+        """From ``{photons, read_noise, background}`` (a Hydra noise config); None = noiseless."""
+        d = dict(d or {})
+        unknown = set(d) - {"photons", "read_noise", "background"}
+        if unknown:
+            raise ValueError(f"unknown noise option(s) {sorted(unknown)}; known: photons, read_noise, background")
+        return cls(**d)
+
+    def to_dict(self) -> dict[str, Any]:
+        p = list(self.photons) if isinstance(self.photons, tuple) else self.photons
+        return {"photons": p, "read_noise": self.read_noise, "background": self.background}
+
+    @property
+    def noiseless(self) -> bool:
+        return self.photons is None
+
+    def photon_levels(self, n: int, generator: torch.Generator) -> torch.Tensor:
+        """K per sample, (n,) float64."""
+        if isinstance(self.photons, tuple):
+            lo, hi = (math.log(v) for v in self.photons)
+            u = torch.rand(n, generator=generator, dtype=torch.float64)
+            return torch.exp(lo + (hi - lo) * u)
+        return torch.full((n,), float(self.photons), dtype=torch.float64)
+
+    def apply(self, clean: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """Noisy copy of clean measurements (n, ...), one photon scale per sample (first axis)."""
+        if not isinstance(clean, torch.Tensor) or not clean.is_floating_point() or clean.dim() < 2:
+            raise ValueError("clean measurements must be a floating torch tensor (n, ...) with a sample axis")
+        if not bool(torch.isfinite(clean).all()):
+            raise ValueError("clean measurements contain NaN or Inf")
+        if self.noiseless:
+            return clean.clone()
+        n = clean.shape[0]
+        dims = tuple(range(1, clean.dim()))
+        mean = clean.double().mean(dims).clamp(min=1e-12)
+        shape = (n,) + (1,) * (clean.dim() - 1)
+        scale = (self.photon_levels(n, generator) / mean).to(clean.dtype).reshape(shape)
+        rate = (clean * scale).clamp(min=0) + self.background
+        counts = torch.poisson(rate, generator=generator)
+        if self.read_noise > 0:
+            counts = counts + self.read_noise * torch.randn(clean.shape, generator=generator, dtype=clean.dtype)
+        return (counts - self.background) / scale
+
+    __call__ = apply
+
+    def __repr__(self) -> str:
+        return (f"NoiseModel(photons={self.photons!r}, read_noise={self.read_noise}, "
+                f"background={self.background})")
+
+
+def simulate(op: LiftOperator, images, noise: NoiseModel | None, generator: torch.Generator,
+             sensor_lines: bool = False):
+    """Measurements of images through the camera.
+
+    Args:
+        op: the camera's operator.
+        images: (n, N, N) float, numpy or torch.
+        noise: the noise model (None = noiseless).
+        generator: torch generator for the noise.
+        sensor_lines: also return the raw sensor lines; the noise is then applied
+            to the sensor pixels (the physical measurement) and the sinogram is read
+            from the noisy lines.
+
+    Returns:
+        sinograms (n, V, B) float32, or (sinograms, lines (n, sensor_length)) with
+        ``sensor_lines=True``.
+    """
+    x = torch.as_tensor(images)
+    if not x.is_floating_point():
+        raise ValueError(f"images must be floating point, got {x.dtype}")
+    if x.dim() != 3:
+        raise ValueError(f"images must be (n, N, N), got shape {tuple(x.shape)}")
+    if not bool(torch.isfinite(x).all()):
+        raise ValueError("images contain NaN or Inf")
+    noise = noise or NoiseModel()
+    with torch.no_grad():
+        clean = op.A(x.float())
+        if not sensor_lines:
+            return noise.apply(clean, generator)
+        g = op.geometry
+        lines = noise.apply(g.sinogram_to_sensor(clean), generator)
+        return g.sensor_to_sinogram(lines), lines

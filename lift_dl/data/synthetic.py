@@ -1,0 +1,109 @@
+"""Fresh synthetic training pairs on the fly (no file).
+
+:class:`SyntheticPairs` is a map-style torch Dataset: item i is rendered from
+generators seeded by ``(seed, epoch, i)`` only, so DataLoader workers agree, runs
+repeat, and ``shuffle=True`` is free. ``__getitems__`` renders a whole batch in one
+vectorised call (the DataLoader uses it automatically), so pairs come much faster
+than a U-net consumes them. Call ``set_epoch(e)`` between epochs to draw new pairs
+(with ``persistent_workers=False`` the workers see the new epoch).
+
+Example::
+
+    ds = SyntheticPairs(geometry, "mix", NoiseModel(photons=100), length=30000, seed=0)
+    loader = DataLoader(ds, batch_size=16, shuffle=True, num_workers=2)
+"""
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from ..geometry import LiftGeometry
+from ..operator import LiftOperator
+from .noise import NoiseModel
+from .sources import ImageSource, make_source
+
+
+class SyntheticPairs(Dataset):
+    """(measurement (V, B) float32, image (N, N) float32) pairs made on demand.
+
+    Args:
+        geometry: the camera.
+        source: an ImageSource, a source name, or ``{name: ..., <options>}``.
+        noise: a NoiseModel, ``{photons, read_noise, background}``, or None (noiseless).
+        length: number of items per epoch.
+        seed: base seed.
+        with_labels: items are (measurement, image, label).
+    """
+
+    def __init__(self, geometry: LiftGeometry, source: ImageSource | str | dict[str, Any],
+                 noise: NoiseModel | dict | None = None, length: int = 10000, seed: int = 0,
+                 with_labels: bool = False):
+        if not isinstance(geometry, LiftGeometry):
+            raise TypeError(f"geometry must be a LiftGeometry, got {type(geometry).__name__}")
+        if isinstance(source, str):
+            source = make_source(source, geometry.image_size)
+        elif isinstance(source, dict) or hasattr(source, "keys"):
+            opts = dict(source)
+            source = make_source(opts.pop("name"), geometry.image_size, **opts)
+        if not isinstance(source, ImageSource):
+            raise TypeError(f"source must be an ImageSource, name or dict, got {type(source).__name__}")
+        if source.image_size != geometry.image_size:
+            raise ValueError(f"source makes {source.image_size} x {source.image_size} images, the camera "
+                             f"has N={geometry.image_size}")
+        self.noise = noise if isinstance(noise, NoiseModel) else NoiseModel.from_dict(noise)
+        if isinstance(length, bool) or int(length) != length or length < 1:
+            raise ValueError(f"length must be a positive integer, got {length!r}")
+        if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+        self.geometry, self.source, self.length, self.seed = geometry, source, int(length), int(seed)
+        self.with_labels, self.epoch = bool(with_labels), 0
+        self._op: LiftOperator | None = None
+
+    @property
+    def op(self) -> LiftOperator:
+        """The operator, built on first use in each process (not pickled to workers)."""
+        if self._op is None:
+            self._op = LiftOperator(self.geometry)
+        return self._op
+
+    def set_epoch(self, epoch: int) -> None:
+        """Items of another epoch are other pairs."""
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return self.length
+
+    def batch(self, indices: Sequence[int]) -> tuple[torch.Tensor, ...]:
+        """Stacked (measurements (b, V, B), images (b, N, N)[, labels (b,)]) for these items."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if idx.size == 0:
+            raise ValueError("batch needs at least one index")
+        if idx.min() < -self.length or idx.max() >= self.length:
+            raise IndexError(f"index out of range for {self.length} items")
+        idx = np.where(idx < 0, idx + self.length, idx)
+        seqs = [np.random.SeedSequence([self.seed, self.epoch, int(i)]) for i in idx]
+        images, labels = self.source.sample_each([np.random.default_rng(s.spawn(1)[0]) for s in seqs])
+        x = torch.from_numpy(images)
+        with torch.no_grad():
+            clean = self.op.A(x)
+            if self.noise.noiseless:
+                meas = clean
+            else:   # one noise stream per item, so item i never depends on its batch mates
+                meas = torch.cat([self.noise.apply(clean[j:j + 1], torch.Generator().manual_seed(
+                    int(s.generate_state(1, np.uint64)[0]))) for j, s in enumerate(seqs)])
+        out = (meas, x)
+        return out + (torch.from_numpy(labels),) if self.with_labels else out
+
+    def __getitem__(self, i: int):
+        return tuple(t[0] for t in self.batch([i]))
+
+    def __getitems__(self, indices: Sequence[int]) -> list[tuple[torch.Tensor, ...]]:
+        return list(zip(*self.batch(indices)))
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_op"] = None
+        return state
