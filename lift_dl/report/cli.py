@@ -14,6 +14,9 @@ def main(argv: list[str]) -> int:
     er.add_argument("--onnx", help="exported model (default: export the checkpoint into --output)")
     er.add_argument("--frames", type=int, default=200)
     er.add_argument("--fista-weight", type=float, help="default: the weight tuned by the training run")
+    ab = sub.add_parser("ablation", help="one table and plots from a train.py -m sweep folder")
+    ab.add_argument("sweep", help="the sweep folder (hydra.sweep.dir)")
+    ab.add_argument("--output", required=True, help="folder for ablation.csv/.md/.png")
     args = p.parse_args(argv)
     try:
         if args.what == "error-runtime":
@@ -23,6 +26,14 @@ def main(argv: list[str]) -> int:
                 print(f"{r['method']:<11} {str(r['iterations']):>4}  PSNR {r['psnr']:6.2f} dB  "
                       f"SSIM {r['ssim']:.3f}  {r['ms_per_frame']:9.3f} ms/frame")
             print(f"wrote {args.output}/error_runtime.csv, .md, .png")
+        else:
+            from .ablation import collect, write_ablation
+            rows = collect(args.sweep)
+            paths = write_ablation(rows, args.output)
+            bad = sorted({(r["job"], r["status"]) for r in rows if r["status"] != "complete"})
+            print(f"{len({r['job'] for r in rows})} jobs, {len(rows)} rows -> {', '.join(map(str, paths.values()))}")
+            for job, status in bad:
+                print(f"   job {job}: {status}")
     except ValueError as err:
         p.exit(2, f"lift report: {err}\n")
     return 0
