@@ -1,0 +1,11 @@
+# Training pairs. The scenes and the noise come from the top-level `source` and
+# `noise` groups (as for data_gen); files go to `dir` (default <run folder>/data)
+# and are generated there on first use.
+n_train: 4000
+n_val: 200
+n_test: 200
+batch_size: 16
+num_workers: 0
+dir: null               # folder with train/val/test.h5; null: <run folder>/data
+on_the_fly: false       # training pairs rendered on the fly (SyntheticPairs, n_train per epoch)
+fresh_each_epoch: true  # on the fly: new pairs every epoch (false: the same n_train pairs)

@@ -1,0 +1,337 @@
+"""DANN training driven by the Hydra config of ``train.py`` (see ``configs/train.yaml``).
+
+One call of :func:`run` trains (or continues) the run in ``cfg.run_dir``:
+
+* ``checkpoints/last.ckpt`` every ``trainer.checkpoint_every_n_steps`` optimiser
+  steps and at each epoch end, ``checkpoints/best.ckpt`` at the best validation PSNR,
+  both written atomically; ``resume=auto`` continues from ``last.ckpt`` and, on CPU,
+  ends with the same weights as an uninterrupted run (the data order is a function of
+  seed and epoch, and the position inside the epoch is saved with the RNG states);
+* ``metrics.csv`` (one row per epoch; TensorBoard events too if it is installed);
+* ``metrics.json``: DANN, tuned FISTA-TV and FBP on the test split.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import math
+import random
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader
+from tqdm.auto import tqdm
+
+from ..geometry import LiftGeometry
+from ..models import DANN
+from ..operator import LiftOperator
+from . import distributed as D
+from .checkpoints import CheckpointError, atomic_write, capture_rng, load_checkpoint, restore_rng, save_checkpoint
+from .data import build_splits
+from .evaluation import evaluate_fbp, evaluate_fista, evaluate_model, score, timed_batches, tune_fista
+
+log = logging.getLogger(__name__)
+
+SCHEDULERS = ("cosine", "constant")
+CSV_FIELDS = ("epoch", "global_step", "train_loss", "val_loss", "val_psnr", "val_ssim", "lr",
+              "epoch_s", "images_per_s")
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss or the gradients became NaN or Inf."""
+
+
+@dataclass
+class Progress:
+    """Where training stands; saved in every checkpoint."""
+
+    epoch: int = 0            # completed epochs
+    batch: int = 0            # optimiser steps done inside the current epoch
+    global_step: int = 0
+    best_psnr: float = -math.inf
+    loss_sum: float = 0.0     # running sum of the current epoch's batch losses
+    train_s: float = 0.0      # wall time spent training, all sessions
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2 ** 32)
+    torch.manual_seed(seed)
+
+
+def learning_rate(optim_cfg: DictConfig, step: int, total_steps: int) -> float:
+    """The learning rate of optimiser step ``step`` (0-based) out of ``total_steps``."""
+    base = float(optim_cfg.optimizer.lr)
+    warmup = int(optim_cfg.get("warmup_steps", 0))
+    if step < warmup:
+        return base * (step + 1) / warmup
+    if optim_cfg.scheduler == "constant":
+        return base
+    frac = min(1.0, (step - warmup) / max(1, total_steps - warmup))
+    low = float(optim_cfg.get("min_lr_ratio", 0.0))
+    return base * (low + (1.0 - low) * 0.5 * (1.0 + math.cos(math.pi * frac)))
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Clear errors for values Hydra cannot check itself."""
+    def positive_int(value, name, minimum=1):
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+            raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+    positive_int(cfg.trainer.max_epochs, "trainer.max_epochs")
+    positive_int(cfg.trainer.checkpoint_every_n_steps, "trainer.checkpoint_every_n_steps", 0)
+    positive_int(cfg.data.batch_size, "data.batch_size")
+    for split in ("n_train", "n_val", "n_test"):
+        positive_int(cfg.data[split], f"data.{split}")
+    if cfg.optim.scheduler not in SCHEDULERS:
+        raise ValueError(f"optim.scheduler must be one of {SCHEDULERS}, got {cfg.optim.scheduler!r}")
+    if cfg.resume not in (None, "auto") and not Path(str(cfg.resume)).is_file():
+        raise ValueError(f"resume must be null, 'auto' or an existing checkpoint file, got {cfg.resume!r}")
+
+
+def _checkpoint_to_resume(cfg: DictConfig, ckpt_dir: Path) -> Path | None:
+    last = ckpt_dir / "last.ckpt"
+    if cfg.resume is None:
+        if last.exists():
+            raise ValueError(f"{ckpt_dir.parent} already holds {last.name} from an earlier run; pass resume=auto "
+                             "to continue it, or choose another hydra.run.dir")
+        return None
+    if cfg.resume == "auto":
+        return last if last.exists() else None
+    return Path(str(cfg.resume))
+
+
+def _check_compatible(state: dict[str, Any], model: DANN, path: Path) -> None:
+    theirs, ours = state["model_config"], model.config()
+    fp = LiftGeometry.from_dict(theirs["geometry"]).fingerprint()
+    if fp != model.geometry.fingerprint():
+        raise CheckpointError(f"checkpoint {path} was trained for geometry {theirs['geometry'].get('name')} ({fp}); "
+                              f"this run's camera is {model.geometry.name} ({model.geometry.fingerprint()})")
+    if {k: v for k, v in theirs.items() if k != "geometry"} != {k: v for k, v in ours.items() if k != "geometry"}:
+        raise CheckpointError(f"checkpoint {path} holds a different model ({theirs['unet']}, view weights "
+                              f"{theirs['learn_view_weights']}) than this run's ({ours['unet']}, "
+                              f"{ours['learn_view_weights']})")
+
+
+class _Writers:
+    """metrics.csv (rewritten atomically from the history) and optional TensorBoard."""
+
+    def __init__(self, run_dir: Path, purge_step: int, enabled: bool):
+        self.csv_path = run_dir / "metrics.csv"
+        self.tb = None
+        if not enabled:
+            return
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:
+            log.info("tensorboard is not installed: metrics go to %s only", self.csv_path)
+        else:
+            self.tb = SummaryWriter(str(run_dir / "tensorboard"), purge_step=purge_step)
+
+    def scalar(self, tag: str, value: float, step: int) -> None:
+        if self.tb is not None:
+            self.tb.add_scalar(tag, value, step)
+
+    def epoch(self, history: list[dict[str, Any]]) -> None:
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=CSV_FIELDS)
+        writer.writeheader()
+        writer.writerows(history)
+        atomic_write(self.csv_path, lambda f: f.write(buf.getvalue().encode()))
+        row = history[-1]
+        for key in ("train_loss", "val_loss", "val_psnr", "val_ssim", "lr"):
+            self.scalar(f"epoch/{key}", row[key], row["global_step"])
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+def validate(model: DANN, y: torch.Tensor, x: torch.Tensor, batch_size: int,
+             device: torch.device) -> dict[str, float]:
+    """Validation loss (MSE), PSNR and SSIM of ``model`` (left in train mode)."""
+    model.eval()
+    try:
+        pred, _ = timed_batches(model, y, batch_size, device)
+    finally:
+        model.train()
+    return {"val_loss": float(torch.nn.functional.mse_loss(pred, x)),
+            **{f"val_{k}": v for k, v in score(pred, x).items()}}
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Train, checkpoint and evaluate as ``cfg`` says; returns the ``metrics.json`` content
+    (an empty dict on ranks other than 0)."""
+    check_config(cfg)
+    ctx = D.setup(str(cfg.device))
+    deterministic = torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
+    torch.use_deterministic_algorithms(bool(cfg.trainer.deterministic), warn_only=True)
+    try:
+        return _run(cfg, ctx)
+    finally:
+        torch.use_deterministic_algorithms(deterministic[0], warn_only=deterministic[1])
+        if ctx.distributed and dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
+    run_dir = Path(str(cfg.run_dir))
+    ckpt_dir = run_dir / "checkpoints"
+    metrics_path = run_dir / "metrics.json"
+    seed_everything(int(cfg.seed))
+
+    geometry = LiftGeometry.from_dict(OmegaConf.to_container(cfg.camera, resolve=True))
+    model = DANN(geometry, OmegaConf.to_container(cfg.model.unet, resolve=True),
+                 bool(cfg.model.learn_view_weights)).to(ctx.device)
+    optimizer = instantiate(cfg.optim.optimizer)(model.parameters())
+    progress, history = Progress(), []
+
+    resume_from = _checkpoint_to_resume(cfg, ckpt_dir)
+    if resume_from is not None:
+        state = load_checkpoint(resume_from, map_location=ctx.device)
+        _check_compatible(state, model, resume_from)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        progress, history = Progress(**state["progress"]), list(state["history"])
+        restore_rng(state["rng"])
+        if ctx.is_main:
+            log.info("resumed from %s: epoch %d, step %d", resume_from, progress.epoch, progress.global_step)
+    max_epochs = int(cfg.trainer.max_epochs)
+    if progress.epoch >= max_epochs and metrics_path.exists():
+        if ctx.is_main:
+            log.info("run in %s is complete (%d epochs); metrics in %s", run_dir, progress.epoch, metrics_path)
+        return json.loads(metrics_path.read_text()) if ctx.is_main else {}
+
+    splits = build_splits(cfg, geometry, run_dir, ctx)
+    batch_size = int(cfg.data.batch_size)
+    sampler = D.ResumableSampler(splits.train, ctx.world_size, ctx.rank, seed=int(cfg.seed))
+    loader = DataLoader(splits.train, batch_size=batch_size, sampler=sampler,
+                        num_workers=int(cfg.data.num_workers), pin_memory=ctx.device.type == "cuda")
+    steps_per_epoch = math.ceil(sampler.num_samples / batch_size)
+    total_steps = steps_per_epoch * max_epochs
+    net = DistributedDataParallel(model, device_ids=[ctx.device] if ctx.device.type == "cuda" else None) \
+        if ctx.distributed else model
+    writers = _Writers(run_dir, progress.global_step, ctx.is_main and bool(cfg.trainer.tensorboard))
+    every = int(cfg.trainer.checkpoint_every_n_steps)
+    clip = float(cfg.trainer.gradient_clip_val or 0.0)
+    eval_bs = int(cfg.eval.batch_size)
+    show = ctx.is_main and bool(cfg.trainer.progress)
+
+    def checkpoint(path: Path) -> None:
+        save_checkpoint(path, {"model_config": model.config(), "model": model.state_dict(),
+                               "optimizer": optimizer.state_dict(), "progress": asdict(progress),
+                               "history": history, "rng": capture_rng(),
+                               "config": OmegaConf.to_container(cfg, resolve=True)})
+
+    def diverged(what: str) -> TrainingDiverged:
+        last = ckpt_dir / "last.ckpt"
+        kept = f"the last good checkpoint {last} is kept" if last.exists() else "no checkpoint was written yet"
+        return TrainingDiverged(f"{what} became NaN or Inf at epoch {progress.epoch + 1}, step "
+                                f"{progress.global_step + 1}; training stopped and {kept}. Lower optim.optimizer.lr "
+                                "or set trainer.gradient_clip_val")
+
+    model.train()
+    while progress.epoch < max_epochs:
+        sampler.set_position(progress.epoch, progress.batch, batch_size)
+        if bool(cfg.data.fresh_each_epoch) and hasattr(splits.train, "set_epoch"):
+            splits.train.set_epoch(progress.epoch)
+        bar = tqdm(total=steps_per_epoch, initial=progress.batch, disable=not show,
+                   desc=f"epoch {progress.epoch + 1}/{max_epochs}", dynamic_ncols=True)
+        epoch_start = mark = time.perf_counter()
+        seen, lr = 0, learning_rate(cfg.optim, progress.global_step, total_steps)
+        for y, x in loader:
+            y, x = y.to(ctx.device, non_blocking=True), x.to(ctx.device, non_blocking=True)
+            lr = learning_rate(cfg.optim, progress.global_step, total_steps)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+            loss = torch.nn.functional.mse_loss(net(y), x)
+            if not D.all_finite(loss, ctx):
+                raise diverged("the training loss")
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), clip if clip > 0 else math.inf)
+            if not D.all_finite(grad_norm, ctx):
+                raise diverged("the gradient")
+            optimizer.step()
+            value = float(loss.detach())
+            progress.batch += 1
+            progress.global_step += 1
+            progress.loss_sum += value
+            seen += y.shape[0]
+            bar.update()
+            bar.set_postfix(loss=f"{value:.4g}", lr=f"{lr:.2g}", refresh=False)
+            if progress.global_step % int(cfg.trainer.log_every_n_steps) == 0:
+                writers.scalar("train/loss", value, progress.global_step)
+            if every and progress.global_step % every == 0 and progress.batch < steps_per_epoch:
+                now = time.perf_counter()
+                progress.train_s, mark = progress.train_s + now - mark, now
+                if ctx.is_main:
+                    checkpoint(ckpt_dir / "last.ckpt")
+        bar.close()
+        now = time.perf_counter()
+        elapsed, progress.train_s = now - epoch_start, progress.train_s + now - mark
+        if ctx.is_main:
+            val = validate(model, splits.val[0], splits.val[1], eval_bs, ctx.device)
+            history.append({"epoch": progress.epoch + 1, "global_step": progress.global_step,
+                            "train_loss": progress.loss_sum / max(progress.batch, 1), **val, "lr": lr,
+                            "epoch_s": round(elapsed, 3), "images_per_s": round(seen * ctx.world_size / elapsed, 2)})
+            log.info("epoch %d/%d: train loss %.4g, val PSNR %.2f dB, SSIM %.4f", progress.epoch + 1, max_epochs,
+                     history[-1]["train_loss"], val["val_psnr"], val["val_ssim"])
+        progress.epoch, progress.batch, progress.loss_sum = progress.epoch + 1, 0, 0.0
+        if ctx.is_main:
+            if val["val_psnr"] > progress.best_psnr:
+                progress.best_psnr = val["val_psnr"]
+                checkpoint(ckpt_dir / "best.ckpt")
+            checkpoint(ckpt_dir / "last.ckpt")
+            writers.epoch(history)
+        D.barrier(ctx)
+    writers.close()
+    if not ctx.is_main:
+        return {}
+    metrics = final_evaluation(cfg, geometry, ckpt_dir / "best.ckpt", splits, ctx.device)
+    metrics["train"] = {"epochs": progress.epoch, "steps": progress.global_step, "train_s": round(progress.train_s, 2),
+                        "best_val_psnr": progress.best_psnr, "world_size": ctx.world_size,
+                        "device": str(ctx.device)}
+    atomic_write(metrics_path, lambda f: f.write(json.dumps(metrics, indent=2).encode()))
+    log.info("test split (%d frames), %s:%s", splits.test[0].shape[0], metrics_path, summary(metrics))
+    return metrics
+
+
+def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits, device: torch.device) -> dict:
+    """DANN (best checkpoint), FISTA-TV (weight tuned on validation) and FBP on the test split."""
+    from .checkpoints import load_model
+    ev = cfg.eval
+    show = bool(cfg.trainer.progress)
+    (y_val, x_val), (y_test, x_test) = splits.val, splits.test
+    model = load_model(best, map_location=device)
+    out: dict[str, Any] = {"dann": evaluate_model(model, y_test, x_test, int(ev.batch_size), device, show)}
+    if ev.baselines:
+        op = LiftOperator(geometry)
+        k = min(int(ev.tune_frames), y_val.shape[0])
+        weight, table = tune_fista(op, y_val[:k], x_val[:k], list(ev.fista_weights), int(ev.fista_max_iter),
+                                   float(ev.fista_tol), show)
+        out["fista"] = {**evaluate_fista(op, y_test, x_test, weight, int(ev.fista_max_iter), float(ev.fista_tol),
+                                         int(ev.batch_size), show), "tuning_psnr": table}
+        out["fbp"] = evaluate_fbp(op, y_test, x_test, int(ev.batch_size), show)
+    out["geometry_fingerprint"] = geometry.fingerprint()
+    out["geometry"] = geometry.name
+    out["image_size"] = geometry.image_size
+    out["n_test"] = int(y_test.shape[0])
+    return out
+
+
+def summary(metrics: dict[str, Any]) -> str:
+    """One line per method: PSNR, SSIM, ms per frame."""
+    rows = [f"{name:>6}: PSNR {m['psnr']:6.2f} dB  SSIM {m['ssim']:.4f}  {m['ms_per_frame']:8.2f} ms/frame"
+            for name, m in metrics.items() if isinstance(m, dict) and "psnr" in m]
+    return "\n" + "\n".join(rows)

@@ -1,0 +1,289 @@
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.errors import MissingConfigException
+from omegaconf import OmegaConf
+
+from lift_dl.metrics import psnr, ssim
+from lift_dl.train import CheckpointError, TrainingDiverged, load_checkpoint, load_model, run
+from lift_dl.train.checkpoints import atomic_write, save_checkpoint
+from lift_dl.train.distributed import ResumableSampler
+from lift_dl.train.loop import learning_rate
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = str(ROOT / "configs")
+# A tiny run: N=32, 48 training pairs, batch 8 (6 steps per epoch), a 2-stage U-net of width 4.
+TINY = ["camera.image_size=32", "data.n_train=48", "data.n_val=8", "data.n_test=8", "data.batch_size=8",
+        "model.unet.depth=2", "model.unet.base_width=4", "trainer.max_epochs=2",
+        "trainer.checkpoint_every_n_steps=2", "trainer.progress=false", "eval.fista_max_iter=30",
+        "eval.fista_weights=[0.003,0.03]", "eval.tune_frames=4", "eval.batch_size=8", "device=cpu"]
+
+
+def make_cfg(run_dir, *overrides):
+    with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
+        cfg = compose("train", overrides=[*TINY, *overrides, f"run_dir={run_dir}"])
+    return cfg
+
+
+def weights(path):
+    return load_checkpoint(path)["model"]
+
+
+def same_weights(a, b):
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.fixture(scope="module")
+def shared_data(tmp_path_factory):
+    """One tiny dataset folder reused by the runs below (data.dir)."""
+    return tmp_path_factory.mktemp("data")
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory, shared_data):
+    run_dir = tmp_path_factory.mktemp("run")
+    metrics = run(make_cfg(run_dir, f"data.dir={shared_data}"))
+    return run_dir, metrics
+
+
+# -------------------------------------------------------------------------- metrics
+def test_psnr_and_ssim_values():
+    x = torch.rand(3, 32, 32, dtype=torch.float64)
+    torch.testing.assert_close(psnr(x + 0.1, x), torch.full((3,), 20.0, dtype=torch.float64))
+    assert torch.isinf(psnr(x, x)).all()
+    torch.testing.assert_close(ssim(x, x), torch.ones(3, dtype=torch.float64))
+    from skimage.metrics import structural_similarity
+    noisy = (x + 0.1 * torch.randn_like(x)).clamp(0, 1)
+    ref = [structural_similarity(noisy[i].numpy(), x[i].numpy(), data_range=1.0, gaussian_weights=True,
+                                 sigma=1.5, use_sample_covariance=False) for i in range(3)]
+    np.testing.assert_allclose(ssim(noisy, x).numpy(), ref, atol=1e-6)
+    with pytest.raises(ValueError, match="one shape"):
+        psnr(x, x[:, :16])
+    with pytest.raises(ValueError, match="at least 11 x 11"):
+        ssim(x[:, :8, :8], x[:, :8, :8])
+    with pytest.raises(ValueError, match="NaN"):
+        psnr(x * float("nan"), x)
+
+
+# ------------------------------------------------------------------ schedule, sampler
+def test_cosine_and_warmup_schedule():
+    cfg = OmegaConf.create({"optimizer": {"lr": 1e-3}, "scheduler": "cosine", "warmup_steps": 10,
+                            "min_lr_ratio": 0.1})
+    assert learning_rate(cfg, 0, 110) == pytest.approx(1e-4)
+    assert learning_rate(cfg, 9, 110) == pytest.approx(1e-3)
+    assert learning_rate(cfg, 10, 110) == pytest.approx(1e-3)
+    assert learning_rate(cfg, 60, 110) == pytest.approx(1e-3 * (0.1 + 0.9 * 0.5))
+    assert learning_rate(cfg, 110, 110) == pytest.approx(1e-4)
+    cfg.scheduler = "constant"
+    assert learning_rate(cfg, 60, 110) == pytest.approx(1e-3)
+
+
+def test_resumable_sampler_skips_and_shards():
+    data = list(range(21))
+    full = list(ResumableSampler(data, 1, 0, seed=3).__iter__())
+    assert sorted(full) == data and full != data
+    s = ResumableSampler(data, 1, 0, seed=3)
+    s.set_position(0, 2, 4)
+    assert list(s) == full[8:] and len(s) == 13
+    s.set_position(1, 0, 4)
+    assert list(s) != full                                   # a new epoch, a new order
+    shards = [list(ResumableSampler(data, 2, r, seed=3)) for r in (0, 1)]
+    assert len(shards[0]) == len(shards[1]) == 11 and set(shards[0]) | set(shards[1]) == set(data)
+
+
+# ---------------------------------------------------------------------- checkpoints
+def test_atomic_write_keeps_the_old_file_on_failure(tmp_path):
+    path = tmp_path / "f.bin"
+    atomic_write(path, lambda f: f.write(b"good"))
+
+    def broken(f):
+        f.write(b"partial")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError):
+        atomic_write(path, broken)
+    assert path.read_bytes() == b"good" and [p.name for p in tmp_path.iterdir()] == ["f.bin"]
+
+
+def test_corrupt_and_foreign_checkpoints(tmp_path, finished_run):
+    run_dir, _ = finished_run
+    good = (run_dir / "checkpoints" / "last.ckpt").read_bytes()
+    truncated = tmp_path / "truncated.ckpt"
+    truncated.write_bytes(good[: len(good) // 2])
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_checkpoint(truncated)
+    foreign = tmp_path / "foreign.ckpt"
+    torch.save({"state_dict": {}}, foreign)
+    with pytest.raises(CheckpointError, match="not a LIFT-DL"):
+        load_checkpoint(foreign)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_model(tmp_path / "missing.ckpt")
+    incomplete = tmp_path / "incomplete.ckpt"
+    save_checkpoint(incomplete, {"model": {}})
+    with pytest.raises(CheckpointError, match="lacks"):
+        load_checkpoint(incomplete)
+
+
+# --------------------------------------------------------------------- tiny training
+def test_tiny_training_writes_everything(finished_run):
+    run_dir, metrics = finished_run
+    assert (run_dir / "checkpoints" / "last.ckpt").is_file() and (run_dir / "checkpoints" / "best.ckpt").is_file()
+    on_disk = json.loads((run_dir / "metrics.json").read_text())
+    assert on_disk == json.loads(json.dumps(metrics))
+    from lift_dl.geometry import LiftGeometry
+    g = LiftGeometry.preset("lift7_limited", image_size=32)
+    assert on_disk["geometry_fingerprint"] == g.fingerprint()
+    for method in ("dann", "fista", "fbp"):
+        m = on_disk[method]
+        assert 0 < m["psnr"] < 60 and -1 <= m["ssim"] <= 1 and m["ms_per_frame"] > 0
+    assert on_disk["fista"]["weight"] in (0.003, 0.03)
+    rows = (run_dir / "metrics.csv").read_text().strip().splitlines()
+    assert rows[0].startswith("epoch,global_step,train_loss") and len(rows) == 3
+    last = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")
+    assert last["progress"]["epoch"] == 2 and last["progress"]["global_step"] == 12
+    best = load_checkpoint(run_dir / "checkpoints" / "best.ckpt")
+    assert best["progress"]["best_psnr"] == max(r["val_psnr"] for r in last["history"])
+    model = load_model(run_dir / "checkpoints" / "best.ckpt")
+    assert model.geometry.fingerprint() == g.fingerprint() and not model.training
+
+
+def test_resume_auto_on_a_finished_run_returns_its_metrics(finished_run, shared_data):
+    run_dir, metrics = finished_run
+    before = (run_dir / "checkpoints" / "last.ckpt").stat().st_mtime_ns
+    again = run(make_cfg(run_dir, f"data.dir={shared_data}", "resume=auto"))
+    assert again == json.loads(json.dumps(metrics))
+    assert (run_dir / "checkpoints" / "last.ckpt").stat().st_mtime_ns == before
+
+
+def test_fresh_run_refuses_to_overwrite_and_foreign_resume_fails(finished_run, shared_data):
+    run_dir, _ = finished_run
+    with pytest.raises(ValueError, match="resume=auto"):
+        run(make_cfg(run_dir, f"data.dir={shared_data}"))
+    with pytest.raises(CheckpointError, match="trained for geometry lift7_limited"):
+        run(make_cfg(run_dir, "camera=lift7_full", "resume=auto", "trainer.max_epochs=3"))
+    with pytest.raises(CheckpointError, match="different model"):
+        run(make_cfg(run_dir, f"data.dir={shared_data}", "resume=auto", "trainer.max_epochs=3",
+                     "model.unet.base_width=8"))
+
+
+def test_crash_after_a_checkpoint_then_resume_matches_uninterrupted(tmp_path, finished_run, shared_data,
+                                                                    monkeypatch):
+    """The run dies right after its 5th checkpoint write (step 8, inside epoch 2);
+    resume=auto ends with the uninterrupted run's weights and history."""
+    import lift_dl.train.loop as loop
+    run_dir, _ = finished_run
+    real, calls = loop.save_checkpoint, []
+
+    def save_then_crash(path, state):
+        real(path, state)
+        calls.append(state["progress"]["global_step"])
+        if len(calls) == 5:
+            raise KeyboardInterrupt
+
+    crashed = tmp_path / "crashed"
+    monkeypatch.setattr(loop, "save_checkpoint", save_then_crash)
+    with pytest.raises(KeyboardInterrupt):
+        run(make_cfg(crashed, f"data.dir={shared_data}", "eval.baselines=false"))
+    assert calls == [2, 4, 6, 6, 8]          # last, last, best + last at the epoch end, last
+    monkeypatch.setattr(loop, "save_checkpoint", real)
+    run(make_cfg(crashed, f"data.dir={shared_data}", "eval.baselines=false", "resume=auto"))
+    assert same_weights(weights(crashed / "checkpoints" / "last.ckpt"), weights(run_dir / "checkpoints" / "last.ckpt"))
+
+    def rows(folder):  # every column but the timings
+        return [line.split(",")[:7] for line in (folder / "metrics.csv").read_text().strip().splitlines()]
+
+    assert len(rows(crashed)) == 3 and rows(crashed) == rows(run_dir)
+    ours, theirs = (json.loads((d / "metrics.json").read_text()) for d in (crashed, run_dir))
+    assert ours["dann"]["psnr"] == theirs["dann"]["psnr"]
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, shared_data):
+    run_dir = tmp_path / "nan"
+    with pytest.raises(TrainingDiverged, match="NaN or Inf"):
+        run(make_cfg(run_dir, f"data.dir={shared_data}", "optim.optimizer.lr=1e30", "optim.scheduler=constant",
+                     "trainer.checkpoint_every_n_steps=1"))
+    last = run_dir / "checkpoints" / "last.ckpt"
+    if last.exists():
+        assert all(torch.isfinite(v).all() for v in weights(last).values() if v.is_floating_point())
+    assert not (run_dir / "metrics.json").exists()
+
+
+def test_bad_config_values(tmp_path):
+    with pytest.raises(MissingConfigException):
+        make_cfg(tmp_path, "camera=no_such_camera")
+    with pytest.raises(MissingConfigException):
+        make_cfg(tmp_path, "experiment=no_such_experiment")
+    with pytest.raises(ValueError, match="optim.scheduler"):
+        run(make_cfg(tmp_path, "optim.scheduler=linear"))
+    with pytest.raises(ValueError, match="trainer.max_epochs"):
+        run(make_cfg(tmp_path, "trainer.max_epochs=0"))
+    with pytest.raises(ValueError, match="resume must be"):
+        run(make_cfg(tmp_path, "resume=nowhere.ckpt"))
+    with pytest.raises(ValueError, match="not divisible"):
+        run(make_cfg(tmp_path, "camera.image_size=36", "model.unet.depth=3"))
+
+
+def test_experiment_configs_compose(tmp_path):
+    with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
+        quick = compose("train", overrides=["experiment=quick", f"run_dir={tmp_path}"])
+        paper = compose("train", overrides=["experiment=paper", f"run_dir={tmp_path}"])
+    assert paper.camera.preset == "lift7_limited" and paper.camera.image_size == 128
+    assert (paper.data.n_train, paper.data.n_test, paper.data.batch_size, paper.trainer.max_epochs) == (48000, 1000, 16, 5)
+    assert paper.optim.optimizer._target_ == "torch.optim.Adam"
+    assert quick.camera.image_size == 64 and quick.data.batch_size == 16
+
+
+# ----------------------------------------------------------------- subprocess runs
+def _train_cmd(run_dir, *extra):
+    return [sys.executable, str(ROOT / "train.py"), *TINY, *extra, f"hydra.run.dir={run_dir}"]
+
+
+@pytest.mark.slow
+def test_kill_9_and_resume_gives_the_uninterrupted_weights(tmp_path, finished_run, shared_data):
+    run_dir, _ = finished_run
+    killed = tmp_path / "killed"
+    last = killed / "checkpoints" / "last.ckpt"
+    args = [f"data.dir={shared_data}", "eval.baselines=false"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(_train_cmd(killed, *args), cwd=tmp_path, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while not last.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert last.exists(), "the run was killed before it wrote a checkpoint"
+    step = load_checkpoint(last)["progress"]["global_step"]
+    assert step < 12, "the run finished before it could be killed"
+    done = subprocess.run(_train_cmd(killed, *args, "resume=auto"), cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert same_weights(weights(last), weights(run_dir / "checkpoints" / "last.ckpt"))
+    assert (killed / "metrics.json").is_file()
+
+
+@pytest.mark.slow
+def test_torchrun_two_processes_share_one_run_folder(tmp_path, shared_data):
+    torchrun = Path(sys.executable).with_name("torchrun")
+    if not torchrun.exists():
+        pytest.skip("torchrun is not installed next to the interpreter")
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    cmd = [str(torchrun), "--standalone", "--nproc-per-node=2", str(ROOT / "train.py"), *TINY,
+           f"data.dir={shared_data}", "eval.baselines=false", "trainer.max_epochs=1"]
+    done = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    runs = [p.parent for p in (tmp_path / "outputs").rglob("metrics.json")]
+    assert len(runs) == 1 and len(list((tmp_path / "outputs").rglob(".hydra"))) == 1
+    state = load_checkpoint(runs[0] / "checkpoints" / "last.ckpt")
+    assert state["progress"]["global_step"] == math.ceil(48 / 2 / 8)   # each rank: half the data
+    assert json.loads((runs[0] / "metrics.json").read_text())["train"]["world_size"] == 2
