@@ -15,6 +15,7 @@ splits: [train, val, test]
 seed: 0
 output: data/${source.name}_${camera.preset}_N${camera.image_size}
 batch_size: 512       # samples per vectorised block (part of the config: changes the streams)
+workers: 2            # single-threaded processes rendering blocks (0: in this process)
 sensor_lines: false   # also store the raw sensor lines
 progress: true
 

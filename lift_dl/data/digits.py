@@ -136,8 +136,8 @@ def _centre_of_mass(img: torch.Tensor) -> torch.Tensor:
     r = torch.arange(h, dtype=img.dtype)
     cy = (img.sum(2) * r).sum(1) / mass
     cx = (img.sum(1) * r).sum(1) / mass
-    dy = torch.round((h - 1) / 2 - cy).long().clamp(-4, 4)
-    dx = torch.round((w - 1) / 2 - cx).long().clamp(-4, 4)
+    dy = torch.round((h - 1) / 2 - cy).long().clamp(-3, 3)
+    dx = torch.round((w - 1) / 2 - cx).long().clamp(-3, 3)
     rows = (torch.arange(h)[None, :] - dy[:, None])           # source row of each output row
     cols = (torch.arange(w)[None, :] - dx[:, None])
     ok = ((rows >= 0) & (rows < h))[:, :, None] & ((cols >= 0) & (cols < w))[:, None, :]

@@ -10,13 +10,17 @@ The config is a mapping (a Hydra DictConfig or a dict) with:
 * ``n_train``, ``n_val``, ``n_test``: sample counts of the splits named in ``splits``
   (default all three); each must be >= 1.
 * ``seed``, ``output`` (folder: ``<output>/<split>.h5``), ``batch_size`` (samples per
-  vectorised block, default 512), ``sensor_lines`` (also store raw sensor lines),
+  vectorised block, default 512), ``workers`` (processes rendering blocks, default 2;
+  0 renders in this process), ``sensor_lines`` (also store raw sensor lines),
   ``progress`` (tqdm bar, default on).
 
-Split k draws from ``numpy.random.default_rng([seed, k])`` and a torch generator
-seeded from ``[seed, k, 1]``, block after block: the same config and seed give
-byte-identical arrays. Every input is checked before the first file is opened, and
-each file is written atomically.
+Block b of split k draws its images from ``numpy.random.default_rng([seed, k, b])``
+and its noise from a torch generator seeded from ``[seed, k, b, 1]``: the same
+config and seed give byte-identical arrays, whatever the number of workers. The
+workers are single-threaded DataLoader processes (robust on a shared machine; the
+tensors come back through shared memory); this process writes the blocks in order.
+Every input is checked before the first file is opened, and each file is written
+atomically.
 """
 from __future__ import annotations
 
@@ -26,6 +30,7 @@ from typing import Any, Mapping
 
 import numpy as np
 import torch
+from torch.utils.data import DataLoader, Dataset
 from tqdm.auto import tqdm
 
 from ..geometry import LiftGeometry
@@ -36,7 +41,7 @@ from .sources import SPLITS, make_source
 from .store import DatasetWriter
 
 _KEYS = {"source", "camera", "noise", "n_train", "n_val", "n_test", "seed", "output", "splits",
-         "batch_size", "sensor_lines", "progress"}
+         "batch_size", "workers", "sensor_lines", "progress"}
 
 
 def _plain(cfg) -> dict[str, Any]:
@@ -49,17 +54,42 @@ def _plain(cfg) -> dict[str, Any]:
     return json.loads(json.dumps(dict(cfg)))
 
 
-def _count(cfg: Mapping, key: str) -> int:
-    v = cfg.get(key)
-    if v is None or isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-        raise ValueError(f"{key} must be a positive integer (each split needs at least one sample), got {v!r}")
+def _int(cfg: Mapping, key: str, default=None, lo: int = 1, why: str = "") -> int:
+    v = cfg.get(key, default)
+    if v is None or isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+        raise ValueError(f"{key} must be an integer >= {lo}{why}, got {v!r}")
     return int(v)
 
 
-def split_seeds(seed: int, k: int) -> tuple[np.random.Generator, torch.Generator]:
-    """Image and noise generators of split number k."""
-    noise_seed = int(np.random.SeedSequence([seed, k, 1]).generate_state(1, np.uint64)[0])
-    return np.random.default_rng([seed, k]), torch.Generator().manual_seed(noise_seed)
+def block_seeds(seed: int, split: int, block: int) -> tuple[np.random.Generator, torch.Generator]:
+    """Image and noise generators of block ``block`` of split number ``split``."""
+    noise_seed = int(np.random.SeedSequence([seed, split, block, 1]).generate_state(1, np.uint64)[0])
+    return np.random.default_rng([seed, split, block]), torch.Generator().manual_seed(noise_seed)
+
+
+class _Blocks(Dataset):
+    """Block b of a split: (images, sinograms, labels[, sensor lines]) tensors."""
+
+    def __init__(self, source, geometry: LiftGeometry, noise: NoiseModel, n: int, batch: int, seed: int,
+                 split: int, sensor: bool):
+        self.source, self.geometry, self.noise, self.n, self.batch = source, geometry, noise, n, batch
+        self.seed, self.split, self.sensor = seed, split, sensor
+        self._op = None
+
+    def __len__(self) -> int:
+        return -(-self.n // self.batch)
+
+    def __getitem__(self, b: int):
+        if self._op is None:          # built in each worker process, never pickled
+            self._op = LiftOperator(self.geometry)
+        rng, gen = block_seeds(self.seed, self.split, b)
+        images, labels = self.source.sample(min(self.batch, self.n - b * self.batch), rng)
+        meas = simulate(self._op, images, self.noise, gen, sensor_lines=self.sensor)
+        meas = meas if self.sensor else (meas,)
+        return (torch.from_numpy(images), meas[0], torch.from_numpy(labels), *meas[1:])
+
+    def __getstate__(self):
+        return {**self.__dict__, "_op": None}
 
 
 def generate_splits(cfg: Mapping) -> dict[str, Path]:
@@ -75,13 +105,10 @@ def generate_splits(cfg: Mapping) -> dict[str, Path]:
     bad = [s for s in splits if s not in SPLITS]
     if bad or len(set(splits)) != len(splits):
         raise ValueError(f"splits must be distinct names from {SPLITS}, got {splits}")
-    counts = {s: _count(cfg, f"n_{s}") for s in splits}
-    seed = cfg.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    batch = cfg.get("batch_size", 512)
-    if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
-        raise ValueError(f"batch_size must be a positive integer, got {batch!r}")
+    counts = {s: _int(cfg, f"n_{s}", why=" (each split needs at least one sample)") for s in splits}
+    seed = _int(cfg, "seed", 0, lo=0)
+    batch = _int(cfg, "batch_size", 512)
+    workers = _int(cfg, "workers", 2, lo=0)
     geometry = LiftGeometry.from_dict(cfg["camera"])
     noise = NoiseModel.from_dict(cfg.get("noise"))
     src_cfg = dict(cfg["source"])
@@ -90,7 +117,7 @@ def generate_splits(cfg: Mapping) -> dict[str, Path]:
         raise ValueError("source config needs a 'name'")
     out = Path(cfg["output"])
     paths = {s: out / f"{s}.h5" for s in splits}
-    extra = {"seed": int(seed), "config": json.dumps(cfg, sort_keys=True, default=str)}
+    extra = {"seed": seed, "config": json.dumps(cfg, sort_keys=True, default=str)}
     progress = bool(cfg.get("progress", True))
 
     if name == "captured":
@@ -102,7 +129,7 @@ def generate_splits(cfg: Mapping) -> dict[str, Path]:
         need = sum(counts.values())
         if need > len(capture):
             raise ValueError(f"the capture has {len(capture)} pairs; splits ask for {need} ({counts})")
-        order = np.random.default_rng([int(seed), len(SPLITS)]).permutation(len(capture))
+        order = np.random.default_rng([seed, len(SPLITS)]).permutation(len(capture))
         at = 0
         for s in splits:
             write_capture(capture, paths[s], order[at:at + counts[s]], s, extra)
@@ -111,21 +138,15 @@ def generate_splits(cfg: Mapping) -> dict[str, Path]:
 
     source = make_source(name, geometry.image_size, **src_cfg)
     per_split = {s: source.for_split(s) for s in splits}
-    op = LiftOperator(geometry)
     sensor = bool(cfg.get("sensor_lines", False))
     for s in splits:
         src, n = per_split[s], counts[s]
-        rng, gen = split_seeds(int(seed), SPLITS.index(s))
         attrs = {"noise": noise.to_dict(), "source": src.describe(), **extra}
+        blocks = _Blocks(src, geometry, noise, n, batch, seed, SPLITS.index(s), sensor)
+        loader = DataLoader(blocks, batch_size=None, num_workers=min(workers, len(blocks)))
         with DatasetWriter(paths[s], n, geometry, attrs, s, sensor) as w, \
                 tqdm(total=n, desc=f"{s} ({name})", unit="samples", disable=not progress) as bar:
-            for start in range(0, n, batch):
-                b = min(batch, n - start)
-                images, labels = src.sample(b, rng)
-                meas = simulate(op, images, noise, gen, sensor_lines=sensor)
-                if sensor:
-                    w.append(images, meas[0], labels, meas[1])
-                else:
-                    w.append(images, meas, labels)
-                bar.update(b)
+            for block in loader:
+                w.append(*block)
+                bar.update(len(block[0]))
     return paths

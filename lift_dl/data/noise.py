@@ -21,6 +21,11 @@ import torch
 from ..operator import LiftOperator
 
 
+def all_finite(x: torch.Tensor) -> bool:
+    """True when x holds no NaN or Inf (a sum first: one pass, no mask)."""
+    return bool(torch.isfinite(x.sum())) or bool(torch.isfinite(x).all())
+
+
 class NoiseModel:
     """Shot noise at a photon level, optional Gaussian read noise and background.
 
@@ -75,7 +80,7 @@ class NoiseModel:
         """Noisy copy of clean measurements (n, ...), one photon scale per sample (first axis)."""
         if not isinstance(clean, torch.Tensor) or not clean.is_floating_point() or clean.dim() < 2:
             raise ValueError("clean measurements must be a floating torch tensor (n, ...) with a sample axis")
-        if not bool(torch.isfinite(clean).all()):
+        if not all_finite(clean):
             raise ValueError("clean measurements contain NaN or Inf")
         if self.noiseless:
             return clean.clone()
@@ -119,7 +124,7 @@ def simulate(op: LiftOperator, images, noise: NoiseModel | None, generator: torc
         raise ValueError(f"images must be floating point, got {x.dtype}")
     if x.dim() != 3:
         raise ValueError(f"images must be (n, N, N), got shape {tuple(x.shape)}")
-    if not bool(torch.isfinite(x).all()):
+    if not all_finite(x):
         raise ValueError("images contain NaN or Inf")
     noise = noise or NoiseModel()
     with torch.no_grad():

@@ -29,8 +29,8 @@ def structure_stats(images, edge_threshold: float = 0.1) -> dict[str, float]:
         raise ValueError("images contain NaN or Inf")
     hw = x.shape[1] * x.shape[2]
     tv = (np.abs(np.diff(x, axis=1)).sum((1, 2)) + np.abs(np.diff(x, axis=2)).sum((1, 2))) / hw
-    gy = ndimage.correlate(x, _SOBEL[None], mode="constant")      # per image: no mixing along n
-    gx = ndimage.correlate(x, _SOBEL.T[None], mode="constant")
+    gy = ndimage.correlate(x, _SOBEL[None], mode="nearest")   # per image: no mixing along n
+    gx = ndimage.correlate(x, _SOBEL.T[None], mode="nearest")
     edges = (np.hypot(gx, gy) > edge_threshold).mean((1, 2))
     return {"tv_mean": float(tv.mean()), "tv_std": float(tv.std()),
             "edge_density_mean": float(edges.mean()), "edge_density_std": float(edges.std()),

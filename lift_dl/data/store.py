@@ -123,7 +123,7 @@ class DatasetWriter:
         if (sensor_lines is None) == self.sensor_lines:
             raise ValueError("sensor_lines must be given exactly when the file was opened with sensor_lines=True")
         for name, a in (("images", img), ("measurements", meas)):
-            if not np.all(np.isfinite(a)):
+            if not (np.isfinite(a.sum()) or np.all(np.isfinite(a))):
                 raise ValueError(f"{name} contain NaN or Inf")
         lo, hi = float(img.min()), float(img.max())
         if lo < 0 or hi > 1:
@@ -190,7 +190,8 @@ def read_info(path) -> dict[str, Any]:
         missing = [k for k in REQUIRED if k not in f]
         if missing:
             raise ValueError(f"{path} is not a LIFT-DL dataset: missing dataset(s) {missing}")
-        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+        attrs = {k: (v.decode() if isinstance(v, bytes) else v.item() if isinstance(v, np.generic) else v)
+                 for k, v in f.attrs.items()}
         version = attrs.get("format_version")
         if version != FORMAT_VERSION:
             raise ValueError(f"{path}: format_version {version!r} is not supported (this LIFT-DL reads "

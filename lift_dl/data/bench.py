@@ -1,0 +1,81 @@
+"""``lift bench data``: dataset generation speed and file size.
+
+For each synthetic source: the end-to-end rate of :func:`generate_splits` (images,
+operator, Poisson noise, HDF5 writing), the file size, and side by side the rates of
+the stages alone (rendering, simulation) and of on-the-fly :class:`SyntheticPairs`
+at batch 16. Wall-clock figures: other load on the machine lowers them.
+"""
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..geometry import LiftGeometry
+from ..operator import LiftOperator
+from .generate import generate_splits
+from .noise import NoiseModel, simulate
+from .sources import make_source
+from .synthetic import SyntheticPairs
+
+TARGET = 2000.0   # samples/s at N=128, 7 views, on 2 cores (issue 3)
+
+
+def _rate(fn, n: int) -> float:
+    t = time.perf_counter()
+    fn()
+    return n / (time.perf_counter() - t)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="lift bench data", description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=4096, help="samples per source")
+    ap.add_argument("--image-size", type=int, default=128)
+    ap.add_argument("--camera", default="lift7_limited", help="geometry preset")
+    ap.add_argument("--sources", default="mnist_style,fashion_style,mix")
+    ap.add_argument("--photons", type=float, default=100.0)
+    ap.add_argument("--batch-size", type=int, default=512)
+    ap.add_argument("--workers", type=int, default=2, help="generation worker processes (0: in process)")
+    ap.add_argument("--dir", default=None, help="where to write (default: a temporary folder)")
+    a = ap.parse_args(argv)
+    if a.n < 1:
+        ap.error("--n must be >= 1")
+    camera = {"preset": a.camera, "image_size": a.image_size}
+    g = LiftGeometry.from_dict(camera)
+    op = LiftOperator(g)
+    noise = NoiseModel(a.photons)
+    op.A(torch.zeros(1, g.image_size, g.image_size))      # build the operator outside the timings
+    print(f"lift bench data: N={g.image_size}, {a.camera} ({g.n_views} views x {g.n_bins} bins), "
+          f"photons={a.photons:g}, n={a.n}, batch={a.batch_size}, workers={a.workers}; stages and "
+          f"on-the-fly with {torch.get_num_threads()} torch thread(s)")
+    head = (f"{'source':<15}{'end-to-end/s':>13}{'file MB':>10}{'kB/sample':>11}"
+            f"{'render/s':>10}{'simulate/s':>12}{'on-the-fly b16/s':>18}")
+    print(head)
+    worst = np.inf
+    with tempfile.TemporaryDirectory(dir=a.dir) as tmp:
+        for name in a.sources.split(","):
+            cfg = {"source": {"name": name}, "camera": camera, "noise": noise.to_dict(), "n_train": a.n,
+                   "splits": ["train"], "seed": 0, "output": str(Path(tmp) / name),
+                   "batch_size": a.batch_size, "workers": a.workers, "progress": False}
+            total = _rate(lambda: generate_splits(cfg), a.n)
+            size = (Path(tmp) / name / "train.h5").stat().st_size
+            src = make_source(name, g.image_size)
+            m = min(a.n, a.batch_size)
+            images, _ = src.sample(m, np.random.default_rng(1))
+            render = _rate(lambda: src.sample(m, np.random.default_rng(1)), m)
+            sim = _rate(lambda: simulate(op, images, noise, torch.Generator().manual_seed(0)), m)
+            n_b = min(32, -(-a.n // 16))
+            pairs = SyntheticPairs(g, src, noise, length=16 * n_b, seed=0)
+            batches = [list(range(i, i + 16)) for i in range(0, 16 * n_b, 16)]
+            fly = _rate(lambda: [pairs.batch(b) for b in batches], 16 * len(batches))
+            worst = min(worst, total)
+            print(f"{name:<15}{total:>13,.0f}{size / 1e6:>10.1f}{size / a.n / 1e3:>11.1f}"
+                  f"{render:>10,.0f}{sim:>12,.0f}{fly:>18,.0f}")
+    verdict = "meets" if worst >= TARGET else "below"
+    print(f"slowest end-to-end {worst:,.0f} samples/s: {verdict} the {TARGET:,.0f}/s target "
+          f"({49000 / worst:.0f} s for the paper's 49,000 samples)")
+    return 0
