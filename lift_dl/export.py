@@ -194,8 +194,7 @@ def export_checkpoint(checkpoint: str | os.PathLike, output: str | os.PathLike, 
     if data is not None:
         from .data import LiftDataset
         ds = LiftDataset(data, geometry=model.geometry)
-        picks = [ds[i][0] for i in range(min(frames, len(ds)))]
-        verify = torch.stack(picks)
+        verify = ds.batch(range(min(frames, len(ds))))[0]
         if layout == "sensor":
             verify = model.geometry.sinogram_to_sensor(verify)
     run_id = ckpt.resolve().parent.parent.name

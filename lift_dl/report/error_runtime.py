@@ -146,9 +146,7 @@ def run(checkpoint: str, data: str, output: str, onnx: str | None = None, frames
     n = min(int(frames), len(ds))
     if n < 1:
         raise ValueError(f"{data} holds no frames")
-    pairs = [ds[i] for i in range(n)]
-    measurements = torch.stack([p[0] for p in pairs]).float()
-    images = torch.stack([p[1] for p in pairs]).float()
+    measurements, images = (t.float() for t in ds.batch(range(n)))
     out.mkdir(parents=True, exist_ok=True)
     if onnx is None:
         onnx = str(out / "dann.onnx")
