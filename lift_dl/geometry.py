@@ -307,8 +307,14 @@ class LiftGeometry:
     def from_dict(cls, d: dict[str, Any]) -> "LiftGeometry":
         """Inverse of :meth:`to_dict`; also accepts a Hydra/OmegaConf mapping and a
         preset form ``{"preset": name, "image_size": N, ...}``, optionally with
-        ``transform: dove`` and/or ``rotations: k`` (applied in that order)."""
+        ``transform: dove`` and/or ``rotations: k`` (applied in that order), or an
+        ``arrangement`` naming one of :data:`ARRANGEMENTS` (used by ablation sweeps)."""
         d = {k: v for k, v in dict(d).items()}
+        arrangement = d.pop("arrangement", None)
+        if arrangement is not None:
+            if arrangement not in ARRANGEMENTS:
+                raise ValueError(f"unknown arrangement {arrangement!r}; known: {sorted(ARRANGEMENTS)}")
+            d.update(ARRANGEMENTS[arrangement])
         transform, rotations = d.pop("transform", None), d.pop("rotations", None)
         if transform is not None or rotations is not None:
             g = cls.from_dict(d)
@@ -363,6 +369,16 @@ class LiftGeometry:
         text = json.dumps({k: rnd(v) for k, v in d.items()}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
+
+#: Angular arrangements an ablation sweeps over (with ``preset: uniform``, ``n_views``
+#: lenslets): the limited view of the paper's camera, the full range, and the two
+#: remedies of Supplementary Note 2.3 applied to the limited camera.
+ARRANGEMENTS = {
+    "limited": {"angle_range": (-45.0, 45.0)},
+    "full": {"angle_range": (0.0, 180.0)},
+    "dove": {"angle_range": (-45.0, 45.0), "transform": "dove"},
+    "rot3": {"angle_range": (-45.0, 45.0), "rotations": 3},
+}
 
 PRESETS = ("lift7_limited", "lift7_full", "uniform", *AUTHOR_ANGLES)
 

@@ -146,3 +146,12 @@ def test_sensor_layout_roundtrip_and_transpose():
     assert abs(lhs - rhs) < 1e-10 * abs(lhs)
     with pytest.raises(ValueError, match="sensor line has 109 pixels"):
         h.sensor_to_sinogram(np.zeros(109))
+
+
+def test_arrangements_for_ablation():
+    make = lambda a: LiftGeometry.from_dict({"preset": "uniform", "image_size": 32, "n_views": 5, "arrangement": a})
+    assert make("limited").angles_deg == (-45.0, -22.5, 0.0, 22.5, 45.0)
+    np.testing.assert_allclose(make("full").angles_deg, np.arange(5) * 36.0)
+    assert make("dove").n_views == 10 and make("rot3").n_views == 15
+    with pytest.raises(ValueError, match="unknown arrangement 'half'"):
+        make("half")

@@ -31,6 +31,8 @@ FIELDS = ("job", "n_views", "angular_range", "photons", "image_size", "compressi
 
 def angular_range_label(camera: dict, geometry: LiftGeometry) -> str:
     """'dove', 'rotN', 'full' (views spread over >= 170 deg) or 'limited'."""
+    if camera.get("arrangement"):
+        return str(camera["arrangement"])
     if camera.get("transform") == "dove":
         return "dove"
     if camera.get("rotations"):
