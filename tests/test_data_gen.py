@@ -1,5 +1,4 @@
 """data_gen entry point, split generation, monitor-capture import, `lift bench data`."""
-import json
 import subprocess
 import sys
 from pathlib import Path

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from .render import draw_strokes, fill_polygons, spline_matrix
 
@@ -221,7 +222,7 @@ def draw_garments(n: int, rng: np.random.Generator, labels: np.ndarray | None = 
         a[flip, :, 0] = 1 - a[flip, :, 0]
     return dict(labels=labels, poly=poly, parts=parts, part_sigma=psig, seams=seams, seam_sigma=ssig,
                 band=band, fill=rng.uniform(0.9, 1.0, n), shift=rng.uniform(-0.6, 0.6, (n, 2)),
-                base=rng.uniform(0.25, 0.95, n), grad=rng.uniform(-0.35, 0.35, (n, 2)),
+                base=rng.uniform(0.35, 1.0, n), grad=rng.uniform(-0.35, 0.35, (n, 2)),
                 folds=rng.uniform(0, 1, (n, 2, 4)),
                 rim=np.where(labels == 5, 1.0, rng.uniform(0.45, 1.35, n)),   # no rim on thin straps
                 seam_depth=rng.uniform(0.25, 0.75, n), texture=rng.choice(4, n, p=[0.5, 0.17, 0.13, 0.2]),
@@ -230,45 +231,49 @@ def draw_garments(n: int, rng: np.random.Generator, labels: np.ndarray | None = 
                 knit=rng.random((n, CANVAS, CANVAS)))
 
 
-def _blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Separable Gaussian blur of (n, H, H) as two matmuls (zero outside)."""
-    r = torch.arange(x.shape[-1], dtype=x.dtype)
-    g = torch.exp(-(r[:, None] - r[None, :]) ** 2 / (2 * sigma ** 2))
-    g = g / g.sum(1, keepdim=True)
-    n, h, w = x.shape
-    y = (x.reshape(n * h, w) @ g.T).reshape(n, h, w).transpose(1, 2).reshape(n * w, h) @ g.T
-    return y.reshape(n, w, h).transpose(1, 2)
+def _soft(mask: torch.Tensor) -> torch.Tensor:
+    """Two 3 x 3 box blurs (about a Gaussian of sigma 1.15 px), zero outside."""
+    x = mask[:, None]
+    return F.avg_pool2d(F.avg_pool2d(x, 3, 1, 1), 3, 1, 1)[:, 0]
 
 
-def _draw_by_class(pts: np.ndarray, sigma: np.ndarray, labels: np.ndarray) -> torch.Tensor:
-    """Strokes (n, K, 3) -> coverage (n, 28, 28), one batch per class, each cut to the
-    points its class uses (classes differ a lot in how many they need)."""
-    out = torch.zeros(len(labels), CANVAS, CANVAS)
-    for lab in np.unique(labels):
-        sel = np.flatnonzero(labels == lab)
-        valid = (pts[sel, :, 2] >= 0).any(0)
-        if valid.any():
-            k = int(np.flatnonzero(valid)[-1]) + 1
-            out[sel] = draw_strokes(torch.from_numpy(pts[sel, :k]).float(),
-                                    torch.from_numpy(sigma[sel, :k]).float(), CANVAS)
-    return out
+def _trim(pts: np.ndarray) -> np.ndarray | None:
+    """Stroke points (m, K, 3) cut to the points any sample uses; None when none."""
+    valid = (pts[..., 2] >= 0).any(0)
+    return pts[:, :int(np.flatnonzero(valid)[-1]) + 1] if valid.any() else None
 
 
 def render_garments(p: dict) -> torch.Tensor:
     """28 x 28 garment canvases (n, 28, 28) in [0, 1] from :func:`draw_garments` parameters."""
-    n = len(p["labels"])
+    n, labels = len(p["labels"]), p["labels"]
+    # Classes differ a lot in how many stroke points they use: strokes go class by class.
+    groups = [np.flatnonzero(labels == lab) for lab in np.unique(labels)]
+    parts = [_trim(p["parts"][sel]) for sel in groups]
+    seams = [_trim(p["seams"][sel]) for sel in groups]
     # Fit: the longer side of the outline (with parts) fills the canvas, centred.
-    pts = np.concatenate([p["poly"], np.where(p["parts"][..., 2:] >= 0, p["parts"][..., :2], np.nan)], 1)
-    lo, hi = np.nanmin(pts, 1), np.nanmax(pts, 1)
+    lo, hi = p["poly"].min(1), p["poly"].max(1)
+    for sel, pts in zip(groups, parts):
+        if pts is not None:
+            valid = pts[..., 2:] >= 0
+            lo[sel] = np.minimum(lo[sel], np.where(valid, pts[..., :2], np.inf).min(1))
+            hi[sel] = np.maximum(hi[sel], np.where(valid, pts[..., :2], -np.inf).max(1))
     k = (CANVAS - 1.5) * p["fill"] / np.max(hi - lo, 1)
     off = CANVAS / 2 - k[:, None] * (lo + hi) / 2 + p["shift"]
-    to_px = lambda a: a * k[:, None, None] + off[:, None, :]  # noqa: E731
     t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).float()  # noqa: E731
-    parts, seams = p["parts"].copy(), p["seams"].copy()
-    parts[..., :2], seams[..., :2] = to_px(parts[..., :2]), to_px(seams[..., :2])
-    mask = fill_polygons(t(to_px(p["poly"])), CANVAS)
-    mask = torch.maximum(mask, _draw_by_class(parts, p["part_sigma"] * k[:, None], p["labels"]))
-    seam = _draw_by_class(seams, np.maximum(p["seam_sigma"] * k[:, None], SEAM_SIGMA_PX), p["labels"])
+
+    def draw(sel, pts, sigma, thinnest):
+        px = pts.copy()
+        px[..., :2] = pts[..., :2] * k[sel, None, None] + off[sel, None, :]
+        sig = np.maximum(sigma[sel, :px.shape[1]] * k[sel, None], thinnest)
+        return draw_strokes(t(px), t(sig), CANVAS)
+
+    mask = fill_polygons(t(p["poly"] * k[:, None, None] + off[:, None, :]), CANVAS)
+    seam = torch.zeros(n, CANVAS, CANVAS)
+    for sel, part, sm in zip(groups, parts, seams):
+        if part is not None:
+            mask[sel] = torch.maximum(mask[sel], draw(sel, part, p["part_sigma"], 0.0))
+        if sm is not None:
+            seam[sel] = draw(sel, sm, p["seam_sigma"], SEAM_SIGMA_PX)
     # Shading: base level, gradient, two folds, rim, band (sole / waistband).
     u = (torch.arange(CANVAS, dtype=torch.float32) + 0.5) / CANVAS - 0.5
     yy, xx = u[None, :, None], u[None, None, :]
@@ -279,7 +284,7 @@ def render_garments(p: dict) -> torch.Tensor:
         shade = shade + 0.12 * f[:, j, 3, None, None] * torch.cos(
             2 * np.pi * (fx * xx + fy * yy) + 2 * np.pi * f[:, j, 2, None, None])
     rim = t(p["rim"])[:, None, None]
-    inner = _blur(mask, 1.2).clamp(0, 1)
+    inner = _soft(mask)
     shade = shade * (rim + (1 - rim) * inner)
     band_y = t(p["band"][:, 0] * k + off[:, 1])[:, None, None]
     rows = (torch.arange(CANVAS, dtype=torch.float32) + 0.5)[None, :, None]
