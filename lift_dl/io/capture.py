@@ -1,0 +1,428 @@
+"""Captures of a real LIFT camera: the authors' MATLAB ``.mat`` files and their calibration.
+
+A capture is a streak image ``image_t`` (time rows x sensor pixels; one row for a 2D
+snapshot). Its calibration ``Calib_Res`` gives the lenslet angles, the sub-image centres
+on the sensor, the sub-image size ``Reg_Size`` and the streak distortion ``streak_tform``.
+
+Pipeline (:meth:`Capture.sinograms`), following the authors' preprocessing:
+
+1. distortion correction of the streak image with ``streak_tform`` (transient captures),
+2. min-max normalisation over the whole corrected capture (so any row selection sees the
+   same values),
+3. time-row selection,
+4. each lenslet's window around its sub-image centre becomes one view of the sinogram.
+
+Windows (:class:`CaptureLayout`). A lenslet at view angle theta maps the inscribed disc of
+the N x N grid onto ``Reg_Size / |cos theta|`` sensor pixels. By default the raw sensor
+pixels are the sinogram bins: the geometry uses ``resampling=True`` with pixel pitch
+``N / Reg_Size``, one rectangular sinogram of ``n_bins`` = the widest window (odd), and no
+interpolation: each window starts at an integer pixel and the fractional part of the
+centre goes into the geometry's ``shifts``. Bins outside a lenslet's own window (which see
+a neighbouring sub-image) are zeroed. ``resample_windows=True`` instead resamples every
+window to N samples with a polyphase filter, as the authors do, for a ``resampling=False``
+geometry of pitch 1.
+
+Orientation (checked on the captures, see tests/test_captures.py): the authors' ``Angle``
+maps to ``theta = Angle - 90`` (:func:`lift_dl.geometry.author_angle_to_theta`) and the
+sinogram bins run in the direction of increasing sensor pixel. The two other candidates
+(theta sign flipped, or each window reversed) leave the views inconsistent: a
+reconstruction explains far less of the data and a point of the helical fibre becomes a
+ghosted star. Flipping both at once only mirrors the image left-right, which the data
+cannot tell apart; LIFT-DL keeps the authors' handedness.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..geometry import LiftGeometry, author_angle_to_theta
+
+REQUIRED_FIELDS = ("Angle", "sub_img_cnt", "Reg_Size")
+
+
+def _load_mat(path: Path, variable_names=None) -> dict[str, Any]:
+    with warnings.catch_warnings():  # mat-io sets a pandas option that pandas >= 3 deprecates
+        warnings.simplefilter("ignore")
+        import matio
+    if not path.is_file():
+        raise FileNotFoundError(f"no such file: {path}")
+    try:
+        return matio.load_from_mat(str(path), variable_names=variable_names)
+    except Exception as exc:  # matio raises several kinds for a file that is not a .mat
+        raise ValueError(f"{path} is not a readable MATLAB .mat file ({exc})") from exc
+
+
+def _field(struct, name: str):
+    value = struct[name]
+    while isinstance(value, np.ndarray) and value.dtype == object and value.size == 1:
+        value = value.reshape(-1)[0]
+    return value
+
+
+def _numbers(value, name: str, source: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    if arr.size == 0 or not np.all(np.isfinite(arr)):
+        raise ValueError(f"calibration field {name} in {source} must hold finite numbers, got {arr}")
+    return arr
+
+
+def _projective_matrix(tform) -> tuple[np.ndarray | None, str | None]:
+    """A MATLAB ``projective2d`` / ``affine2d`` object -> its 3x3 row-vector matrix.
+
+    Returns ``(matrix, None)``, or ``(None, reason)`` for a transform LIFT-DL does not decode."""
+    classname = getattr(tform, "classname", None)
+    if classname is None:
+        matrix = np.asarray(tform, dtype=np.float64)
+        if matrix.shape == (3, 3):
+            return matrix, None
+        return None, f"streak_tform is not a 3x3 matrix (shape {matrix.shape})"
+    if classname not in ("projective2d", "affine2d"):
+        return None, (f"streak_tform is a MATLAB {classname}; LIFT-DL decodes projective2d and "
+                      "affine2d only")
+    props = tform.properties["any"]
+    matrix = np.asarray(props["TransformationMatrix"].reshape(-1)[0], dtype=np.float64)
+    if matrix.shape != (3, 3) or not np.all(np.isfinite(matrix)):
+        return None, f"streak_tform matrix of shape {matrix.shape} is not a finite 3x3 matrix"
+    return matrix, None
+
+
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """A LIFT camera calibration (the authors' ``Calib_Res``).
+
+    Args:
+        angles_deg: lenslet angles in the authors' convention (``Angle``), shape (V,).
+        centers: sub-image centre of each lenslet, 0-based sensor pixel (``sub_img_cnt - 1``).
+        reg_size: sub-image width in sensor pixels (``Reg_Size``).
+        resample: the authors' ``RESAMPLE`` flag (the cos theta resampling factor applies).
+        depth_centers: sub-image centres measured at several depths, 0-based, (V, K), or None.
+        psf, td_psf: 2D system PSFs (N x N) for Richardson-Lucy, static / time-resolved.
+        pixel_size: sensor pixel size in mm.
+        streak_tform: 3x3 projective streak distortion, MATLAB row-vector convention
+            (``[u v w] = [x y 1] @ T`` with 1-based x = column, y = row), or None.
+        streak_tform_note: why ``streak_tform`` is None although the file had one.
+        invert: the authors' ``IMG_INV`` (rotate reconstructions by 180 deg).
+        source: where it was read from.
+    """
+
+    angles_deg: np.ndarray
+    centers: np.ndarray
+    reg_size: int
+    resample: bool = True
+    depth_centers: np.ndarray | None = None
+    psf: np.ndarray | None = None
+    td_psf: np.ndarray | None = None
+    pixel_size: float | None = None
+    streak_tform: np.ndarray | None = None
+    streak_tform_note: str | None = None
+    invert: bool = False
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if self.angles_deg.shape != self.centers.shape:
+            raise ValueError(f"calibration {self.source}: {self.angles_deg.size} lenslet angles but "
+                             f"{self.centers.size} sub-image centres")
+        if self.reg_size < 8:
+            raise ValueError(f"calibration {self.source}: Reg_Size must be >= 8 pixels, got {self.reg_size}")
+        if self.depth_centers is not None and self.depth_centers.shape[0] != self.n_views:
+            raise ValueError(f"calibration {self.source}: cntx_depth has {self.depth_centers.shape[0]} "
+                             f"rows, expected one per lenslet ({self.n_views})")
+
+    @property
+    def n_views(self) -> int:
+        return int(self.angles_deg.size)
+
+    @property
+    def image_size(self) -> int:
+        """N = 2 * round(Reg_Size / 2), the authors' reconstruction grid."""
+        return 2 * int(math.floor(self.reg_size / 2 + 0.5))
+
+    @property
+    def theta_deg(self) -> np.ndarray:
+        """View angles in LIFT-DL's convention (deg), shape (V,)."""
+        return np.array([author_angle_to_theta(a) for a in self.angles_deg])
+
+    def window_widths(self) -> np.ndarray:
+        """Sensor pixels that the inscribed disc of the grid covers, per lenslet, shape (V,)."""
+        if not self.resample:
+            return np.full(self.n_views, float(self.reg_size))
+        return self.reg_size / np.abs(np.cos(np.deg2rad(self.theta_deg)))
+
+    def lenslet_centers(self, depth: int | None = None, shear: float = 0.0) -> np.ndarray:
+        """Sub-image centres (0-based sensor pixels), shape (V,).
+
+        Args:
+            depth: column of ``cntx_depth`` (0-based) to use instead of ``sub_img_cnt``.
+            shear: refocus shear s (Supplementary Eq. 7): lenslet i moves by ``s * u_i``
+                pixels, ``u_i = i - (V-1)/2``.
+        """
+        if depth is None:
+            centers = self.centers
+        else:
+            if self.depth_centers is None:
+                raise ValueError(f"calibration {self.source} has no cntx_depth: depth={depth} is unavailable")
+            k = self.depth_centers.shape[1]
+            if isinstance(depth, bool) or int(depth) != depth or not -k <= depth < k:
+                raise ValueError(f"depth must be an integer column of cntx_depth in [0, {k}), got {depth}")
+            centers = self.depth_centers[:, int(depth)]
+        if not math.isfinite(shear):
+            raise ValueError(f"shear must be finite, got {shear}")
+        u = np.arange(self.n_views) - (self.n_views - 1) / 2
+        return centers + float(shear) * u
+
+    def check_sensor(self, sensor_length: int) -> None:
+        """Raise if the sub-image centres do not lie on a sensor of this many pixels."""
+        outside = [float(c) for c in self.centers if not 0 <= c < sensor_length]
+        if outside:
+            raise ValueError(f"calibration {self.source} does not fit the capture: sub-image centre(s) "
+                             f"{outside} lie outside its {sensor_length}-pixel sensor line")
+
+
+def _calibration_from_struct(struct, source: str) -> Calibration:
+    names = set(struct.dtype.names or ())
+    missing = [f for f in REQUIRED_FIELDS if f not in names]
+    if missing:
+        raise ValueError(f"calibration in {source} lacks field(s) {missing} (has {sorted(names)})")
+    get = lambda name: _field(struct, name) if name in names else None  # noqa: E731
+    angles = _numbers(get("Angle"), "Angle", source)
+    centers = _numbers(get("sub_img_cnt"), "sub_img_cnt", source) - 1.0
+    reg = _numbers(get("Reg_Size"), "Reg_Size", source)
+    depth = get("cntx_depth")
+    depth = None if depth is None else np.asarray(depth, dtype=np.float64) - 1.0
+    psfs = {}
+    for key in ("PSF", "TD_PSF"):
+        p = get(key)
+        psfs[key] = None if p is None else np.asarray(p, dtype=np.float64)
+    tform, note = (None, None)
+    if get("streak_tform") is not None:
+        tform, note = _projective_matrix(get("streak_tform"))
+    pixel = get("pixelSize")
+    return Calibration(
+        angles_deg=angles, centers=centers, reg_size=int(round(float(reg[0]))),
+        resample=bool(np.asarray(get("RESAMPLE") if "RESAMPLE" in names else 1).reshape(-1)[0]),
+        depth_centers=depth, psf=psfs["PSF"], td_psf=psfs["TD_PSF"],
+        pixel_size=None if pixel is None else float(np.asarray(pixel).reshape(-1)[0]),
+        streak_tform=tform, streak_tform_note=note,
+        invert=bool(np.asarray(get("IMG_INV") if "IMG_INV" in names else 0).reshape(-1)[0]),
+        source=source)
+
+
+def load_calibration(path) -> Calibration:
+    """Read ``Calib_Res`` from a calibration file or from a capture that carries its own."""
+    path = Path(path)
+    data = _load_mat(path)
+    if "Calib_Res" not in data:
+        raise ValueError(f"{path} holds no Calib_Res struct (variables: {sorted(data)}); "
+                         "is it a capture without a calibration?")
+    struct = data["Calib_Res"]
+    if not isinstance(struct, np.ndarray) or struct.dtype.names is None:
+        raise ValueError(f"Calib_Res in {path} is not a MATLAB struct")
+    return _calibration_from_struct(struct.reshape(-1)[0], str(path))
+
+
+def correct_distortion(streak: np.ndarray, tform: np.ndarray) -> np.ndarray:
+    """Undo the streak-image distortion, as MATLAB's ``imwarp(image, tform, 'OutputView',
+    imref2d(size(image)))``: output pixel (u, v) samples the input bilinearly at the
+    inverse transform of (u, v); outside the input reads 0.
+
+    Shape: (T, L) -> (T, L).
+    """
+    from scipy.ndimage import map_coordinates
+    tform = np.asarray(tform, dtype=np.float64)
+    if tform.shape != (3, 3) or not np.all(np.isfinite(tform)):
+        raise ValueError(f"streak_tform must be a finite 3x3 matrix, got shape {tform.shape}")
+    rows, cols = streak.shape
+    v, u = np.mgrid[1:rows + 1, 1:cols + 1].astype(np.float64)        # 1-based, MATLAB intrinsic
+    uvw = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(tform)  # row-vector convention
+    x, y = uvw[..., 0] / uvw[..., 2], uvw[..., 1] / uvw[..., 2]
+    return map_coordinates(np.asarray(streak, dtype=np.float64), [y - 1.0, x - 1.0], order=1,
+                           mode="constant", cval=0.0)
+
+
+def minmax_normalize(streak: np.ndarray) -> np.ndarray:
+    """(x - min) / (max - min) over the whole array; a flat capture raises."""
+    lo, hi = float(np.min(streak)), float(np.max(streak))
+    if not hi > lo:
+        raise ValueError(f"the capture is flat (all values {lo}); nothing to reconstruct")
+    return (streak - lo) / (hi - lo)
+
+
+class CaptureLayout:
+    """How sinograms are cut from a calibrated sensor line, and the geometry they fit.
+
+    Args:
+        calibration: the camera.
+        sensor_length: pixels on the capture's sensor line.
+        depth: ``cntx_depth`` column for the sub-image centres (default ``sub_img_cnt``).
+        shear: refocus shear s, sensor pixels per lenslet step.
+        resample_windows: resample each window to N samples (the authors' way) instead of
+            using the raw sensor pixels as bins.
+        exclusive: a sensor pixel belongs to the lenslet with the nearest centre only
+            (the authors let the windows of oblique lenslets overlap their neighbours).
+
+    Attributes:
+        geometry: the :class:`LiftGeometry` the sinograms fit.
+        measured: (V, B) bool, the bins that record the lenslet's own sub-image; the
+            sinograms are zero elsewhere and a reconstruction should leave those bins
+            out of its data term (:class:`lift_dl.infer.SupportOperator`).
+
+    Shape:
+        ``sinograms``: (T, sensor_length) -> (T, V, n_bins), float32.
+    """
+
+    def __init__(self, calibration: Calibration, sensor_length: int, *, depth: int | None = None,
+                 shear: float = 0.0, resample_windows: bool = False, exclusive: bool = True):
+        calibration.check_sensor(sensor_length)
+        self.calibration = calibration
+        self.sensor_length = int(sensor_length)
+        self.resample_windows = bool(resample_windows)
+        self.centers = calibration.lenslet_centers(depth, shear)
+        n = calibration.image_size
+        widths = calibration.window_widths()
+        if self.resample_windows:
+            # The authors' even window of 2*half pixels starting at round(centre) - half.
+            half = np.floor(0.5 * widths).astype(np.int64)
+            half += half % 2
+            self._starts = np.floor(self.centers + 1.5).astype(np.int64) - 1 - half
+            self._lengths = 2 * half
+            step = self._lengths / n                      # sensor pixels per resampled bin
+            shifts = (self.centers - self._starts) / step - (n - 1) / 2
+            self.geometry = LiftGeometry(
+                image_size=n, angles_deg=tuple(calibration.theta_deg), n_bins=n,
+                pixel_pitch=1.0, resampling=False, shifts=tuple(shifts), name="capture-resampled")
+            pixels = self._starts[:, None] + step[:, None] * np.arange(n)[None, :]
+        else:
+            n_bins = 2 * int(math.ceil(float(widths.max()) / 2)) + 1
+            start = np.floor(self.centers + 0.5)
+            self.geometry = LiftGeometry(
+                image_size=n, angles_deg=tuple(calibration.theta_deg), n_bins=n_bins,
+                pixel_pitch=n / calibration.reg_size, resampling=calibration.resample,
+                shifts=tuple(self.centers - start), sensor_centers=tuple(start),
+                sensor_length=self.sensor_length, name="capture-raw")
+            pixels = start[:, None] + np.arange(n_bins)[None, :] - (n_bins - 1) / 2
+        #: sensor pixel (0-based, fractional) at the centre of every bin, (V, B)
+        self.bin_pixels = pixels
+        distance = np.abs(pixels[None, :, :] - self.centers[:, None, None])   # (lenslet, V, B)
+        own = distance[np.arange(self.geometry.n_views), np.arange(self.geometry.n_views)]
+        measured = (own <= widths[:, None] / 2) & (pixels >= -0.5) & (pixels <= self.sensor_length - 0.5)
+        if exclusive:
+            measured &= own <= distance.min(0)
+        #: bins that record this lenslet's sub-image, (V, B) bool: the others are not data
+        self.measured = measured
+
+    def sinograms(self, lines: np.ndarray) -> np.ndarray:
+        """Cut (T, L) sensor lines into (T, V, B) sinograms (float32)."""
+        lines = np.asarray(lines, dtype=np.float64)
+        if lines.ndim != 2 or lines.shape[1] != self.sensor_length:
+            raise ValueError(f"sensor lines must be (T, {self.sensor_length}) for this layout, "
+                             f"got shape {lines.shape}")
+        if self.resample_windows:
+            from scipy.signal import resample_poly
+            n = self.geometry.image_size
+            pad = int(max(0, -self._starts.min(), (self._starts + self._lengths).max() - self.sensor_length))
+            padded = np.pad(lines, ((0, 0), (pad, pad)))
+            views = [resample_poly(padded[:, s + pad:s + pad + m], n, int(m), axis=1)
+                     for s, m in zip(self._starts, self._lengths)]   # one call per lenslet (7)
+            sino = np.stack(views, 1)
+        else:
+            sino = self.geometry.sensor_to_sinogram(lines)
+        return (sino * self.measured).astype(np.float32)
+
+
+@dataclass(frozen=True, eq=False)
+class Capture:
+    """A streak image and the calibration it is reconstructed with.
+
+    Args:
+        streak: (T, L) float64, time rows x sensor pixels (T = 1 for a 2D snapshot).
+        calibration: the camera (the file's own ``Calib_Res`` or a separate one).
+        path: the file it came from.
+        extras: other scalars the file holds (e.g. ``lambda_TV``).
+    """
+
+    streak: np.ndarray
+    calibration: Calibration
+    path: str = ""
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def n_rows(self) -> int:
+        return int(self.streak.shape[0])
+
+    @property
+    def transient(self) -> bool:
+        return self.n_rows > 1
+
+    def corrected(self, *, distortion: bool | None = None, normalize: bool = True) -> np.ndarray:
+        """The streak image after distortion correction and min-max normalisation, (T, L).
+
+        Args:
+            distortion: apply ``streak_tform``; default: for transient captures when the
+                calibration has one (a single line has no time axis to correct).
+            normalize: min-max normalise over the whole (corrected) capture.
+        """
+        calib = self.calibration
+        if distortion is None:
+            distortion = self.transient and (calib.streak_tform is not None or calib.streak_tform_note is not None)
+        image = self.streak
+        if distortion:
+            if calib.streak_tform is None:
+                why = calib.streak_tform_note or "the calibration has no streak_tform"
+                raise ValueError(f"cannot correct the streak distortion of {self.path}: {why}; "
+                                 "reconstruct without distortion correction (--no-distortion) instead")
+            image = correct_distortion(image, calib.streak_tform)
+        return minmax_normalize(image) if normalize else image
+
+    def sinograms(self, rows: slice | None = None, *, distortion: bool | None = None,
+                  normalize: bool = True, **layout) -> tuple[np.ndarray, LiftGeometry]:
+        """Sinograms (T', V, B) of the selected time rows and the geometry they fit.
+
+        ``layout`` goes to :class:`CaptureLayout` (depth, shear, resample_windows)."""
+        image = self.corrected(distortion=distortion, normalize=normalize)
+        if rows is not None:
+            image = image[rows]
+            if image.shape[0] == 0:
+                raise ValueError(f"row selection {rows} is empty for a capture of {self.n_rows} rows")
+        lay = CaptureLayout(self.calibration, image.shape[1], **layout)
+        return lay.sinograms(image), lay.geometry
+
+
+def load_capture(path, calibration=None) -> Capture:
+    """Read a capture ``.mat`` (``image_t``) with its calibration.
+
+    Args:
+        path: the capture file.
+        calibration: a :class:`Calibration` or a path to a ``Calib_Res`` file; default: the
+            capture's own ``Calib_Res``.
+    """
+    path = Path(path)
+    data = _load_mat(path)
+    if "image_t" not in data:
+        if "Calib_Res" in data:
+            raise ValueError(f"{path} is a calibration file (Calib_Res, no image_t), not a capture; "
+                             "pass it as the calibration")
+        raise ValueError(f"{path} holds no streak image image_t (variables: {sorted(data)})")
+    streak = np.asarray(data["image_t"])
+    if streak.dtype.kind not in "fiu" or streak.ndim != 2 or min(streak.shape) == 0:
+        raise ValueError(f"image_t in {path} must be a 2D numeric (time rows x pixels) array, "
+                         f"got {streak.dtype} {streak.shape}")
+    streak = streak.astype(np.float64)
+    bad = ~np.isfinite(streak)
+    if bad.any():
+        r = int(np.argwhere(bad)[0, 0])
+        raise ValueError(f"image_t in {path} has {int(bad.sum())} non-finite values (first in time row {r})")
+    if calibration is None:
+        if "Calib_Res" not in data:
+            raise ValueError(f"{path} carries no Calib_Res of its own: give a calibration file")
+        calibration = _calibration_from_struct(data["Calib_Res"].reshape(-1)[0], str(path))
+    elif not isinstance(calibration, Calibration):
+        calibration = load_calibration(calibration)
+    calibration.check_sensor(streak.shape[1])
+    extras = {k: float(np.asarray(v).reshape(-1)[0]) for k, v in data.items()
+              if isinstance(v, np.ndarray) and v.dtype.kind in "fiu" and v.size == 1}
+    return Capture(streak=streak, calibration=calibration, path=str(path), extras=extras)
