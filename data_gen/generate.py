@@ -1,7 +1,10 @@
 """Generate LIFT-DL dataset files: python data_gen/generate.py source=mix noise.photons=100 ...
 
 Thin Hydra entry; the work is lift_dl.data.generate_splits (config keys documented there).
+Bad settings or inputs end with a one-line error and exit status 1, nothing written.
 """
+import sys
+
 import hydra
 from omegaconf import DictConfig
 
@@ -10,7 +13,12 @@ from lift_dl.data import generate_splits
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="data_gen")
 def main(cfg: DictConfig) -> None:
-    for split, path in generate_splits(cfg).items():
+    try:
+        paths = generate_splits(cfg)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"data_gen: error: {e}", file=sys.stderr)
+        sys.exit(1)
+    for split, path in paths.items():
         print(f"{split}: {path}")
 
 

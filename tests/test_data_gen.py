@@ -81,7 +81,8 @@ def test_config_tree_noiseless_and_bad_names(tmp_path):
     assert compose("noise=photon_range").noise.photons == [10, 1000]
     # A bad value on the command line: a clear message, a non-zero exit, nothing written.
     r = run_entry("source.name=nope", "camera.image_size=32", f"output={tmp_path / 'bad'}", cwd=tmp_path)
-    assert r.returncode != 0 and "unknown image source 'nope'" in r.stderr, r.stderr[-500:]
+    assert r.returncode == 1 and "data_gen: error: unknown image source 'nope'" in r.stderr, r.stderr[-500:]
+    assert "Traceback" not in r.stderr
     assert not (tmp_path / "bad").exists()
 
 
