@@ -23,6 +23,7 @@ eval:               # final test-split comparison -> metrics.json
   fista_tol: 1.0e-4 # FISTA runs each frame until its relative change is below this
   tune_frames: 64   # validation frames used to pick the FISTA weight
   batch_size: 64    # frames per batch for every method (timings use it too)
+  bar_widths: [1, 2, 3, 4, 5, 6]  # 3-bar resolution elements (widths > N/10 are skipped); [] to skip
 
 hydra:
   run:

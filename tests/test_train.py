@@ -75,6 +75,47 @@ def test_psnr_and_ssim_values():
         psnr(x * float("nan"), x)
 
 
+# ------------------------------------------------------------------------ evaluation
+def test_bar_resolution_sees_the_limited_view():
+    from lift_dl.geometry import LiftGeometry
+    from lift_dl.operator import LiftOperator
+    from lift_dl.recon import fbp
+    from lift_dl.train.evaluation import bar_resolution, bar_target
+    op = LiftOperator(LiftGeometry.preset("lift7_limited", image_size=64))
+    widths = [1, 2, 3, 4, 6]
+    truth = torch.stack([bar_target(64, w, o) for o in ("horizontal", "vertical") for w in widths]).float()
+    perfect = bar_resolution(lambda y: truth, op, widths)
+    assert perfect["horizontal"] == perfect["vertical"] == 1.0 and perfect["ratio"] == 1.0
+
+    def blur_rows(y):  # a reconstruction that smears along Y by 3 pixels
+        k = torch.ones(1, 1, 3, 1) / 3
+        return torch.nn.functional.conv2d(truth[:, None], k, padding=(1, 0))[:, 0]
+
+    blurred = bar_resolution(blur_rows, op, widths)
+    assert blurred["vertical"] == 1.0 and 2 < blurred["horizontal"] < 4 and blurred["ratio"] > 2
+    # 7 views within 45 deg of the vertical: horizontal bars are invisible to FBP at any width
+    limited = bar_resolution(lambda y: fbp(op, y), op, widths)
+    assert limited["horizontal"] is None and limited["vertical"] <= 2
+    full = LiftOperator(LiftGeometry.preset("lift7_full", image_size=64))
+    assert bar_resolution(lambda y: fbp(full, y), full, widths)["horizontal"] is not None
+
+
+def test_tune_fista_picks_the_best_weight():
+    from lift_dl.geometry import LiftGeometry
+    from lift_dl.operator import LiftOperator
+    from lift_dl.train.evaluation import evaluate_fista, tune_fista
+    op = LiftOperator(LiftGeometry.preset("lift7_full", image_size=32))
+    x = torch.zeros(2, 32, 32)
+    x[:, 10:22, 8:20] = 0.8
+    y = op.A(x) + 0.5 * torch.randn(2, 7, op.geometry.n_bins, generator=torch.Generator().manual_seed(0))
+    best, table = tune_fista(op, y, x, [0.0, 0.01, 10.0], max_iter=40)
+    assert best == max((0.0, 0.01, 10.0), key=lambda w: table[repr(w)]) and table["0.01"] > table["10.0"]
+    got = evaluate_fista(op, y, x, best, max_iter=40, batch_size=1)
+    assert got["psnr"] == pytest.approx(table[repr(best)], abs=1e-6) and got["mean_iterations"] <= 40
+    with pytest.raises(ValueError, match="non-empty"):
+        tune_fista(op, y, x, [])
+
+
 # ------------------------------------------------------------------ schedule, sampler
 def test_cosine_and_warmup_schedule():
     cfg = OmegaConf.create({"optimizer": {"lr": 1e-3}, "scheduler": "cosine", "warmup_steps": 10,
@@ -147,6 +188,7 @@ def test_tiny_training_writes_everything(finished_run):
         m = on_disk[method]
         assert 0 < m["psnr"] < 60 and -1 <= m["ssim"] <= 1 and m["ms_per_frame"] > 0
     assert on_disk["fista"]["weight"] in (0.003, 0.03)
+    assert set(on_disk["bar_resolution"]) == {"dann", "fista", "fbp"}   # N=32: widths 1..3
     rows = (run_dir / "metrics.csv").read_text().strip().splitlines()
     assert rows[0].startswith("epoch,global_step,train_loss") and len(rows) == 3
     last = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import torch
 from tqdm.auto import tqdm
@@ -31,13 +31,15 @@ def _sync(device: torch.device) -> None:
 
 
 def timed_batches(fn: Callable[[torch.Tensor], torch.Tensor], y: torch.Tensor, batch_size: int,
-                  device: torch.device, desc: str = "", progress: bool = False) -> tuple[torch.Tensor, float]:
-    """``fn`` over ``y`` in batches on ``device``: (outputs on CPU, ms per frame)."""
+                  device: torch.device, desc: str = "", progress: bool = False,
+                  warmup: int | None = None) -> tuple[torch.Tensor, float]:
+    """``fn`` over ``y`` in batches on ``device``: (outputs on CPU, ms per frame).
+    ``warmup`` frames (default one batch) go through first, untimed."""
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     chunks = list(torch.split(y, batch_size))
     with torch.no_grad():
-        fn(chunks[0].to(device))  # warm-up: caches, kernels, allocator
+        fn(chunks[0][:warmup].to(device))  # warm-up: caches, kernels, allocator
         _sync(device)
         outs, elapsed = [], 0.0
         for chunk in tqdm(chunks, desc=desc, disable=not progress, leave=False):
@@ -66,7 +68,7 @@ def evaluate_model(model: torch.nn.Module, y: torch.Tensor, x: torch.Tensor, bat
 
 def evaluate_fbp(op: LiftOperator, y: torch.Tensor, x: torch.Tensor, batch_size: int = 64,
                  progress: bool = False) -> dict[str, float]:
-    pred, ms = timed_batches(lambda b: fbp(op, b), y, batch_size, torch.device("cpu"), "fbp", progress)
+    pred, ms = timed_batches(lambda b: fbp(op, b), y, batch_size, torch.device("cpu"), "fbp", progress, warmup=1)
     return {**score(pred, x), "ms_per_frame": ms}
 
 
@@ -80,7 +82,7 @@ def evaluate_fista(op: LiftOperator, y: torch.Tensor, x: torch.Tensor, weight: f
         iters.append(info.iterations)
         return out
 
-    pred, ms = timed_batches(run, y, batch_size, torch.device("cpu"), "fista", progress)
+    pred, ms = timed_batches(run, y, batch_size, torch.device("cpu"), "fista", progress, warmup=1)
     counted = torch.cat(iters[1:]).double()  # the first entry is the warm-up batch
     return {**score(pred, x), "ms_per_frame": ms, "weight": float(weight),
             "mean_iterations": float(counted.mean()), "max_iterations": int(counted.max())}
@@ -99,3 +101,77 @@ def tune_fista(op: LiftOperator, y: torch.Tensor, x: torch.Tensor, weights: Sequ
         table[repr(w)] = score(out, x)["psnr"]
     best = max(weights, key=lambda w: table[repr(w)])
     return best, table
+
+
+# ---------------------------------------------------------------- bar-target resolution
+ORIENTATIONS = ("horizontal", "vertical")
+
+
+def _element_masks(image_size: int, width: int, orientation: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """(bars, gaps) boolean masks of a 3-bar resolution element (bar width ``width``,
+    length ``5 * width``, USAF-style) centred in the frame; the gaps are the two between bars."""
+    if orientation not in ORIENTATIONS:
+        raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {orientation!r}")
+    if int(width) != width or width < 1 or 5 * width > image_size // 2:
+        raise ValueError(f"bar width must be an integer in [1, {image_size // 10}] for N={image_size}, got {width!r}")
+    n, w = image_size, int(width)
+    idx = torch.arange(n)
+    across = idx - (n // 2 - (5 * w) // 2)           # 0 .. 5w-1 over bar, gap, bar, gap, bar
+    inside = (across >= 0) & (across < 5 * w)
+    band = torch.div(across, w, rounding_mode="floor")
+    along = (idx - (n // 2 - (5 * w) // 2) >= 0) & (idx - (n // 2 - (5 * w) // 2) < 5 * w)
+    bars_1d, gaps_1d = inside & (band % 2 == 0), inside & (band % 2 == 1)
+    # horizontal bars run along X: "across" is the row index
+    if orientation == "horizontal":
+        return bars_1d[:, None] & along[None, :], gaps_1d[:, None] & along[None, :]
+    return along[:, None] & bars_1d[None, :], along[:, None] & gaps_1d[None, :]
+
+
+def bar_target(image_size: int, width: int, orientation: str) -> torch.Tensor:
+    """A 3-bar element of bar width ``width`` pixels; ``horizontal`` bars run along X. (N, N) float64."""
+    return _element_masks(image_size, width, orientation)[0].double()
+
+
+def bar_modulation(image: torch.Tensor, width: int, orientation: str) -> float:
+    """(mean on bars - mean in the gaps) / (their sum) of a reconstructed :func:`bar_target`,
+    over the middle three fifths of the bar length: 1 for a perfect one, 0 when lost."""
+    bars, gaps = _element_masks(image.shape[-1], width, orientation)
+    n, w = image.shape[-1], int(width)
+    middle = torch.zeros(n, dtype=torch.bool)
+    start = n // 2 - (5 * w) // 2
+    middle[start + w: start + 4 * w] = True
+    keep = middle[None, :] if orientation == "horizontal" else middle[:, None]
+    img = image.double().clamp(0.0, 1.0)
+    bright, dark = img[bars & keep].mean(), img[gaps & keep].mean()
+    return float((bright - dark) / (bright + dark).clamp_min(1e-12))
+
+
+def bar_resolution(recon: Callable[[torch.Tensor], torch.Tensor], op: LiftOperator,
+                   widths: Sequence[int], threshold: float = 0.5) -> dict[str, Any]:
+    """Finest bar width (pixels) each orientation resolves with modulation >= ``threshold``
+    at that width and every coarser one (linear interpolation between grid widths; None
+    when even the coarsest fails), from noiseless data of 3-bar elements.
+
+    The limited-view artefact shows as ``ratio = horizontal / vertical`` > 1.
+    """
+    widths = sorted(int(w) for w in widths)
+    n = op.geometry.image_size
+    images = torch.stack([bar_target(n, w, o) for o in ORIENTATIONS for w in widths]).float()
+    with torch.no_grad():
+        out = recon(op.A(images)).cpu()
+    result: dict[str, Any] = {"threshold": threshold, "widths": widths}
+    for k, o in enumerate(ORIENTATIONS):
+        mod = [bar_modulation(out[k * len(widths) + i], w, o) for i, w in enumerate(widths)]
+        result[f"{o}_modulation"] = [round(m, 4) for m in mod]
+        passing = [i for i in range(len(widths)) if all(m >= threshold for m in mod[i:])]
+        if not passing:
+            result[o] = None
+        elif passing[0] == 0:
+            result[o] = float(widths[0])
+        else:  # the crossing between the last failing and the first passing width
+            i = passing[0]
+            m0, m1, w0, w1 = mod[i - 1], mod[i], widths[i - 1], widths[i]
+            result[o] = float(w0 + (threshold - m0) / (m1 - m0) * (w1 - w0))
+    h, v = result["horizontal"], result["vertical"]
+    result["ratio"] = h / v if h is not None and v is not None else None
+    return result

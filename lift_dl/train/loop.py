@@ -38,7 +38,9 @@ from ..operator import LiftOperator
 from . import distributed as D
 from .checkpoints import CheckpointError, atomic_write, capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from .data import build_splits
-from .evaluation import evaluate_fbp, evaluate_fista, evaluate_model, score, timed_batches, tune_fista
+from ..recon import fbp, fista
+from .evaluation import (bar_resolution, evaluate_fbp, evaluate_fista, evaluate_model, score, timed_batches,
+                         tune_fista)
 
 log = logging.getLogger(__name__)
 
@@ -308,7 +310,8 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
 
 
 def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits, device: torch.device) -> dict:
-    """DANN (best checkpoint), FISTA-TV (weight tuned on validation) and FBP on the test split."""
+    """DANN (best checkpoint), FISTA-TV (weight tuned on validation) and FBP on the test split,
+    plus the bar-target resolution of each (:func:`~lift_dl.train.evaluation.bar_resolution`)."""
     from .checkpoints import load_model
     ev = cfg.eval
     show = bool(cfg.trainer.progress)
@@ -323,6 +326,15 @@ def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits
         out["fista"] = {**evaluate_fista(op, y_test, x_test, weight, int(ev.fista_max_iter), float(ev.fista_tol),
                                          int(ev.batch_size), show), "tuning_psnr": table}
         out["fbp"] = evaluate_fbp(op, y_test, x_test, int(ev.batch_size), show)
+    widths = [int(w) for w in ev.bar_widths if int(w) <= geometry.image_size // 10]
+    if widths:
+        op = LiftOperator(geometry)
+        recons = {"dann": lambda y: model(y.to(device))}
+        if ev.baselines:
+            recons["fista"] = lambda y: fista(op, y, reg="tv", weight=out["fista"]["weight"],
+                                              max_iter=int(ev.fista_max_iter), tol=float(ev.fista_tol))[0]
+            recons["fbp"] = lambda y: fbp(op, y)
+        out["bar_resolution"] = {k: bar_resolution(f, op, widths) for k, f in recons.items()}
     out["geometry_fingerprint"] = geometry.fingerprint()
     out["geometry"] = geometry.name
     out["image_size"] = geometry.image_size
