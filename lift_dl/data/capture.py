@@ -77,7 +77,10 @@ def load_geometry(geometry) -> LiftGeometry:
         return LiftGeometry.from_dict(json.loads(text))
     if path.suffix in (".yaml", ".yml"):
         import yaml
-        return LiftGeometry.from_dict(yaml.safe_load(text))
+        try:
+            return LiftGeometry.from_dict(yaml.safe_load(text))
+        except yaml.YAMLError as e:
+            raise ValueError(f"{path}: not valid YAML: {e}") from e
     raise ValueError(f"geometry file must be .json or .yaml, got {path}")
 
 
@@ -252,8 +255,8 @@ class CapturedSource(ImageSource):
         if self.capture.geometry.image_size != self.image_size:
             raise ValueError(f"capture geometry has N={self.capture.geometry.image_size}, "
                              f"source asked for {self.image_size}")
-        self.options = dict(self.capture.origin, geometry=str(geometry) if not isinstance(
-            geometry, (dict, LiftGeometry)) else "given", gain=self.capture.gain)
+        self.options = dict(self.capture.origin, fingerprint=self.capture.geometry.fingerprint(),
+                            gain=self.capture.gain)
 
     def draw(self, n, rng):
         i = rng.choice(len(self.capture), n, replace=n > len(self.capture))

@@ -24,12 +24,14 @@ atomically.
 """
 from __future__ import annotations
 
+import copy
 import json
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 import torch
+from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, Dataset
 from tqdm.auto import tqdm
 
@@ -45,13 +47,10 @@ _KEYS = {"source", "camera", "noise", "n_train", "n_val", "n_test", "seed", "out
 
 
 def _plain(cfg) -> dict[str, Any]:
-    try:
-        from omegaconf import DictConfig, OmegaConf
-        if isinstance(cfg, DictConfig):
-            return OmegaConf.to_container(cfg, resolve=True)
-    except ImportError:   # pragma: no cover - omegaconf is a dependency
-        pass
-    return json.loads(json.dumps(dict(cfg)))
+    """A Hydra DictConfig (resolved) or a mapping as plain, independent dicts."""
+    if isinstance(cfg, DictConfig):
+        return OmegaConf.to_container(cfg, resolve=True)
+    return copy.deepcopy(dict(cfg))
 
 
 def _int(cfg: Mapping, key: str, default=None, lo: int = 1, why: str = "") -> int:
