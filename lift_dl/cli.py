@@ -13,6 +13,7 @@ COMMANDS = {
     "bench": ("lift_dl.bench:main", "benchmarks: operator | fista | data"),
     "check-stability": ("lift_dl.stability:main", "stiff and extreme cases, as a table"),
     "report": ("lift_dl.report.cli:main", "reports: error-runtime | ablation"),
+    "reconstruct": ("lift_dl.infer.cli:main", "captures or frame files -> datacube (FISTA, FBP)"),
 }
 
 

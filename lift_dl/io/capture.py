@@ -92,7 +92,7 @@ def _projective_matrix(tform) -> tuple[np.ndarray | None, str | None]:
 
 
 @dataclass(frozen=True, eq=False)
-class Calibration:
+class CameraCalibration:
     """A LIFT camera calibration (the authors' ``Calib_Res``).
 
     Args:
@@ -183,7 +183,7 @@ class Calibration:
                              f"{outside} lie outside its {sensor_length}-pixel sensor line")
 
 
-def _calibration_from_struct(struct, source: str) -> Calibration:
+def _calibration_from_struct(struct, source: str) -> CameraCalibration:
     names = set(struct.dtype.names or ())
     missing = [f for f in REQUIRED_FIELDS if f not in names]
     if missing:
@@ -202,7 +202,7 @@ def _calibration_from_struct(struct, source: str) -> Calibration:
     if get("streak_tform") is not None:
         tform, note = _projective_matrix(get("streak_tform"))
     pixel = get("pixelSize")
-    return Calibration(
+    return CameraCalibration(
         angles_deg=angles, centers=centers, reg_size=int(round(float(reg[0]))),
         resample=bool(np.asarray(get("RESAMPLE") if "RESAMPLE" in names else 1).reshape(-1)[0]),
         depth_centers=depth, psf=psfs["PSF"], td_psf=psfs["TD_PSF"],
@@ -212,7 +212,7 @@ def _calibration_from_struct(struct, source: str) -> Calibration:
         source=source)
 
 
-def load_calibration(path) -> Calibration:
+def load_calibration(path) -> CameraCalibration:
     """Read ``Calib_Res`` from a calibration file or from a capture that carries its own."""
     path = Path(path)
     data = _load_mat(path)
@@ -275,7 +275,7 @@ class CaptureLayout:
         ``sinograms``: (T, sensor_length) -> (T, V, n_bins), float32.
     """
 
-    def __init__(self, calibration: Calibration, sensor_length: int, *, depth: int | None = None,
+    def __init__(self, calibration: CameraCalibration, sensor_length: int, *, depth: int | None = None,
                  shear: float = 0.0, resample_windows: bool = False, exclusive: bool = True):
         calibration.check_sensor(sensor_length)
         self.calibration = calibration
@@ -346,7 +346,7 @@ class Capture:
     """
 
     streak: np.ndarray
-    calibration: Calibration
+    calibration: CameraCalibration
     path: str = ""
     extras: dict = field(default_factory=dict)
 
@@ -397,7 +397,7 @@ def load_capture(path, calibration=None) -> Capture:
 
     Args:
         path: the capture file.
-        calibration: a :class:`Calibration` or a path to a ``Calib_Res`` file; default: the
+        calibration: a :class:`CameraCalibration` or a path to a ``Calib_Res`` file; default: the
             capture's own ``Calib_Res``.
     """
     path = Path(path)
@@ -420,7 +420,7 @@ def load_capture(path, calibration=None) -> Capture:
         if "Calib_Res" not in data:
             raise ValueError(f"{path} carries no Calib_Res of its own: give a calibration file")
         calibration = _calibration_from_struct(data["Calib_Res"].reshape(-1)[0], str(path))
-    elif not isinstance(calibration, Calibration):
+    elif not isinstance(calibration, CameraCalibration):
         calibration = load_calibration(calibration)
     calibration.check_sensor(streak.shape[1])
     extras = {k: float(np.asarray(v).reshape(-1)[0]) for k, v in data.items()

@@ -1,0 +1,202 @@
+"""``lift reconstruct``: captures or frame files in, a datacube (T, N, N) out.
+
+Two kinds of input:
+
+* a capture ``.mat`` (``image_t``) with its calibration (``--calibration`` or the file's
+  own ``Calib_Res``): distortion correction, normalisation, windows, geometry, all from
+  the calibration (:mod:`lift_dl.io.capture`);
+* frames ``.npy`` / ``.h5`` / ``.tif``, (T, views, bins) sinograms or (T, sensor_length)
+  lines, with ``--geometry`` (YAML or JSON of a :class:`~lift_dl.geometry.LiftGeometry`).
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..geometry import LiftGeometry
+from ..io import CaptureLayout, CubeWriter, load_capture, read_frames
+from .focus import focus_shear
+from .reconstructor import BACKENDS, make_reconstructor
+
+#: The authors crop their time-resolved PSF to its centre before Richardson-Lucy.
+TD_PSF_MARGIN = 19
+
+
+def parse_rows(text: str | None, total: int) -> slice:
+    """``"a:b"`` (either end optional) or ``"k"`` -> a non-empty slice within ``total`` rows."""
+    if text is None:
+        return slice(0, total)
+    try:
+        if ":" in text:
+            a, b = text.split(":", 1)
+            start, stop = int(a) if a.strip() else 0, int(b) if b.strip() else total
+        else:
+            start = int(text)
+            stop = start + 1
+    except ValueError:
+        raise ValueError(f"--rows must look like a:b or k, got {text!r}") from None
+    start, stop, _ = slice(start, stop).indices(total)
+    if stop <= start:
+        raise ValueError(f"--rows {text} selects no rows of the {total} available")
+    return slice(start, stop)
+
+
+class RowView:
+    """Rows ``rows`` of a lazily read array (memmap, HDF5 dataset), still read lazily."""
+
+    def __init__(self, data, rows: slice):
+        self.data, self.start = data, rows.start
+        self.shape = (rows.stop - rows.start, *data.shape[1:])
+
+    def __getitem__(self, index: slice):
+        start, stop, _ = index.indices(self.shape[0])
+        return self.data[self.start + start:self.start + stop]
+
+
+def _read_geometry(path: str) -> LiftGeometry:
+    text = Path(path).read_text()
+    suffix = Path(path).suffix.lower()
+    if suffix == ".json":
+        return LiftGeometry.from_json(text)
+    if suffix in (".yaml", ".yml"):
+        return LiftGeometry.from_yaml(text)
+    raise ValueError(f"--geometry must be a .yaml/.yml or .json file, got {path}")
+
+
+def _capture_frames(args, notes: dict):
+    """Sinograms, geometry, PSF, rows, default iterations and masks of a capture ``.mat``."""
+    capture = load_capture(args.input, args.calibration)
+    calib = capture.calibration
+    image = capture.corrected(distortion=False if args.no_distortion else None)
+    rows = parse_rows(args.rows, capture.n_rows)
+    image = image[rows]
+    layout = dict(depth=args.depth, resample_windows=args.resample_windows)
+    if args.shear == "auto":
+        t0 = time.perf_counter()
+        shear, _ = focus_shear(image, calib, **layout)
+        notes["focus_seconds"] = round(time.perf_counter() - t0, 3)
+    else:
+        shear = float(args.shear)
+    lay = CaptureLayout(calib, image.shape[1], shear=shear, **layout)
+    psf = None
+    if args.deconvolve:
+        psf = calib.td_psf if capture.transient and calib.td_psf is not None else calib.psf
+        if psf is None:
+            raise ValueError(f"calibration {calib.source} has no PSF for --deconvolve")
+        if capture.transient and calib.td_psf is not None:
+            psf = psf[TD_PSF_MARGIN:-TD_PSF_MARGIN, TD_PSF_MARGIN:-TD_PSF_MARGIN]
+    notes.update(source=str(args.input), calibration=calib.source, shear=round(shear, 4),
+                 depth=args.depth, resample_windows=bool(args.resample_windows))
+    return dict(frames=lay.sinograms(image), geometry=lay.geometry, psf=psf, rows=rows,
+                iterations=30 if capture.transient else 50, support="disc", measured=lay.measured)
+
+
+def _file_frames(args, notes: dict):
+    """The same for a frame file with ``--geometry``."""
+    if args.geometry is None:
+        raise ValueError(f"{args.input} is not a capture .mat: give its camera with --geometry")
+    geometry = _read_geometry(args.geometry)
+    frames = read_frames(args.input, args.key)
+    if frames.ndim == 1 or (frames.ndim == 2 and frames.shape[-1] != geometry.sensor_length):
+        raise ValueError(f"{args.input}: frames of shape {frames.shape} need a leading time axis "
+                         f"(T, views, bins) or (T, sensor_length={geometry.sensor_length})")
+    rows = parse_rows(args.rows, frames.shape[0])
+    psf = None
+    if args.deconvolve:
+        if args.psf is None:
+            raise ValueError("--deconvolve on a frame file needs --psf (a 2D .npy)")
+        psf = np.load(args.psf)
+    notes.update(source=str(args.input))
+    return dict(frames=RowView(frames, rows), geometry=geometry, psf=psf, rows=rows,
+                iterations=50, support=None, measured=None)
+
+
+def _close(data) -> None:
+    """Close the file behind an HDF5 dataset (other arrays need nothing)."""
+    fh = getattr(data, "file", None)
+    if fh is not None and hasattr(fh, "close"):
+        fh.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="lift reconstruct", description=__doc__.split("\n\n")[0])
+    p.add_argument("--input", required=True, help="capture .mat, or frames .npy/.h5/.tif")
+    p.add_argument("--output", required=True, help="datacube .h5/.npy/.tif (T, N, N)")
+    p.add_argument("--calibration", help="Calib_Res .mat (default: the capture's own)")
+    p.add_argument("--geometry", help="camera .yaml/.json for frame files")
+    p.add_argument("--method", default="fista", choices=sorted(BACKENDS))
+    p.add_argument("--rows", help="time rows a:b (python slice; default all)")
+    p.add_argument("--iterations", type=int, help="FISTA iterations (default 50 for one line, 30 for a volume)")
+    p.add_argument("--reg", default="l1", choices=["l1", "tv", "none"])
+    p.add_argument("--weight", type=float, default=1e-3, help="regularisation weight, relative to the data scale")
+    p.add_argument("--deconvolve", action="store_true", help="Richardson-Lucy with the calibrated PSF")
+    p.add_argument("--rl-iterations", type=int, default=10)
+    p.add_argument("--psf", help="2D PSF .npy for --deconvolve on frame files")
+    p.add_argument("--montage", help="PNG montage of selected frames and the projections")
+    p.add_argument("--chunk", type=int, default=64, help="time rows per reconstruction chunk")
+    p.add_argument("--shear", default="0", help="refocus shear (pixels per lenslet step) or 'auto'")
+    p.add_argument("--depth", type=int, help="use column k of the calibration's cntx_depth as centres")
+    p.add_argument("--resample-windows", action="store_true",
+                   help="resample each window to N samples (the authors' way) instead of raw pixels")
+    p.add_argument("--no-distortion", action="store_true", help="skip the streak distortion correction")
+    p.add_argument("--support", choices=["disc", "none"], help="default: disc for captures, none for frames")
+    p.add_argument("--key", help="dataset name in an .h5 input")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def run(args) -> dict:
+    """Do what ``args`` say; returns the notes stored with the cube plus timings."""
+    if args.shear != "auto":
+        try:
+            float(args.shear)
+        except ValueError:
+            raise ValueError(f"--shear must be a number or 'auto', got {args.shear!r}") from None
+    notes: dict = {}
+    is_capture = Path(args.input).suffix.lower() == ".mat"
+    job = (_capture_frames if is_capture else _file_frames)(args, notes)
+    frames, geometry, rows = job["frames"], job["geometry"], job["rows"]
+    support = job["support"] if args.support is None else (None if args.support == "none" else args.support)
+    options = dict(chunk=args.chunk, support=support, measured=job["measured"], psf=job["psf"],
+                   rl_iterations=args.rl_iterations, progress=not args.quiet)
+    if args.method == "fista":
+        options.update(reg=None if args.reg == "none" else args.reg, weight=args.weight,
+                       iterations=args.iterations or job["iterations"])
+        notes.update(reg=args.reg, weight=args.weight, iterations=options["iterations"])
+    recon = make_reconstructor(args.method, geometry, **options)
+    recon.frame_kind(frames.shape)  # raises for a shape that fits neither sinograms nor lines
+    n_frames = frames.shape[0]
+    notes.update(method=args.method, rows=[rows.start, rows.stop], deconvolve=bool(args.deconvolve),
+                 support=support or "none")
+    n = geometry.image_size
+    try:
+        with CubeWriter(args.output, (n_frames, n, n), geometry, notes) as writer:
+            stats = recon.stream(frames, writer.write)
+    finally:
+        _close(getattr(frames, "data", frames))
+    if args.montage:
+        from ..report.montage import save_montage
+        cube = read_frames(args.output)
+        try:
+            save_montage(cube, args.montage, row_offset=rows.start,
+                         title=f"{Path(args.input).stem}: {args.method}, rows {rows.start}:{rows.stop}")
+        finally:
+            _close(cube)
+    return {**notes, "frames": stats.frames, "seconds": stats.seconds,
+            "ms_per_frame": 1e3 * stats.seconds_per_frame, "summary": stats.summary()}
+
+
+def main(argv: list[str]) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        out = run(args)
+    except (ValueError, FileNotFoundError) as err:
+        parser.exit(2, f"lift reconstruct: {err}\n")
+    focus = f", focus {out['focus_seconds']:.1f} s (shear {out['shear']})" if "focus_seconds" in out else ""
+    print(f"lift reconstruct: {out['summary']}{focus}; wrote {args.output}"
+          + (f" and {args.montage}" if args.montage else ""))
+    return 0

@@ -1,0 +1,50 @@
+"""Learned backends of :class:`Reconstructor`: the DANN through onnxruntime or torch."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..geometry import LiftGeometry
+from .reconstructor import Reconstructor, register_backend
+
+
+def _same_camera(model_geometry: LiftGeometry, geometry: LiftGeometry | None, source: str) -> LiftGeometry:
+    if geometry is not None and geometry.fingerprint() != model_geometry.fingerprint():
+        raise ValueError(f"{source} was made for geometry {model_geometry.name} ({model_geometry.fingerprint()}), "
+                         f"the data are for {geometry.name} ({geometry.fingerprint()})")
+    return model_geometry
+
+
+@register_backend("onnx")
+class OnnxReconstructor(Reconstructor):
+    """An exported DANN (``.onnx``) run by onnxruntime (CUDA where installed, else CPU).
+
+    Args:
+        model: path of the exported model; its metadata sets the geometry.
+        geometry: the data's camera, checked against the model's (optional).
+        threads: onnxruntime intra-op threads (0: its default).
+        **common: see :class:`Reconstructor` (``chunk`` sets the frames per run).
+    """
+
+    def __init__(self, geometry: LiftGeometry | None = None, *, model: str, threads: int = 0, **common):
+        from ..export import OnnxModel
+        self.model = OnnxModel(str(model), threads=threads)
+        super().__init__(_same_camera(self.model.geometry, geometry, str(model)), **common)
+
+    def solve(self, y: torch.Tensor) -> torch.Tensor:
+        data = y if self.model.layout == "sinogram" else self.geometry.sinogram_to_sensor(y)
+        return torch.from_numpy(self.model(data.numpy().astype(np.float32, copy=False)))
+
+
+@register_backend("torch")
+class TorchReconstructor(Reconstructor):
+    """A DANN training checkpoint run by eager torch (on ``device``)."""
+
+    def __init__(self, geometry: LiftGeometry | None = None, *, model: str, device: str = "cpu", **common):
+        from ..models import DANN
+        self.device = torch.device(device)
+        self.model = DANN.from_checkpoint(model, map_location=self.device).eval()
+        super().__init__(_same_camera(self.model.geometry, geometry, str(model)), **common)
+
+    def solve(self, y: torch.Tensor) -> torch.Tensor:
+        return self.model(y.to(self.device, torch.float32)).cpu()
