@@ -1,13 +1,17 @@
 """``lift bench data``: dataset generation speed and file size.
 
 For each synthetic source: the end-to-end rate of :func:`generate_splits` (images,
-operator, Poisson noise, HDF5 writing), the file size, and side by side the rates of
-the stages alone (rendering, simulation) and of on-the-fly :class:`SyntheticPairs`
-at batch 16. Wall-clock figures: other load on the machine lowers them.
+operator, Poisson noise, HDF5 writing, ``--workers`` single-threaded processes) and
+the CPU time it took (this process and its workers), the file size, and side by side
+the single-threaded rates of the stages (rendering, simulation) and of on-the-fly
+:class:`SyntheticPairs` at batch 16 (as in one DataLoader worker). Wall-clock rates
+drop when other work shares the cores; ``2-core cpu/s`` (two cores' worth of seconds
+over the CPU time per sample) is what the work itself allows.
 """
 from __future__ import annotations
 
 import argparse
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -23,6 +27,12 @@ from .sources import make_source
 from .synthetic import SyntheticPairs
 
 TARGET = 2000.0   # samples/s at N=128, 7 views, on 2 cores (issue 3)
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and its finished children (the workers)."""
+    return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),
+                                                 resource.getrusage(resource.RUSAGE_CHILDREN)))
 
 
 def _rate(fn, n: int) -> float:
@@ -50,30 +60,34 @@ def main(argv: list[str] | None = None) -> int:
     noise = NoiseModel(a.photons)
     op.A(torch.zeros(1, g.image_size, g.image_size))      # build the operator outside the timings
     print(f"lift bench data: N={g.image_size}, {a.camera} ({g.n_views} views x {g.n_bins} bins), "
-          f"photons={a.photons:g}, n={a.n}, batch={a.batch_size}, workers={a.workers}; stages and "
-          f"on-the-fly with {torch.get_num_threads()} torch thread(s)")
-    head = (f"{'source':<15}{'end-to-end/s':>13}{'file MB':>10}{'kB/sample':>11}"
-            f"{'render/s':>10}{'simulate/s':>12}{'on-the-fly b16/s':>18}")
-    print(head)
-    worst = np.inf
+          f"photons={a.photons:g}, n={a.n}, batch={a.batch_size}, workers={a.workers}")
+    print(f"{'source':<15}{'end-to-end/s':>13}{'2-core cpu/s':>14}{'file MB':>9}{'kB/sample':>11}"
+          f"{'render/s':>10}{'simulate/s':>12}{'on-the-fly b16/s':>18}")
+    worst, threads = np.inf, torch.get_num_threads()
     with tempfile.TemporaryDirectory(dir=a.dir) as tmp:
         for name in a.sources.split(","):
             cfg = {"source": {"name": name}, "camera": camera, "noise": noise.to_dict(), "n_train": a.n,
                    "splits": ["train"], "seed": 0, "output": str(Path(tmp) / name),
                    "batch_size": a.batch_size, "workers": a.workers, "progress": False}
+            cpu0 = _cpu()
             total = _rate(lambda: generate_splits(cfg), a.n)
+            cpu_rate = 2 * a.n / (_cpu() - cpu0)
             size = (Path(tmp) / name / "train.h5").stat().st_size
             src = make_source(name, g.image_size)
             m = min(a.n, a.batch_size)
-            images, _ = src.sample(m, np.random.default_rng(1))
-            render = _rate(lambda: src.sample(m, np.random.default_rng(1)), m)
-            sim = _rate(lambda: simulate(op, images, noise, torch.Generator().manual_seed(0)), m)
-            n_b = min(32, -(-a.n // 16))
-            pairs = SyntheticPairs(g, src, noise, length=16 * n_b, seed=0)
-            batches = [list(range(i, i + 16)) for i in range(0, 16 * n_b, 16)]
-            fly = _rate(lambda: [pairs.batch(b) for b in batches], 16 * len(batches))
+            torch.set_num_threads(1)
+            try:
+                images, _ = src.sample(m, np.random.default_rng(1))
+                render = _rate(lambda: src.sample(m, np.random.default_rng(1)), m)
+                sim = _rate(lambda: simulate(op, images, noise, torch.Generator().manual_seed(0)), m)
+                n_b = min(32, -(-a.n // 16))
+                pairs = SyntheticPairs(g, src, noise, length=16 * n_b, seed=0)
+                batches = [list(range(i, i + 16)) for i in range(0, 16 * n_b, 16)]
+                fly = _rate(lambda: [pairs.batch(b) for b in batches], 16 * len(batches))
+            finally:
+                torch.set_num_threads(threads)
             worst = min(worst, total)
-            print(f"{name:<15}{total:>13,.0f}{size / 1e6:>10.1f}{size / a.n / 1e3:>11.1f}"
+            print(f"{name:<15}{total:>13,.0f}{cpu_rate:>14,.0f}{size / 1e6:>9.1f}{size / a.n / 1e3:>11.1f}"
                   f"{render:>10,.0f}{sim:>12,.0f}{fly:>18,.0f}")
     verdict = "meets" if worst >= TARGET else "below"
     print(f"slowest end-to-end {worst:,.0f} samples/s: {verdict} the {TARGET:,.0f}/s target "

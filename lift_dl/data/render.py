@@ -19,6 +19,7 @@ pixels or shapes.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 import torch
@@ -26,12 +27,13 @@ import torch
 _SQRT_2PI = math.sqrt(2 * math.pi)
 
 
+@lru_cache(maxsize=1024)
 def spline_matrix(n_ctrl: int, per_span: int, closed: bool = False) -> np.ndarray:
     """Uniform Catmull-Rom curve through ``n_ctrl`` control points as a matrix.
 
     Returns M of shape (K, n_ctrl) with ``points = M @ ctrl``; K = per_span * spans + 1
     (open) or per_span * n_ctrl + 1 (closed, last point equals the first). Two control
-    points give a straight line.
+    points give a straight line. Cached; the array is read-only.
     """
     if n_ctrl < 2 or per_span < 1:
         raise ValueError(f"a spline needs >= 2 control points and per_span >= 1, got {n_ctrl}, {per_span}")
@@ -46,6 +48,7 @@ def spline_matrix(n_ctrl: int, per_span: int, closed: bool = False) -> np.ndarra
         for j in range(4):
             np.add.at(M, (slice(s * per_span, (s + 1) * per_span), idx[j]), basis[:, j])
     M[-1, 0 if closed else n_ctrl - 1] = 1.0
+    M.flags.writeable = False
     return M
 
 
