@@ -230,10 +230,10 @@ def test_bench_data_prints_rates_and_file_size(capsys):
     assert bench_main(["--n", "48", "--image-size", "24", "--sources", "mnist_style,fashion_style",
                        "--batch-size", "16", "--workers", "0"]) == 0
     out = capsys.readouterr().out
-    assert "end-to-end/s" in out and "file MB" in out and "on-the-fly b16/s" in out
+    assert "end-to-end/s" in out and "2-core cpu/s" in out and "file MB" in out and "on-the-fly b16/s" in out
     rows = [line.split() for line in out.splitlines() if line.startswith(("mnist_style", "fashion_style"))]
     assert len(rows) == 2
     g = LiftGeometry.preset("lift7_limited", image_size=24)
     payload = 48 * (24 * 24 + g.n_views * g.n_bins) * 4 + 48 * 8
-    assert float(rows[0][2]) * 1e6 == pytest.approx(payload, rel=0.25)
-    assert float(rows[0][1].replace(",", "")) > 0 and "target" in out
+    assert float(rows[0][3]) * 1e6 == pytest.approx(payload, rel=0.25)
+    assert all(float(v.replace(",", "")) > 0 for v in rows[0][1:]) and "target" in out
