@@ -60,7 +60,8 @@ def estimate_shifts(geometry: LiftGeometry, capture, point: tuple[float, float],
         geometry: the nominal camera (its own shifts are ignored).
         capture: the point source's sinogram (V, B).
         point: (row, col) of the point in the image, pixels (may be fractional).
-        window: half-width (bins) of the centroid window; a few blur widths.
+        window: half-width of the centroid window in image pixels along t (a few blur
+            widths); each view's window in bins is ``window / |dt|``.
         max_shift: largest shift searched by the cross-correlation, bins (default B/4).
         n_refine: centroid re-centring steps.
 
@@ -90,8 +91,9 @@ def estimate_shifts(geometry: LiftGeometry, capture, point: tuple[float, float],
     score = np.stack([(y * np.roll(ideal, k, axis=1)).sum(1) for k in lags], 1)   # (V, lags)
     centre = _point_bins(ideal_g, (r, c)) + lags[score.argmax(1)]
     bins = np.arange(g.n_bins)[None, :]
+    half = window / np.abs(g.bin_spacing())[:, None]
     for _ in range(int(n_refine)):
-        w = np.clip(window + 0.5 - np.abs(bins - centre[:, None]), 0.0, 1.0) * np.clip(y, 0, None)
+        w = np.clip(half + 0.5 - np.abs(bins - centre[:, None]), 0.0, 1.0) * np.clip(y, 0, None)
         new = (w * bins).sum(1) / np.maximum(w.sum(1), np.finfo(float).tiny)
         if np.max(np.abs(new - centre)) < 1e-9:
             break
@@ -110,7 +112,7 @@ def calibrate_point_source(geometry: LiftGeometry, capture, point: tuple[float, 
         capture: the point source's sinogram (V, B).
         point: (row, col) of the point, pixels.
         psf_size: side of the returned PSF (odd), centred on the point's pixel.
-        window: centroid half-width for :func:`estimate_shifts`.
+        window: centroid half-width (image pixels) for :func:`estimate_shifts`.
         reconstruct: ``f(op, y) -> image`` used for the point (default: nonnegative
             least squares by FISTA, 300 iterations). Use the method that will
             reconstruct the scenes, so the PSF includes its response.

@@ -67,9 +67,9 @@ def _regularizer(reg, nonneg: bool, tv_iter: int):
     return (lambda z, tau, dual: ((z.clamp_min(0) if nonneg else z), dual)), (lambda x: x.new_zeros(x.shape[:-2]))
 
 
-def fista(op: LiftOperator, y: torch.Tensor, reg: str | None = "tv", weight: float = 0.01,
+def fista(op: LiftOperator, y: torch.Tensor, reg: str | None = "tv", weight: float = 3e-3,
           max_iter: int = 100, tol: float = 1e-4, x0: torch.Tensor | None = None,
-          nonneg: bool = True, tv_iter: int = 4, restart: bool = True,
+          nonneg: bool = True, tv_iter: int = 2, restart: bool = True,
           progress: bool = False) -> tuple[torch.Tensor, FistaInfo]:
     """FISTA reconstruction of a batch of sinograms.
 
@@ -112,6 +112,7 @@ def fista(op: LiftOperator, y: torch.Tensor, reg: str | None = "tv", weight: flo
     n_frames = frames.shape[0]
     scale = data_scale(op, frames)
     safe = torch.where(scale > 0, scale, torch.ones_like(scale))[:, None, None]
+    scale = scale.cpu()
     yn = frames / safe
     if x0 is None:
         x = yn.new_zeros(n_frames, n, n)
@@ -153,14 +154,14 @@ def _solve_block(op, y, x, lip, prox, value, tau, max_iter, tol, restart, bar):
     Only the frames still running are computed; the others keep their values.
     Returns (x, iterations, converged, objective (F, K), seconds per iteration).
     """
-    n_frames = x.shape[0]
+    n_frames, dev = x.shape[0], x.device
     ax = op.A(x)
     x_prev, ax_prev = x.clone(), ax.clone()
     dual = None
-    t = torch.ones(n_frames, dtype=torch.float64)
+    t = torch.ones(n_frames, dtype=torch.float64, device=dev)
     obj_now = (0.5 / lip * (ax - y).pow(2).sum((-1, -2)) + tau * value(x)).double()
-    active = torch.ones(n_frames, dtype=torch.bool)
-    iters = torch.zeros(n_frames, dtype=torch.int64)
+    active = torch.ones(n_frames, dtype=torch.bool, device=dev)
+    iters = torch.zeros(n_frames, dtype=torch.int64, device=dev)
     objective, times = [], []
     for _ in range(max_iter):
         start = time.perf_counter()
@@ -192,4 +193,4 @@ def _solve_block(op, y, x, lip, prox, value, tau, max_iter, tol, restart, bar):
         if not bool(active.any()):
             bar.update(max_iter - len(times))
             break
-    return x, iters, ~active, torch.stack(objective, 1), times
+    return x, iters.cpu(), (~active).cpu(), torch.stack(objective, 1).cpu(), times
