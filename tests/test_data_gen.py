@@ -226,6 +226,21 @@ def test_data_gen_captured_source_splits_the_capture(tmp_path):
     assert img.shape == (5, 32, 32) and (lab == -1).all()
 
 
+def test_bench_data_structure_table_with_real_files(tmp_path, capsys):
+    from test_data_sources import fake_idx
+    fake_idx(tmp_path)
+    assert bench_main(["--n", "16", "--image-size", "16", "--sources", "mnist_style", "--batch-size", "16",
+                       "--workers", "0", "--structure", "--real-root", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    rows = {line.split("  ")[0].strip(): line.split()[-6:] for line in out.splitlines()
+            if line.startswith(("mnist_style ", "mnist (real)"))}
+    assert "fashion_mnist: no IDX files" in out
+    # The fake MNIST digit is a flat 12 x 12 square of brightness 10 (label + 1) / 255.
+    lab = np.arange(24) % 10
+    assert float(rows["mnist (real)"][4]) == pytest.approx(np.mean(144 * 10 * (lab[:6] + 1) / 255 / 784), rel=0.3)
+    assert float(rows["mnist_style"][4]) > 0.05
+
+
 def test_bench_data_prints_rates_and_file_size(capsys):
     assert bench_main(["--n", "48", "--image-size", "24", "--sources", "mnist_style,fashion_style",
                        "--batch-size", "16", "--workers", "0"]) == 0

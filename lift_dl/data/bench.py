@@ -24,6 +24,7 @@ from ..operator import LiftOperator
 from .generate import generate_splits
 from .noise import NoiseModel, simulate
 from .sources import make_source
+from .stats import structure_stats
 from .synthetic import SyntheticPairs
 
 TARGET = 2000.0   # samples/s at N=128, 7 views, on 2 cores (issue 3)
@@ -51,6 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch-size", type=int, default=512)
     ap.add_argument("--workers", type=int, default=2, help="generation worker processes (0: in process)")
     ap.add_argument("--dir", default=None, help="where to write (default: a temporary folder)")
+    ap.add_argument("--structure", action="store_true",
+                    help="also print total variation and edge density of 28 x 28 canvases per source, "
+                         "and of real MNIST / FashionMNIST found under --real-root")
+    ap.add_argument("--real-root", default=None, help="folder with MNIST/raw and FashionMNIST/raw")
     a = ap.parse_args(argv)
     if a.n < 1:
         ap.error("--n must be >= 1")
@@ -92,4 +97,25 @@ def main(argv: list[str] | None = None) -> int:
     verdict = "meets" if worst >= TARGET else "below"
     print(f"slowest end-to-end {worst:,.0f} samples/s: {verdict} the {TARGET:,.0f}/s target "
           f"({49000 / worst:.0f} s for the paper's 49,000 samples)")
+    if a.structure:
+        _structure(a.sources.split(","), a.real_root)
     return 0
+
+
+def _structure(names: list[str], real_root: str | None, n: int = 1000) -> None:
+    """TV and edge density (:func:`structure_stats`) of n canvases per source."""
+    canvas = {"display_scale": 1.0, "display_shift": 0.0}    # the 28 x 28 canvas itself
+    rows = [(name, make_source(name, 28, **canvas) if name != "mix" else make_source(
+        "mix", 28, components=[{"name": c, "weight": 1.0, **canvas} for c in ("mnist_style", "fashion_style")]))
+        for name in names]
+    for real in ("mnist", "fashion_mnist"):
+        try:
+            rows.append((f"{real} (real)", make_source(real, 28, root=real_root or "data", split="test", **canvas)))
+        except FileNotFoundError:
+            print(f"{real}: no IDX files under {real_root or 'data'}; real figures not shown")
+    print(f"{'source (28x28)':<22}{'TV mean':>9}{'TV std':>8}{'edges mean':>11}{'edges std':>10}"
+          f"{'pixel mean':>11}{'pixel std':>10}")
+    for name, src in rows:
+        s = structure_stats(src.sample(n, np.random.default_rng(0))[0])
+        print(f"{name:<22}{s['tv_mean']:>9.4f}{s['tv_std']:>8.4f}{s['edge_density_mean']:>11.4f}"
+              f"{s['edge_density_std']:>10.4f}{s['pixel_mean']:>11.4f}{s['pixel_std']:>10.4f}")

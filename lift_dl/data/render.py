@@ -116,10 +116,11 @@ def _resample_matrix(n_out: int, n_in: int, scale: torch.Tensor, offset: torch.T
     """(n, n_out, n_in) triangle-filter weights: output pixel o samples the input at
     ``(o + 0.5 - offset) / scale - 0.5``; the filter widens when shrinking (scale < 1)."""
     o = torch.arange(n_out, dtype=scale.dtype) + 0.5
-    src = (o[None, :] - offset[:, None]) / scale[:, None] - 0.5            # (n, n_out)
-    width = torch.clamp(1 / scale, min=1.0)[:, None, None]
-    k = torch.arange(n_in, dtype=scale.dtype)
-    return (1 - (src[..., None] - k).abs() / width).clamp(min=0) / width
+    width = torch.clamp(1 / scale, min=1.0)[:, None]
+    src = ((o[None, :] - offset[:, None]) / scale[:, None] - 0.5) / width               # (n, n_out)
+    k = torch.arange(n_in, dtype=scale.dtype) / width                                  # (n, n_in)
+    w = (src[..., None] - k[:, None, :]).abs_().neg_().add_(1).clamp_(min=0)          # in place: hot path
+    return w.div_(width[..., None])
 
 
 def display(canvas: torch.Tensor, size: int, scale: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
