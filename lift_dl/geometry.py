@@ -375,7 +375,8 @@ class LiftGeometry:
 #: remedies of Supplementary Note 2.3 applied to the limited camera.
 ARRANGEMENTS = {
     "limited": {"angle_range": (-45.0, 45.0)},
-    "full": {"angle_range": (0.0, 180.0)},
+    "full": {"angle_range": (0.0, 180.0), "resampling": False},  # ideal detector: one LIFT camera
+                                                                  # cannot record views near 90 deg
     "dove": {"angle_range": (-45.0, 45.0), "transform": "dove"},
     "rot3": {"angle_range": (-45.0, 45.0), "rotations": 3},
 }
