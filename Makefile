@@ -19,6 +19,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/lift bench operator
 	$(VENV)/bin/lift bench fista
+	$(VENV)/bin/lift bench data
 
 clean:
 	rm -rf $(VENV) outputs multirun
