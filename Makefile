@@ -13,8 +13,9 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/lift demo
 
+# Idle OpenMP threads yield the core instead of spinning (robust on a shared machine).
 test: $(STAMP)
-	$(PY) -m pytest -q
+	OMP_WAIT_POLICY=PASSIVE $(PY) -m pytest -q
 
 bench: $(STAMP)
 	$(VENV)/bin/lift bench operator

@@ -69,7 +69,7 @@ def bench_fista(image_size: int = 128, frames: int = 1000, iterations: int = 100
     y = op.A(x)
     op.norm()
     t0 = time.perf_counter()
-    _, info = fista(op, y, reg="tv", weight=0.01, max_iter=iterations, tol=0.0)
+    _, info = fista(op, y, reg="tv", weight=3e-3, max_iter=iterations, tol=0.0)
     total = time.perf_counter() - t0
     return dict(T=frames, iterations=iterations, seconds=total, ms_per_frame=total / frames * 1e3,
                 us_per_frame_iteration=total / frames / iterations * 1e6)
