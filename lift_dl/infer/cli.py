@@ -144,6 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-distortion", action="store_true", help="skip the streak distortion correction")
     p.add_argument("--support", choices=["disc", "none"], help="default: disc for captures, none for frames")
     p.add_argument("--key", help="dataset name in an .h5 input")
+    p.add_argument("--threads", type=int, help="torch CPU threads (on a busy machine 1 is often fastest)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -155,6 +156,11 @@ def run(args) -> dict:
             float(args.shear)
         except ValueError:
             raise ValueError(f"--shear must be a number or 'auto', got {args.shear!r}") from None
+    if args.threads is not None:
+        if args.threads < 1:
+            raise ValueError(f"--threads must be >= 1, got {args.threads}")
+        import torch
+        torch.set_num_threads(args.threads)
     notes: dict = {}
     is_capture = Path(args.input).suffix.lower() == ".mat"
     job = (_capture_frames if is_capture else _file_frames)(args, notes)
