@@ -179,7 +179,7 @@ def test_cli_reconstructs_a_capture(tmp_path):
     save_mat(tmp_path / "cap.mat", image_t=lines)
     out = tmp_path / "cube.h5"
     rc = lift_main(["reconstruct", "--input", str(tmp_path / "cap.mat"), "--calibration", str(tmp_path / "Calib_Res.mat"),
-                    "--output", str(out), "--quiet", "--deconvolve", "--rows", "1:4", "--chunk", "2"])
+                    "--output", str(out), "--quiet", "--deconvolve", "--rows", "1:4", "--chunk", "2", "--shear", "0"])
     assert rc == 0
     cube = read_frames(out)
     assert cube.shape == (3, N, N) and np.all(np.asarray(cube[:]) >= 0)
@@ -211,11 +211,17 @@ def test_cli_errors_exit_2_with_a_message(tmp_path, capsys, argv, msg):
     assert not (tmp_path / "c.npy").exists()
 
 
-def test_cli_frame_file_needs_a_geometry(tmp_path, capsys):
-    np.save(tmp_path / "f.npy", np.zeros((2, 7, 9)))
-    with pytest.raises(SystemExit):
-        lift_main(["reconstruct", "--input", str(tmp_path / "f.npy"), "--output", str(tmp_path / "c.npy")])
-    assert "give its camera with --geometry" in capsys.readouterr().err
+def test_cli_frame_file_needs_a_geometry_and_no_capture_options(tmp_path, capsys, geom):
+    np.save(tmp_path / "f.npy", np.zeros((2, geom.n_views, geom.n_bins)))
+    (tmp_path / "g.json").write_text(geom.to_json())
+    base = ["reconstruct", "--input", str(tmp_path / "f.npy"), "--output", str(tmp_path / "c.npy")]
+    for extra, msg in [([], "give its camera with --geometry"),
+                       (["--geometry", str(tmp_path / "g.json"), "--shear", "2"], "--shear applies to capture"),
+                       (["--geometry", str(tmp_path / "g.json"), "--no-distortion"], "capture .mat files only"),
+                       (["--geometry", str(tmp_path / "g.json"), "--threads", "0"], "--threads must be >= 1")]:
+        with pytest.raises(SystemExit):
+            lift_main(base + extra)
+        assert msg in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------ montage

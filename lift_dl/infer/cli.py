@@ -74,7 +74,7 @@ def _capture_frames(args, notes: dict):
     rows = parse_rows(args.rows, capture.n_rows)
     image = image[rows]
     layout = dict(depth=args.depth, resample_windows=args.resample_windows)
-    if args.shear == "auto":
+    if args.shear in (None, "auto"):
         t0 = time.perf_counter()
         shear, _ = focus_shear(image, calib, **layout)
         notes["focus_seconds"] = round(time.perf_counter() - t0, 3)
@@ -98,6 +98,11 @@ def _file_frames(args, notes: dict):
     """The same for a frame file with ``--geometry``."""
     if args.geometry is None:
         raise ValueError(f"{args.input} is not a capture .mat: give its camera with --geometry")
+    for flag, value in (("--shear", args.shear), ("--depth", args.depth), ("--calibration", args.calibration)):
+        if value is not None:
+            raise ValueError(f"{flag} applies to capture .mat files; a frame file's camera is its --geometry")
+    if args.resample_windows or args.no_distortion:
+        raise ValueError("--resample-windows and --no-distortion apply to capture .mat files only")
     geometry = _read_geometry(args.geometry)
     frames = read_frames(args.input, args.key)
     if frames.ndim == 1 or (frames.ndim == 2 and frames.shape[-1] != geometry.sensor_length):
@@ -137,30 +142,41 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--psf", help="2D PSF .npy for --deconvolve on frame files")
     p.add_argument("--montage", help="PNG montage of selected frames and the projections")
     p.add_argument("--chunk", type=int, default=64, help="time rows per reconstruction chunk")
-    p.add_argument("--shear", default="0", help="refocus shear (pixels per lenslet step) or 'auto'")
+    p.add_argument("--shear", help="captures: refocus shear in pixels per lenslet step, or 'auto' "
+                                   "(the default: the shear whose views agree best)")
     p.add_argument("--depth", type=int, help="use column k of the calibration's cntx_depth as centres")
     p.add_argument("--resample-windows", action="store_true",
                    help="resample each window to N samples (the authors' way) instead of raw pixels")
     p.add_argument("--no-distortion", action="store_true", help="skip the streak distortion correction")
     p.add_argument("--support", choices=["disc", "none"], help="default: disc for captures, none for frames")
     p.add_argument("--key", help="dataset name in an .h5 input")
-    p.add_argument("--threads", type=int, help="torch CPU threads (on a busy machine 1 is often fastest)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (default 1: the per-frame operations are small, and on a busy "
+                        "2-core machine 2 threads ran 6x slower)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
 
 def run(args) -> dict:
     """Do what ``args`` say; returns the notes stored with the cube plus timings."""
-    if args.shear != "auto":
+    if args.shear not in (None, "auto"):
         try:
             float(args.shear)
         except ValueError:
             raise ValueError(f"--shear must be a number or 'auto', got {args.shear!r}") from None
-    if args.threads is not None:
-        if args.threads < 1:
-            raise ValueError(f"--threads must be >= 1, got {args.threads}")
-        import torch
-        torch.set_num_threads(args.threads)
+    if args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    import torch
+    before = torch.get_num_threads()
+    torch.set_num_threads(args.threads)
+    try:
+        return _run(args)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _run(args) -> dict:
+    start = time.perf_counter()
     notes: dict = {}
     is_capture = Path(args.input).suffix.lower() == ".mat"
     job = (_capture_frames if is_capture else _file_frames)(args, notes)
@@ -192,7 +208,8 @@ def run(args) -> dict:
         finally:
             _close(cube)
     return {**notes, "frames": stats.frames, "seconds": stats.seconds,
-            "ms_per_frame": 1e3 * stats.seconds_per_frame, "summary": stats.summary()}
+            "ms_per_frame": 1e3 * stats.seconds_per_frame, "summary": stats.summary(),
+            "total_seconds": time.perf_counter() - start}
 
 
 def main(argv: list[str]) -> int:
@@ -203,6 +220,6 @@ def main(argv: list[str]) -> int:
     except (ValueError, FileNotFoundError) as err:
         parser.exit(2, f"lift reconstruct: {err}\n")
     focus = f", focus {out['focus_seconds']:.1f} s (shear {out['shear']})" if "focus_seconds" in out else ""
-    print(f"lift reconstruct: {out['summary']}{focus}; wrote {args.output}"
+    print(f"lift reconstruct: {out['summary']}{focus}; {out['total_seconds']:.1f} s in all; wrote {args.output}"
           + (f" and {args.montage}" if args.montage else ""))
     return 0
