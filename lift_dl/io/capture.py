@@ -17,18 +17,23 @@ the N x N grid onto ``Reg_Size / |cos theta|`` sensor pixels. By default the raw
 pixels are the sinogram bins: the geometry uses ``resampling=True`` with pixel pitch
 ``N / Reg_Size``, one rectangular sinogram of ``n_bins`` = the widest window (odd), and no
 interpolation: each window starts at an integer pixel and the fractional part of the
-centre goes into the geometry's ``shifts``. Bins outside a lenslet's own window (which see
-a neighbouring sub-image) are zeroed. ``resample_windows=True`` instead resamples every
-window to N samples with a polyphase filter, as the authors do, for a ``resampling=False``
-geometry of pitch 1.
+centre goes into the geometry's ``shifts``. The oblique lenslets' windows would overlap
+their neighbours' sub-images, so each sensor pixel is given to the lenslet with the
+nearest centre only; :attr:`CaptureLayout.measured` marks the bins that are data (the
+sinograms are zero elsewhere, and the reconstruction leaves those bins out). With
+``resample_windows=True`` every window is resampled to N samples with a polyphase filter,
+as the authors do, for a ``resampling=False`` geometry of pitch 1.
 
-Orientation (checked on the captures, see tests/test_captures.py): the authors' ``Angle``
+Orientation (checked on the captures in tests/test_captures.py): the authors' ``Angle``
 maps to ``theta = Angle - 90`` (:func:`lift_dl.geometry.author_angle_to_theta`) and the
-sinogram bins run in the direction of increasing sensor pixel. The two other candidates
-(theta sign flipped, or each window reversed) leave the views inconsistent: a
-reconstruction explains far less of the data and a point of the helical fibre becomes a
-ghosted star. Flipping both at once only mirrors the image left-right, which the data
-cannot tell apart; LIFT-DL keeps the authors' handedness.
+bins run towards increasing sensor pixel; this is the authors' forward model (rotate by
+``90 - Angle``, sum the columns) in LIFT-DL's convention. Negating every angle or
+reversing every window is an exact symmetry of the grid (a vertical flip, a half turn):
+the data fit is identical, so the captures cannot choose, and LIFT-DL keeps the authors'
+handedness. What the data do decide: the resampling factor cos(theta) of each lenslet
+and the pairing of angles with sub-images (without the factor, or with the angles in
+reverse order, the views disagree), the direction of the distortion correction (MATLAB
+``imwarp`` semantics: the views' time profiles then agree best) and the focus (shear).
 """
 from __future__ import annotations
 

@@ -95,7 +95,8 @@ class CubeWriter:
             fh.create_dataset("cube", shape=self.shape, dtype=self.dtype,
                               chunks=(1, *self.shape[1:]))
             for k, v in self.meta.items():
-                fh["cube"].attrs[k] = v if isinstance(v, (str, int, float)) else json.dumps(v)
+                if v is not None:  # HDF5 has no null: an absent attribute reads as None
+                    fh["cube"].attrs[k] = v if isinstance(v, (str, int, float)) else json.dumps(v)
             return fh
         import tifffile
         big = np.prod(self.shape) * self.dtype.itemsize > 2 ** 31
