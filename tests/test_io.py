@@ -71,6 +71,9 @@ def test_calibration_fields_map_into_lift_dl_conventions(calib_file):
     assert c.psf.shape == (31, 31) and c.depth_centers.shape == (5, 3) and c.pixel_size == pytest.approx(0.0126)
     np.testing.assert_allclose(c.lenslet_centers(shear=1.5), c.centers + 1.5 * (np.arange(5) - 2))
     np.testing.assert_allclose(c.lenslet_centers(depth=2), CENTERS_1B - 1 + 2 * (np.arange(5) - 2))
+    flat = load_calibration(save_mat(calib_file.parent / "flat.mat", Calib_Res=calib_struct(RESAMPLE=np.uint8(0))))
+    assert not flat.resample and np.all(flat.window_widths() == 31)
+    assert not CaptureLayout(flat, SENSOR).geometry.resampling
 
 
 def test_calibration_errors(tmp_path):
@@ -154,6 +157,15 @@ def test_distortion_projective_against_exact_inverse_map():
     np.testing.assert_allclose(out[inside], (0.3 * xs - 0.7 * ys + 5.0)[inside], atol=1e-9)
     with pytest.raises(ValueError, match="3x3"):
         correct_distortion(img, np.eye(2))
+
+
+def test_undecodable_distortion_is_refused_with_the_reason(tmp_path):
+    cap = load_capture(save_mat(tmp_path / "c.mat", image_t=np.random.default_rng(6).random((3, SENSOR)),
+                                Calib_Res=calib_struct(streak_tform=np.eye(2))))
+    assert cap.calibration.streak_tform is None and "not a 3x3 matrix" in cap.calibration.streak_tform_note
+    with pytest.raises(ValueError, match="not a 3x3 matrix.*--no-distortion"):
+        cap.corrected()
+    assert cap.corrected(distortion=False).shape == (3, SENSOR)
 
 
 def test_single_line_capture_is_not_warped(tmp_path):

@@ -50,14 +50,14 @@ from ..geometry import LiftGeometry, author_angle_to_theta
 REQUIRED_FIELDS = ("Angle", "sub_img_cnt", "Reg_Size")
 
 
-def _load_mat(path: Path, variable_names=None) -> dict[str, Any]:
+def _load_mat(path: Path) -> dict[str, Any]:
     with warnings.catch_warnings():  # mat-io sets a pandas option that pandas >= 3 deprecates
         warnings.simplefilter("ignore")
         import matio
     if not path.is_file():
         raise FileNotFoundError(f"no such file: {path}")
     try:
-        return matio.load_from_mat(str(path), variable_names=variable_names)
+        return matio.load_from_mat(str(path))
     except Exception as exc:  # matio raises several kinds for a file that is not a .mat
         raise ValueError(f"{path} is not a readable MATLAB .mat file ({exc})") from exc
 
@@ -89,7 +89,9 @@ def _projective_matrix(tform) -> tuple[np.ndarray | None, str | None]:
     if classname not in ("projective2d", "affine2d"):
         return None, (f"streak_tform is a MATLAB {classname}; LIFT-DL decodes projective2d and "
                       "affine2d only")
-    props = tform.properties["any"]
+    props = tform.properties.get("any")
+    if props is None or "TransformationMatrix" not in (props.dtype.names or ()):
+        return None, f"streak_tform ({classname}) holds no TransformationMatrix"
     matrix = np.asarray(props["TransformationMatrix"].reshape(-1)[0], dtype=np.float64)
     if matrix.shape != (3, 3) or not np.all(np.isfinite(matrix)):
         return None, f"streak_tform matrix of shape {matrix.shape} is not a finite 3x3 matrix"
@@ -111,7 +113,6 @@ class CameraCalibration:
         streak_tform: 3x3 projective streak distortion, MATLAB row-vector convention
             (``[u v w] = [x y 1] @ T`` with 1-based x = column, y = row), or None.
         streak_tform_note: why ``streak_tform`` is None although the file had one.
-        invert: the authors' ``IMG_INV`` (rotate reconstructions by 180 deg).
         source: where it was read from.
     """
 
@@ -125,7 +126,6 @@ class CameraCalibration:
     pixel_size: float | None = None
     streak_tform: np.ndarray | None = None
     streak_tform_note: str | None = None
-    invert: bool = False
     source: str = ""
 
     def __post_init__(self) -> None:
@@ -206,15 +206,13 @@ def _calibration_from_struct(struct, source: str) -> CameraCalibration:
     tform, note = (None, None)
     if get("streak_tform") is not None:
         tform, note = _projective_matrix(get("streak_tform"))
-    pixel = get("pixelSize")
+    pixel, resample = get("pixelSize"), get("RESAMPLE")
     return CameraCalibration(
         angles_deg=angles, centers=centers, reg_size=int(round(float(reg[0]))),
-        resample=bool(np.asarray(get("RESAMPLE") if "RESAMPLE" in names else 1).reshape(-1)[0]),
+        resample=True if resample is None else bool(np.asarray(resample).reshape(-1)[0]),
         depth_centers=depth, psf=psfs["PSF"], td_psf=psfs["TD_PSF"],
         pixel_size=None if pixel is None else float(np.asarray(pixel).reshape(-1)[0]),
-        streak_tform=tform, streak_tform_note=note,
-        invert=bool(np.asarray(get("IMG_INV") if "IMG_INV" in names else 0).reshape(-1)[0]),
-        source=source)
+        streak_tform=tform, streak_tform_note=note, source=source)
 
 
 def load_calibration(path) -> CameraCalibration:
