@@ -6,7 +6,9 @@ Two kinds of input:
   own ``Calib_Res``): distortion correction, normalisation, windows, geometry, all from
   the calibration (:mod:`lift_dl.io.capture`);
 * frames ``.npy`` / ``.h5`` / ``.tif``, (T, views, bins) sinograms or (T, sensor_length)
-  lines, with ``--geometry`` (YAML or JSON of a :class:`~lift_dl.geometry.LiftGeometry`).
+  lines, with ``--geometry`` (YAML or JSON of a :class:`~lift_dl.geometry.LiftGeometry`);
+  with ``--method onnx|torch`` the camera comes from ``--model`` (an exported ``.onnx``
+  or a training checkpoint) and ``--geometry``, when given, must match it.
 """
 from __future__ import annotations
 
@@ -20,6 +22,8 @@ from ..geometry import LiftGeometry
 from ..io import CaptureLayout, CubeWriter, load_capture, read_frames
 from .focus import focus_shear
 from .reconstructor import BACKENDS, make_reconstructor
+
+LEARNED = ("onnx", "torch")
 
 #: The authors crop their time-resolved PSF to its centre before Richardson-Lucy.
 TD_PSF_MARGIN = 19
@@ -94,16 +98,35 @@ def _capture_frames(args, notes: dict):
                 iterations=30 if capture.transient else 50, support="disc", measured=lay.measured)
 
 
+def _model_geometry(args) -> LiftGeometry | None:
+    """The camera of ``--model`` for the learned methods (None for the classical ones)."""
+    if args.method not in LEARNED:
+        if args.model is not None:
+            raise ValueError(f"--model is for --method {' or '.join(LEARNED)}, not {args.method}")
+        return None
+    if args.model is None:
+        raise ValueError(f"--method {args.method} needs --model (an exported .onnx or a checkpoint)")
+    if args.method == "onnx":
+        from ..export import OnnxModel
+        return OnnxModel(args.model).geometry
+    from ..train.checkpoints import load_model
+    return load_model(Path(args.model)).geometry
+
+
 def _file_frames(args, notes: dict):
-    """The same for a frame file with ``--geometry``."""
-    if args.geometry is None:
+    """The same for a frame file with ``--geometry`` (or the camera of ``--model``)."""
+    model_geometry = _model_geometry(args)
+    if args.geometry is None and model_geometry is None:
         raise ValueError(f"{args.input} is not a capture .mat: give its camera with --geometry")
     for flag, value in (("--shear", args.shear), ("--depth", args.depth), ("--calibration", args.calibration)):
         if value is not None:
             raise ValueError(f"{flag} applies to capture .mat files; a frame file's camera is its --geometry")
     if args.resample_windows or args.no_distortion:
         raise ValueError("--resample-windows and --no-distortion apply to capture .mat files only")
-    geometry = _read_geometry(args.geometry)
+    geometry = _read_geometry(args.geometry) if args.geometry else model_geometry
+    if model_geometry is not None and geometry.fingerprint() != model_geometry.fingerprint():
+        raise ValueError(f"--model {args.model} was made for geometry {model_geometry.name} "
+                         f"({model_geometry.fingerprint()}), --geometry is {geometry.name} ({geometry.fingerprint()})")
     frames = read_frames(args.input, args.key)
     if frames.ndim == 1 or (frames.ndim == 2 and frames.shape[-1] != geometry.sensor_length):
         raise ValueError(f"{args.input}: frames of shape {frames.shape} need a leading time axis "
@@ -133,6 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibration", help="Calib_Res .mat (default: the capture's own)")
     p.add_argument("--geometry", help="camera .yaml/.json for frame files")
     p.add_argument("--method", default="fista", choices=sorted(BACKENDS))
+    p.add_argument("--model", help="for --method onnx: the exported .onnx; for torch: a training checkpoint")
     p.add_argument("--rows", help="time rows a:b (python slice; default all)")
     p.add_argument("--iterations", type=int, help="FISTA iterations (default 50 for one line, 30 for a volume)")
     p.add_argument("--reg", default="l1", choices=["l1", "tv", "none"])
@@ -184,6 +208,9 @@ def _run(args) -> dict:
     support = job["support"] if args.support is None else (None if args.support == "none" else args.support)
     options = dict(chunk=args.chunk, support=support, measured=job["measured"], psf=job["psf"],
                    rl_iterations=args.rl_iterations, progress=not args.quiet)
+    if args.method in LEARNED:
+        options.update(model=args.model, **({"threads": args.threads} if args.method == "onnx" else {}))
+        notes.update(model=str(args.model))
     if args.method == "fista":
         options.update(reg=None if args.reg == "none" else args.reg, weight=args.weight,
                        iterations=args.iterations or job["iterations"])
