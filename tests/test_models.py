@@ -134,6 +134,8 @@ def test_dann_refuses_other_geometries_input():
         model(torch.zeros(2, G32.n_views, G32.n_bins, dtype=torch.int64))
     with pytest.raises(ValueError, match="not divisible"):
         DANN(LiftGeometry.preset("lift7_limited", image_size=36), {"depth": 3})
+    with pytest.raises(ValueError, match=r"unknown U-net option\(s\) \['dept'\]"):
+        DANN(G32, {"dept": 2})
 
 
 def test_dann_weights_carry_their_geometry():

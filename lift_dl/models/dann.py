@@ -13,6 +13,9 @@ from .adjoint import AdjointLayer
 from .unet import UNet
 
 
+UNET_OPTIONS = {"depth", "base_width", "residual"}
+
+
 def _tracing() -> bool:
     """True while the graph is traced or exported (data-dependent checks are skipped)."""
     return torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling()
@@ -37,9 +40,9 @@ class DANN(nn.Module):
                  learn_view_weights: bool = False):
         super().__init__()
         unet = dict(unet or {})
-        for key in ("in_channels", "out_channels"):
-            if unet.get(key, 1) != 1:
-                raise ValueError(f"the DANN's U-net works on one channel, got unet.{key}={unet[key]}")
+        unknown = sorted(set(unet) - UNET_OPTIONS)
+        if unknown:
+            raise ValueError(f"unknown U-net option(s) {unknown}; known: {sorted(UNET_OPTIONS)}")
         self.adjoint = AdjointLayer(geometry, learn_view_weights=learn_view_weights)
         self.unet = UNet(**unet)
         n = geometry.image_size

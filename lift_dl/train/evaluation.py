@@ -34,12 +34,13 @@ def timed_batches(fn: Callable[[torch.Tensor], torch.Tensor], y: torch.Tensor, b
                   device: torch.device, desc: str = "", progress: bool = False,
                   warmup: int | None = None) -> tuple[torch.Tensor, float]:
     """``fn`` over ``y`` in batches on ``device``: (outputs on CPU, ms per frame).
-    ``warmup`` frames (default one batch) go through first, untimed."""
+    ``warmup`` frames (default one batch, 0 for none) go through first, untimed."""
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     chunks = list(torch.split(y, batch_size))
     with torch.no_grad():
-        fn(chunks[0][:warmup].to(device))  # warm-up: caches, kernels, allocator
+        if warmup != 0:
+            fn(chunks[0][:warmup].to(device))  # warm-up: caches, kernels, allocator
         _sync(device)
         outs, elapsed = [], 0.0
         for chunk in tqdm(chunks, desc=desc, disable=not progress, leave=False):

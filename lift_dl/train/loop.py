@@ -164,7 +164,7 @@ def validate(model: DANN, y: torch.Tensor, x: torch.Tensor, batch_size: int,
     """Validation loss (MSE), PSNR and SSIM of ``model`` (left in train mode)."""
     model.eval()
     try:
-        pred, _ = timed_batches(model, y, batch_size, device)
+        pred, _ = timed_batches(model, y, batch_size, device, warmup=0)
     finally:
         model.train()
     return {"val_loss": float(torch.nn.functional.mse_loss(pred, x)),
