@@ -3,6 +3,8 @@
 * ``lift bench operator``: A and A^T per frame at N=128, 7 views, T = 1, 64, 1000,
   against scikit-image's ``radon`` / ``iradon`` (filter off) on the same angles.
 * ``lift bench fista``: 100 FISTA-TV iterations per frame, batched over T frames.
+* ``lift bench inference``: a 128 x 128 x T datacube through onnxruntime against eager
+  torch and FISTA-TV (100 iterations), and the peak memory of the streaming path.
 * ``lift bench data``: dataset synthesis and writing (lift_dl.data.bench).
 """
 from __future__ import annotations
@@ -75,10 +77,81 @@ def bench_fista(image_size: int = 128, frames: int = 1000, iterations: int = 100
                 us_per_frame_iteration=total / frames / iterations * 1e6)
 
 
+def _streaming_peak_rss(onnx_path: str, frames: int, image_size: int) -> dict:
+    """Stream ``frames`` sinograms from a memory-mapped .npy through onnxruntime into an
+    .h5 cube in a fresh process; its peak resident memory (MiB) and time."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    code = f"""
+import json, resource, time, numpy as np
+from lift_dl.infer import make_reconstructor
+from lift_dl.io import CubeWriter
+rec = make_reconstructor("onnx", None, model={onnx_path!r}, chunk=64, progress=False)
+g = rec.geometry
+path = {{tmp!r}} + "/frames.npy"
+mm = np.lib.format.open_memmap(path, mode="w+", dtype=np.float32, shape=({frames}, g.n_views, g.n_bins))
+for i in range(0, {frames}, 1000):
+    mm[i:i + 1000] = np.random.default_rng(i).random((min(1000, {frames} - i), g.n_views, g.n_bins), dtype=np.float32)
+mm.flush(); del mm
+frames = np.load(path, mmap_mode="r")
+t0 = time.perf_counter()
+with CubeWriter({{tmp!r}} + "/cube.h5", ({frames}, {image_size}, {image_size}), g) as w:
+    stats = rec.stream(frames, w.write)
+print(json.dumps(dict(seconds=time.perf_counter() - t0,
+                      peak_rss_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)))
+"""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = subprocess.run([sys.executable, "-c", code.replace("{tmp!r}", repr(tmp))],
+                             capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def bench_inference(image_size: int = 128, frames: int = 1000, fista_frames: int = 64,
+                    checkpoint: str | None = None, memory_frames=(1000, 10000)) -> dict:
+    """ONNX vs eager torch vs FISTA-TV per frame, and streaming peak memory."""
+    import tempfile
+
+    from .export import OnnxModel, export_onnx
+    from .models import DANN
+    from .recon import fista
+
+    if checkpoint:
+        model = DANN.from_checkpoint(checkpoint)
+    else:
+        model = DANN(LiftGeometry.preset("lift7_limited", image_size=image_size),
+                     {"depth": 3, "base_width": 16}).eval()
+    g = model.geometry
+    op = LiftOperator(g)
+    gen = torch.Generator().manual_seed(0)
+    y = op.A(torch.rand(frames, g.image_size, g.image_size, generator=gen))
+    out: dict = {"T": frames, "image_size": g.image_size, "threads": torch.get_num_threads()}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = f"{tmp}/dann.onnx"
+        export_onnx(model, path, verify_frames=y[:8])
+        om = OnnxModel(path)
+        chunk = 64
+        run_onnx = lambda: [om(y[i:i + chunk].numpy()) for i in range(0, frames, chunk)]  # noqa: E731
+        with torch.no_grad():
+            run_torch = lambda: [model(y[i:i + chunk]) for i in range(0, frames, chunk)]  # noqa: E731
+            out["torch_s_per_frame"] = _per_frame(run_torch, frames, repeat=1)
+        out["onnx_s_per_frame"] = _per_frame(run_onnx, frames, repeat=1)
+        op.norm()
+        out["fista_s_per_frame"] = _per_frame(
+            lambda: fista(op, y[:fista_frames], reg="tv", weight=3e-3, max_iter=100, tol=0.0), fista_frames, 1)
+        out["fista_frames"] = fista_frames
+        out["memory"] = {T: _streaming_peak_rss(path, T, g.image_size) for T in memory_frames}
+    return out
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="lift bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=["operator", "fista", "data"])
+    p.add_argument("what", choices=["operator", "fista", "inference", "data"])
+    p.add_argument("--checkpoint", help="inference: a trained DANN (default: an untrained one, same speed)")
+    p.add_argument("--memory-frames", type=int, nargs="*", default=[1000, 10000])
     p.add_argument("--image-size", type=int, default=128)
     p.add_argument("--frames", type=int, default=1000)
     args, rest = p.parse_known_args(argv)
@@ -93,6 +166,21 @@ def main(argv: list[str]) -> int:
             print(f"{r['T']:>6} {r['ours_A_us']:9.1f} {r['ours_AT_us']:9.1f} "
                   f"{r['ours_A_us'] + r['ours_AT_us']:9.1f} | {r['skimage_radon_us']:9.1f} "
                   f"{r['skimage_iradon_us']:9.1f} | {r['ratio']:5.1f}x")
+        return 0
+    if args.what == "inference":
+        r = bench_inference(args.image_size, args.frames, checkpoint=args.checkpoint,
+                            memory_frames=tuple(args.memory_frames))
+        print(f"DANN inference, N={r['image_size']}, T={r['T']} frames, {r['threads']} threads, batches of 64")
+        rows = [("onnxruntime", r["onnx_s_per_frame"]), ("eager torch", r["torch_s_per_frame"]),
+                (f"FISTA-TV 100 it. ({r['fista_frames']} frames)", r["fista_s_per_frame"])]
+        for name, s in rows:
+            print(f"  {name:<28} {s * 1e3:9.2f} ms/frame  {1 / s:9.1f} frames/s  "
+                  f"datacube of {r['T']}: {s * r['T']:8.1f} s")
+        print(f"  onnxruntime vs eager torch: {r['torch_s_per_frame'] / r['onnx_s_per_frame']:.2f}x; "
+              f"vs FISTA-TV: {r['fista_s_per_frame'] / r['onnx_s_per_frame']:.0f}x")
+        for T, m in r["memory"].items():
+            print(f"  streaming T={T:>6} (memmap .npy -> .h5): peak RSS {m['peak_rss_mib']:7.1f} MiB, "
+                  f"{m['seconds']:.1f} s")
         return 0
     r = bench_fista(args.image_size, args.frames)
     print(f"FISTA-TV, N={args.image_size}, 7 views, {r['iterations']} iterations, T={r['T']} frames: "
