@@ -218,6 +218,21 @@ def test_fresh_run_refuses_to_overwrite_and_foreign_resume_fails(finished_run, s
                      "model.unet.base_width=8"))
 
 
+def test_dataset_of_another_camera_is_refused(tmp_path, shared_data, finished_run):
+    with pytest.raises(ValueError, match="was made for camera 'lift7_limited'"):
+        run(make_cfg(tmp_path, f"data.dir={shared_data}", "camera=lift7_full"))
+    with pytest.raises(ValueError, match="holds 48 samples but data.n_train=40"):
+        run(make_cfg(tmp_path, f"data.dir={shared_data}", "data.n_train=40"))
+
+
+def test_on_the_fly_training_makes_only_val_and_test_files(tmp_path):
+    metrics = run(make_cfg(tmp_path, "data.on_the_fly=true", "trainer.max_epochs=1", "eval.baselines=false",
+                           "eval.bar_widths=[]"))
+    assert sorted(p.name for p in (tmp_path / "data").iterdir()) == ["test.h5", "val.h5"]
+    assert set(metrics) >= {"dann", "geometry_fingerprint"} and "fista" not in metrics
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.ckpt")["progress"]["global_step"] == 6
+
+
 def test_crash_after_a_checkpoint_then_resume_matches_uninterrupted(tmp_path, finished_run, shared_data,
                                                                     monkeypatch):
     """The run dies right after its 5th checkpoint write (step 8, inside epoch 2);
