@@ -43,11 +43,10 @@ def one_thread():
 
 
 def reconstruct(capture, rows, shear, *, psf=None, iterations=30, **layout):
-    image = capture.corrected()[rows]
-    lay = CaptureLayout(capture.calibration, image.shape[1], shear=shear, **layout)
+    sino, lay = capture.sinograms(rows, shear=shear, **layout)
     rec = make_reconstructor("fista", lay.geometry, support="disc", measured=lay.measured, psf=psf,
                              iterations=iterations, progress=False)
-    return rec(lay.sinograms(image))
+    return rec(sino)
 
 
 def central(n: int, frac: float = 0.8) -> np.ndarray:
@@ -106,8 +105,8 @@ def test_nlos_files_read_but_their_distortion_is_refused():
     assert "PolynomialTransformation2D" in cap.calibration.streak_tform_note
     with pytest.raises(ValueError, match="PolynomialTransformation2D.*--no-distortion"):
         cap.corrected()
-    sino, geom = cap.sinograms(slice(250, 252), distortion=False)
-    assert sino.shape == (2, 7, geom.n_bins) and np.isfinite(sino).all()
+    sino, lay = cap.sinograms(slice(250, 252), distortion=False)
+    assert sino.shape == (2, 7, lay.geometry.n_bins) and np.isfinite(sino).all()
 
 
 def test_distortion_correction_aligns_the_views_in_time(dof_helix, des_helix):

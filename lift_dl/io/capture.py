@@ -382,17 +382,18 @@ class Capture:
         return minmax_normalize(image) if normalize else image
 
     def sinograms(self, rows: slice | None = None, *, distortion: bool | None = None,
-                  normalize: bool = True, **layout) -> tuple[np.ndarray, LiftGeometry]:
-        """Sinograms (T', V, B) of the selected time rows and the geometry they fit.
+                  normalize: bool = True, **layout) -> tuple[np.ndarray, "CaptureLayout"]:
+        """Sinograms (T', V, B) of the selected time rows and the :class:`CaptureLayout`
+        that cut them (its ``geometry`` and ``measured`` bins go to the reconstruction).
 
-        ``layout`` goes to :class:`CaptureLayout` (depth, shear, resample_windows)."""
+        ``layout`` goes to :class:`CaptureLayout` (depth, shear, resample_windows, exclusive)."""
         image = self.corrected(distortion=distortion, normalize=normalize)
         if rows is not None:
             image = image[rows]
             if image.shape[0] == 0:
                 raise ValueError(f"row selection {rows} is empty for a capture of {self.n_rows} rows")
         lay = CaptureLayout(self.calibration, image.shape[1], **layout)
-        return lay.sinograms(image), lay.geometry
+        return lay.sinograms(image), lay
 
 
 def load_capture(path, calibration=None) -> Capture:

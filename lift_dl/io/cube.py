@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from ..files import atomic_write_text
 from ..geometry import LiftGeometry
 
 CUBE_SUFFIXES = (".npy", ".h5", ".hdf5", ".tif", ".tiff")
@@ -33,19 +34,6 @@ def sidecar_path(path) -> Path:
     """Where the geometry of a ``.npy`` cube is kept: ``<name>.geometry.json``."""
     path = Path(path)
     return path.with_name(path.stem + ".geometry.json")
-
-
-def atomic_write_text(path, text: str) -> None:
-    """Write a text file through a temporary file and a rename."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 class CubeWriter:
