@@ -22,7 +22,7 @@ import numpy as np
 import yaml
 
 from ..geometry import LiftGeometry
-from .error_runtime import atomic_write_text
+from ..files import atomic_savefig, atomic_write_text
 
 METHODS = ("dann", "fista", "fbp")
 FIELDS = ("job", "n_views", "angular_range", "photons", "image_size", "compression", "method",
@@ -159,7 +159,7 @@ def write_ablation(rows: list[dict], output: str | Path) -> dict[str, Path]:
             top.set_xlabel("N / n")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(paths["png"], dpi=120)
+    atomic_savefig(fig, paths["png"])
     plt.close(fig)
     swept = sorted({r["photons"] for r in done if r["photons"] is not None})
     if len(swept) > 1:
@@ -176,6 +176,6 @@ def write_ablation(rows: list[dict], output: str | Path) -> dict[str, Path]:
         ax.legend()
         fig.tight_layout()
         paths["photons_png"] = out / "ablation_photons.png"
-        fig.savefig(paths["photons_png"], dpi=120)
+        atomic_savefig(fig, paths["photons_png"])
         plt.close(fig)
     return paths

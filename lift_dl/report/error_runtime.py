@@ -10,28 +10,15 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
+
+from ..files import atomic_savefig, atomic_write_text
 
 FISTA_ITERATIONS = (5, 10, 20, 50, 100, 200)
 FIELDS = ("method", "iterations", "psnr", "ssim", "ms_per_frame")
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temp file and a rename."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _timed(fn, frames: int):
@@ -123,11 +110,8 @@ def write_report(rows: list[dict], output: Path, title: str) -> dict[str, Path]:
     axes[0].legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(dir=output, suffix=".png")
-    os.close(fd)
-    fig.savefig(tmp, dpi=120)
+    atomic_savefig(fig, paths["png"])
     plt.close(fig)
-    os.replace(tmp, paths["png"])
     return paths
 
 
