@@ -12,6 +12,7 @@ defaults:
   - experiment: null
 
 seed: 0
+threads: null       # torch CPU threads for this run (null: torch's default)
 device: auto        # auto (CUDA when present, else CPU) | cpu | cuda | cuda:N
 resume: null        # null: fresh run | auto: continue run_dir's checkpoints/last.ckpt | path/to/file.ckpt
 run_dir: ${hydra:runtime.output_dir}

@@ -99,6 +99,8 @@ def check_config(cfg: DictConfig) -> None:
         raise ValueError(f"optim.scheduler must be one of {SCHEDULERS}, got {cfg.optim.scheduler!r}")
     if cfg.resume not in (None, "auto") and not Path(str(cfg.resume)).is_file():
         raise ValueError(f"resume must be null, 'auto' or an existing checkpoint file, got {cfg.resume!r}")
+    if cfg.get("threads") is not None:
+        positive_int(cfg.threads, "threads")
 
 
 def _checkpoint_to_resume(cfg: DictConfig, ckpt_dir: Path) -> Path | None:
@@ -175,6 +177,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     """Train, checkpoint and evaluate as ``cfg`` says; returns the ``metrics.json`` content
     (an empty dict on ranks other than 0)."""
     check_config(cfg)
+    if cfg.get("threads") is not None:  # sweeps running jobs side by side cap each job's threads
+        torch.set_num_threads(int(cfg.threads))
     ctx = D.setup(str(cfg.device))
     deterministic = torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
     torch.use_deterministic_algorithms(bool(cfg.trainer.deterministic), warn_only=True)
