@@ -6,6 +6,7 @@ n_val: 200
 n_test: 200
 batch_size: 16
 num_workers: 0
+gen_workers: 2          # processes rendering the dataset files (0: in this process, as sweep jobs must)
 dir: null               # folder with train/val/test.h5; null: <run folder>/data
 on_the_fly: false       # training pairs rendered on the fly (SyntheticPairs, n_train per epoch)
 fresh_each_epoch: true  # on the fly: new pairs every epoch (false: the same n_train pairs)

@@ -23,6 +23,7 @@ data:
   n_val: 100
   n_test: 100
   on_the_fly: true
+  gen_workers: 0      # a launcher's job process cannot start worker processes of its own
 trainer:
   max_epochs: 4
   progress: false

@@ -141,13 +141,15 @@ def write_ablation(rows: list[dict], output: str | Path) -> dict[str, Path]:
     done = [r for r in rows if r["status"] == "complete" and r["n_views"]]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     styles = {"dann": "o-", "fista": "s--", "fbp": "^:"}
+    colours = {"dann": "C0", "fista": "C1", "fbp": "C2"}            # one colour per method,
+    dashes = {"full": "-", "limited": "--", "dove": ":", "rot3": "-."}  # one line style per range
     for (method, label), group in itertools.groupby(
             sorted(done, key=lambda r: (r["method"], r["angular_range"], r["photons"] or 0, r["n_views"])),
             key=lambda r: (r["method"], r["angular_range"])):
         group = list(group)
         for ax, key in zip(axes, ("psnr", "ssim")):
-            ax.plot([r["n_views"] for r in group], [r[key] for r in group], styles.get(method, "o-"),
-                    label=f"{method}, {label}")
+            ax.plot([r["n_views"] for r in group], [r[key] for r in group], styles.get(method, "o-")[0],
+                    linestyle=dashes.get(label, "-"), color=colours.get(method), label=f"{method}, {label}")
     for ax, key in zip(axes, ("PSNR (dB)", "SSIM")):
         ax.set_xlabel("number of projections n (compression factor N/n on top)")
         ax.set_ylabel(key)

@@ -54,7 +54,8 @@ def build_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path, ctx: Di
                          "camera": OmegaConf.to_container(cfg.camera, resolve=True),
                          "noise": OmegaConf.to_container(cfg.noise, resolve=True),
                          "seed": int(cfg.seed), "output": str(folder), "splits": missing,
-                         "progress": bool(cfg.trainer.progress), **{f"n_{s}": counts[s] for s in missing}})
+                         "progress": bool(cfg.trainer.progress), "workers": int(data.get("gen_workers", 2)),
+                         **{f"n_{s}": counts[s] for s in missing}})
     barrier(ctx)
     for s in splits:
         have = read_info(folder / f"{s}.h5")["n_samples"]
