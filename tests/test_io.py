@@ -251,6 +251,9 @@ def test_cube_round_trip_with_geometry(tmp_path, suffix):
     if suffix == ".npy":
         assert json.loads(sidecar_path(path).read_text())["method"] == "fista"
     assert sorted(os.listdir(tmp_path)) == sorted([path.name] + ([sidecar_path(path).name] if suffix == ".npy" else []))
+    ref = tmp_path / "ref.txt"
+    ref.write_text("x")                                   # the cube gets the usual mode, not a temp file's 0600
+    assert path.stat().st_mode & 0o777 == ref.stat().st_mode & 0o777
 
 
 @pytest.mark.parametrize("suffix", [".npy", ".h5", ".tif"])

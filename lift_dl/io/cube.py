@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -68,9 +68,8 @@ class CubeWriter:
             self.meta["geometry_fingerprint"] = geometry.fingerprint()
         self.geometry = geometry
         self.written = 0
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
-        os.close(fd)
-        self._tmp = Path(tmp)
+        # a unique name beside the target, created by the format's own writer (usual file mode)
+        self._tmp = self.path.with_name(f".{self.path.name}.{uuid.uuid4().hex}.tmp")
         self._handle = self._open()
 
     # ------------------------------------------------------------ formats
@@ -129,6 +128,8 @@ class CubeWriter:
                              f"{self.path} left unchanged")
         if self.format == ".npy" and self.geometry is not None:
             atomic_write_text(sidecar_path(self.path), json.dumps(self.meta, sort_keys=True))
+        with open(self._tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
         os.replace(self._tmp, self.path)
         return self.path
 

@@ -2,11 +2,11 @@
 time and the time at which every pixel peaks (where the light pulse is when)."""
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from ..files import atomic_savefig
 
 
 _BLOCK = 64  # frames read at a time: a cube on disk is never loaded whole
@@ -92,12 +92,7 @@ def save_montage(cube, path, frames=None, n: int = 8, title: str | None = None,
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
     try:
-        fig.savefig(tmp, format="png", dpi=110)
-        os.replace(tmp, path)
+        return atomic_savefig(fig, path, dpi=110)
     finally:
         plt.close(fig)
-        Path(tmp).unlink(missing_ok=True)
-    return path
