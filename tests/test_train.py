@@ -100,6 +100,21 @@ def test_bar_resolution_sees_the_limited_view():
     assert bar_resolution(lambda y: fbp(full, y), full, widths)["horizontal"] is not None
 
 
+def test_missing_wedge_and_its_error():
+    from lift_dl.geometry import LiftGeometry
+    from lift_dl.train.evaluation import missing_wedge, wedge_error
+    wedge = missing_wedge(LiftGeometry.preset("lift7_limited", image_size=32))
+    # views within 45 deg of theta = 0 sample k along X; the wedge holds the k_Y axis, not the k_X axis
+    assert wedge[1:, 0].all() and not wedge[0, :].any() and 0.2 < float(wedge.double().mean()) < 0.34
+    assert missing_wedge(LiftGeometry.preset("lift7_full", image_size=32)) is None
+    x = torch.rand(4, 32, 32, dtype=torch.float64)
+    assert wedge_error(x, x, wedge) == 0.0 and wedge_error(torch.zeros_like(x), x, wedge) == pytest.approx(1.0)
+    rows_only = x.mean(dim=-1, keepdim=True).expand_as(x)     # varies along Y only: all k_X = 0
+    cols_only = x.mean(dim=-2, keepdim=True).expand_as(x)     # varies along X only: outside the wedge
+    assert wedge_error(rows_only + cols_only, rows_only, wedge) == pytest.approx(0.0, abs=1e-20)
+    assert wedge_error(cols_only, rows_only + cols_only, wedge) == pytest.approx(1.0)
+
+
 def test_tune_fista_picks_the_best_weight():
     from lift_dl.geometry import LiftGeometry
     from lift_dl.operator import LiftOperator
@@ -186,7 +201,7 @@ def test_tiny_training_writes_everything(finished_run):
     assert on_disk["geometry_fingerprint"] == g.fingerprint()
     for method in ("dann", "fista", "fbp"):
         m = on_disk[method]
-        assert 0 < m["psnr"] < 60 and -1 <= m["ssim"] <= 1 and m["ms_per_frame"] > 0
+        assert 0 < m["psnr"] < 60 and -1 <= m["ssim"] <= 1 and m["ms_per_frame"] > 0 and m["wedge_error"] > 0
     assert on_disk["fista"]["weight"] in (0.003, 0.03)
     assert set(on_disk["bar_resolution"]) == {"dann", "fista", "fbp"}   # N=32: widths 1..3
     rows = (run_dir / "metrics.csv").read_text().strip().splitlines()

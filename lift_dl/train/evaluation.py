@@ -1,8 +1,13 @@
 """Scoring reconstructions: DANN, FISTA-TV (weight tuned on validation data) and FBP.
 
 Every method's output is clamped to [0, 1] (the range of the ground truth) before
-PSNR and SSIM; ``ms_per_frame`` is wall time per frame over the whole split,
-processed in batches, after one warm-up batch.
+PSNR, SSIM and the missing-wedge error; ``ms_per_frame`` is wall time per frame over
+the whole split, processed in batches, after one warm-up batch.
+
+The limited-view artefact is measured two ways: ``wedge_error``, the relative error
+of the image spectrum inside the frequency wedge no view samples (Fourier slice
+theorem: view theta samples the spectrum along direction theta), and the
+bar-target resolution of :func:`bar_resolution`.
 """
 from __future__ import annotations
 
@@ -13,16 +18,45 @@ from typing import Any, Callable, Sequence
 import torch
 from tqdm.auto import tqdm
 
+from ..geometry import LiftGeometry
 from ..metrics import psnr, ssim
 from ..operator import LiftOperator
 from ..recon import fbp, fista
 
 
-def score(pred: torch.Tensor, target: torch.Tensor) -> dict[str, float]:
-    """Mean PSNR (dB) and SSIM of ``pred`` clamped to [0, 1] against ``target``, (M, N, N) each."""
+def missing_wedge(geometry: LiftGeometry) -> torch.Tensor | None:
+    """Frequencies (``torch.fft.fft2`` layout, (N, N) bool) whose direction lies farther than
+    the median spacing of the view directions from every view; None when there are none
+    (views spread over 180 deg). DC is never in the wedge."""
+    n = geometry.image_size
+    views = torch.tensor(geometry.angles_deg, dtype=torch.float64) % 180.0
+    ordered = views.sort().values
+    gaps = torch.diff(torch.cat([ordered, ordered[:1] + 180.0]))
+    spacing = float(gaps[gaps > 1e-9].median()) if bool((gaps > 1e-9).any()) else 180.0
+    k_y, k_x = -torch.fft.fftfreq(n, dtype=torch.float64)[:, None], torch.fft.fftfreq(n, dtype=torch.float64)[None, :]
+    phi = torch.rad2deg(torch.atan2(k_y.expand(n, n), k_x.expand(n, n))) % 180.0
+    diff = (phi[..., None] - views).abs() % 180.0
+    far = torch.minimum(diff, 180.0 - diff).min(-1).values > spacing + 1e-9
+    far[0, 0] = False
+    return far if bool(far.any()) else None
+
+
+def wedge_error(pred: torch.Tensor, target: torch.Tensor, wedge: torch.Tensor) -> float:
+    """|F(pred) - F(target)|^2 / |F(target)|^2 summed over the ``wedge`` frequencies of all frames."""
+    err = torch.fft.fft2(pred.double() - target.double())[..., wedge].abs().pow(2).sum()
+    ref = torch.fft.fft2(target.double())[..., wedge].abs().pow(2).sum()
+    return float(err / ref.clamp_min(1e-30))
+
+
+def score(pred: torch.Tensor, target: torch.Tensor, wedge: torch.Tensor | None = None) -> dict[str, float]:
+    """Mean PSNR (dB) and SSIM of ``pred`` clamped to [0, 1] against ``target``, (M, N, N) each,
+    and the :func:`wedge_error` when a ``wedge`` mask is given."""
     pred = pred.detach().to(torch.float64).cpu().clamp(0.0, 1.0)
     target = target.detach().to(torch.float64).cpu()
-    return {"psnr": float(psnr(pred, target).mean()), "ssim": float(ssim(pred, target).mean())}
+    out = {"psnr": float(psnr(pred, target).mean()), "ssim": float(ssim(pred, target).mean())}
+    if wedge is not None:
+        out["wedge_error"] = wedge_error(pred, target, wedge)
+    return out
 
 
 def _sync(device: torch.device) -> None:
@@ -55,8 +89,10 @@ def timed_batches(fn: Callable[[torch.Tensor], torch.Tensor], y: torch.Tensor, b
 
 
 def evaluate_model(model: torch.nn.Module, y: torch.Tensor, x: torch.Tensor, batch_size: int = 64,
-                   device: torch.device | str = "cpu", progress: bool = False) -> dict[str, float]:
-    """PSNR, SSIM and ms per frame of a model (eval mode) on measurements ``y`` with truth ``x``."""
+                   device: torch.device | str = "cpu", progress: bool = False,
+                   wedge: torch.Tensor | None = None) -> dict[str, float]:
+    """PSNR, SSIM (and wedge error) and ms per frame of a model (eval mode) on measurements
+    ``y`` with truth ``x``."""
     device = torch.device(device)
     was_training = model.training
     model.eval()
@@ -64,17 +100,18 @@ def evaluate_model(model: torch.nn.Module, y: torch.Tensor, x: torch.Tensor, bat
         pred, ms = timed_batches(model, y, batch_size, device, "dann", progress)
     finally:
         model.train(was_training)
-    return {**score(pred, x), "ms_per_frame": ms}
+    return {**score(pred, x, wedge), "ms_per_frame": ms}
 
 
 def evaluate_fbp(op: LiftOperator, y: torch.Tensor, x: torch.Tensor, batch_size: int = 64,
-                 progress: bool = False) -> dict[str, float]:
+                 progress: bool = False, wedge: torch.Tensor | None = None) -> dict[str, float]:
     pred, ms = timed_batches(lambda b: fbp(op, b), y, batch_size, torch.device("cpu"), "fbp", progress, warmup=1)
-    return {**score(pred, x), "ms_per_frame": ms}
+    return {**score(pred, x, wedge), "ms_per_frame": ms}
 
 
 def evaluate_fista(op: LiftOperator, y: torch.Tensor, x: torch.Tensor, weight: float, max_iter: int = 500,
-                   tol: float = 1e-4, batch_size: int = 64, progress: bool = False) -> dict[str, float]:
+                   tol: float = 1e-4, batch_size: int = 64, progress: bool = False,
+                   wedge: torch.Tensor | None = None) -> dict[str, float]:
     """FISTA-TV at ``weight``, each frame iterated until its relative change is below ``tol``."""
     iters: list[torch.Tensor] = []
 
@@ -85,7 +122,7 @@ def evaluate_fista(op: LiftOperator, y: torch.Tensor, x: torch.Tensor, weight: f
 
     pred, ms = timed_batches(run, y, batch_size, torch.device("cpu"), "fista", progress, warmup=1)
     counted = torch.cat(iters[1:]).double()  # the first entry is the warm-up batch
-    return {**score(pred, x), "ms_per_frame": ms, "weight": float(weight),
+    return {**score(pred, x, wedge), "ms_per_frame": ms, "weight": float(weight),
             "mean_iterations": float(counted.mean()), "max_iterations": int(counted.max())}
 
 

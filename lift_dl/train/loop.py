@@ -39,8 +39,8 @@ from . import distributed as D
 from .checkpoints import CheckpointError, atomic_write, capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from .data import build_splits
 from ..recon import fbp, fista
-from .evaluation import (bar_resolution, evaluate_fbp, evaluate_fista, evaluate_model, score, timed_batches,
-                         tune_fista)
+from .evaluation import (bar_resolution, evaluate_fbp, evaluate_fista, evaluate_model, missing_wedge, score,
+                         timed_batches, tune_fista)
 
 log = logging.getLogger(__name__)
 
@@ -315,21 +315,23 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
 
 def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits, device: torch.device) -> dict:
     """DANN (best checkpoint), FISTA-TV (weight tuned on validation) and FBP on the test split,
-    plus the bar-target resolution of each (:func:`~lift_dl.train.evaluation.bar_resolution`)."""
+    with the missing-wedge error where the views leave a wedge, plus the bar-target
+    resolution of each (see :mod:`lift_dl.train.evaluation`)."""
     from .checkpoints import load_model
     ev = cfg.eval
     show = bool(cfg.trainer.progress)
     (y_val, x_val), (y_test, x_test) = splits.val, splits.test
     model = load_model(best, map_location=device)
-    out: dict[str, Any] = {"dann": evaluate_model(model, y_test, x_test, int(ev.batch_size), device, show)}
+    wedge = missing_wedge(geometry)
+    out: dict[str, Any] = {"dann": evaluate_model(model, y_test, x_test, int(ev.batch_size), device, show, wedge)}
     if ev.baselines:
         op = LiftOperator(geometry)
         k = min(int(ev.tune_frames), y_val.shape[0])
         weight, table = tune_fista(op, y_val[:k], x_val[:k], list(ev.fista_weights), int(ev.fista_max_iter),
                                    float(ev.fista_tol), show)
         out["fista"] = {**evaluate_fista(op, y_test, x_test, weight, int(ev.fista_max_iter), float(ev.fista_tol),
-                                         int(ev.batch_size), show), "tuning_psnr": table}
-        out["fbp"] = evaluate_fbp(op, y_test, x_test, int(ev.batch_size), show)
+                                         int(ev.batch_size), show, wedge), "tuning_psnr": table}
+        out["fbp"] = evaluate_fbp(op, y_test, x_test, int(ev.batch_size), show, wedge)
     widths = [int(w) for w in ev.bar_widths if int(w) <= geometry.image_size // 10]
     if widths:
         op = LiftOperator(geometry)
