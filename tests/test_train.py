@@ -331,7 +331,7 @@ def test_kill_9_and_resume_gives_the_uninterrupted_weights(tmp_path, finished_ru
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while not last.exists() and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.02)
+        time.sleep(0.005)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert last.exists(), "the run was killed before it wrote a checkpoint"
