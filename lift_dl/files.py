@@ -37,3 +37,23 @@ def atomic_write_text(path, text: str) -> Path:
 def atomic_savefig(fig, path, dpi: int = 120) -> Path:
     """Save a matplotlib figure as PNG atomically."""
     return atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi))
+
+
+class StagedWriter:
+    """Context-manager protocol of a writer that fills a temp file: ``close()`` moves it
+    into place on success, ``abort()`` drops it when the block raises."""
+
+    def close(self):
+        raise NotImplementedError
+
+    def abort(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()

@@ -35,6 +35,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from ..files import StagedWriter
 from ..geometry import LiftGeometry
 
 FORMAT_VERSION = 1
@@ -60,7 +61,7 @@ def _attr(v: Any):
     return json.dumps(v) if isinstance(v, (dict, list, tuple)) or v is None else v
 
 
-class DatasetWriter:
+class DatasetWriter(StagedWriter):
     """Write one dataset file of exactly ``n`` samples, in appended blocks.
 
     Use as a context manager: on success the file appears under ``path``; on any
@@ -157,14 +158,6 @@ class DatasetWriter:
             self.file.close()
         self.tmp.unlink(missing_ok=True)
 
-    def __enter__(self) -> "DatasetWriter":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
 
 def write_dataset(path, images, measurements, labels, geometry: LiftGeometry, attrs: dict | None = None,

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ..files import atomic_write_text
+from ..files import StagedWriter, atomic_write_text
 from ..geometry import LiftGeometry
 
 CUBE_SUFFIXES = (".npy", ".h5", ".hdf5", ".tif", ".tiff")
@@ -36,7 +36,7 @@ def sidecar_path(path) -> Path:
     return path.with_name(path.stem + ".geometry.json")
 
 
-class CubeWriter:
+class CubeWriter(StagedWriter):
     """Stream frames into a datacube file; the file appears when all frames are written.
 
     Args:
@@ -138,14 +138,6 @@ class CubeWriter:
         self._close_handle()
         self._tmp.unlink(missing_ok=True)
 
-    def __enter__(self) -> "CubeWriter":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
 
 def write_cube(path, cube, geometry: LiftGeometry | None = None, attrs=None) -> Path:
