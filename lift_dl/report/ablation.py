@@ -130,7 +130,8 @@ def write_ablation(rows: list[dict], output: str | Path) -> dict[str, Path]:
 
     md = ["| job | views | range | photons | N/n | method | PSNR | SSIM | ms/frame | status |",
           "|---|---|---|---|---|---|---|---|---|---|"]
-    md += [f"| {r['job']} | {r['n_views'] or ''} | {r['angular_range'] or ''} | {r['photons']} | "
+    md += [f"| {r['job']} | {r['n_views'] or ''} | {r['angular_range'] or ''} | "
+           f"{'noiseless' if r['photons'] is None and r['status'] != 'missing' else r['photons'] or ''} | "
            f"{fmt(r['compression'], '.1f')} | {r['method']} | {fmt(r['psnr'], '.2f')} | "
            f"{fmt(r['ssim'], '.3f')} | {fmt(r['ms_per_frame'], '.2f')} | {r['status']} |" for r in rows]
     bad = sorted({r["job"] for r in rows if r["status"] != "complete"}, key=lambda j: (len(j), j))
