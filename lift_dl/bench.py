@@ -155,7 +155,6 @@ def main(argv: list[str]) -> int:
     p.add_argument("--image-size", type=int, default=128)
     p.add_argument("--frames", type=int, default=1000)
     args, rest = p.parse_known_args(argv)
-    torch.set_num_threads(torch.get_num_threads())
     if args.what == "data":
         return importlib.import_module("lift_dl.data.bench").main(rest)
     if args.what == "operator":

@@ -199,10 +199,11 @@ class LiftGeometry:
         lo, hi = (float(a) for a in angle_range)
         if not (math.isfinite(lo) and math.isfinite(hi)) or hi < lo:
             raise ValueError(f"angle_range must be finite (lo, hi) with hi >= lo, got {angle_range}")
-        if hi - lo >= 180.0 - 1e-9 or n_views == 1:
-            angles = lo + (hi - lo) * np.arange(n_views) / n_views if n_views > 1 else np.array([lo])
-            if n_views == 1 and hi - lo < 180.0:
-                angles = np.array([(lo + hi) / 2])
+        half_open = hi - lo >= 180.0 - 1e-9
+        if half_open:
+            angles = lo + (hi - lo) * np.arange(n_views) / n_views
+        elif n_views == 1:
+            angles = np.array([(lo + hi) / 2])
         else:
             angles = np.linspace(lo, hi, int(n_views))
         kwargs.setdefault("name", f"uniform{n_views}_{lo:g}_{hi:g}")
