@@ -4,7 +4,8 @@
   against scikit-image's ``radon`` / ``iradon`` (filter off) on the same angles.
 * ``lift bench fista``: 100 FISTA-TV iterations per frame, batched over T frames.
 * ``lift bench inference``: a 128 x 128 x T datacube through onnxruntime against eager
-  torch and FISTA-TV (100 iterations), and the peak memory of the streaming path.
+  torch and FISTA-TV (100 iterations), for model=dann and model=dann_fast (or given
+  checkpoints), and the peak memory of the streaming path.
 * ``lift bench data``: dataset synthesis and writing (lift_dl.data.bench).
 """
 from __future__ import annotations
@@ -109,40 +110,50 @@ print(json.dumps(dict(seconds=time.perf_counter() - t0,
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+# The U-nets of configs/model/dann.yaml and dann_fast.yaml (untrained: same speed as trained).
+UNTRAINED = {"dann": {"depth": 3, "base_width": 16}, "dann_fast": {"depth": 3, "base_width": 16, "downscale": 4}}
+
+
 def bench_inference(image_size: int = 128, frames: int = 1000, fista_frames: int = 64,
-                    checkpoint: str | None = None, memory_frames=(1000, 10000)) -> dict:
-    """ONNX vs eager torch vs FISTA-TV per frame, and streaming peak memory."""
+                    checkpoints: list[str] | None = None, memory_frames=(1000, 10000)) -> dict:
+    """Per frame: each model in onnxruntime and eager torch, FISTA-TV (100 iterations), and
+    the peak memory of the streaming path (per model)."""
     import tempfile
 
     from .export import OnnxModel, export_onnx
     from .models import DANN
     from .recon import fista
 
-    if checkpoint:
-        model = DANN.from_checkpoint(checkpoint)
+    if checkpoints:
+        models = {str(c): DANN.from_checkpoint(c) for c in checkpoints}
     else:
-        model = DANN(LiftGeometry.preset("lift7_limited", image_size=image_size),
-                     {"depth": 3, "base_width": 16}).eval()
-    g = model.geometry
+        g = LiftGeometry.preset("lift7_limited", image_size=image_size)
+        models = {name: DANN(g, unet).eval() for name, unet in UNTRAINED.items()}
+    g = next(iter(models.values())).geometry
     op = LiftOperator(g)
     gen = torch.Generator().manual_seed(0)
     y = op.A(torch.rand(frames, g.image_size, g.image_size, generator=gen))
-    out: dict = {"T": frames, "image_size": g.image_size, "threads": torch.get_num_threads()}
+    out: dict = {"T": frames, "image_size": g.image_size, "threads": torch.get_num_threads(), "models": {}}
+    chunk = 64
     with tempfile.TemporaryDirectory() as tmp:
-        path = f"{tmp}/dann.onnx"
-        export_onnx(model, path, verify_frames=y[:8])
-        om = OnnxModel(path)
-        chunk = 64
-        run_onnx = lambda: [om(y[i:i + chunk].numpy()) for i in range(0, frames, chunk)]  # noqa: E731
-        with torch.no_grad():
-            run_torch = lambda: [model(y[i:i + chunk]) for i in range(0, frames, chunk)]  # noqa: E731
-            out["torch_s_per_frame"] = _per_frame(run_torch, frames, repeat=1)
-        out["onnx_s_per_frame"] = _per_frame(run_onnx, frames, repeat=1)
+        for k, (name, model) in enumerate(models.items()):
+            if model.geometry.fingerprint() != g.fingerprint():
+                raise ValueError(f"{name} is for geometry {model.geometry.name}, the first model for {g.name}")
+            path = f"{tmp}/dann{k}.onnx"
+            export_onnx(model, path, verify_frames=y[:8])
+            om = OnnxModel(path)
+            r = {"unet": model.config()["unet"]}
+            with torch.no_grad():
+                r["torch_s_per_frame"] = _per_frame(
+                    lambda: [model(y[i:i + chunk]) for i in range(0, frames, chunk)], frames, repeat=1)
+            r["onnx_s_per_frame"] = _per_frame(
+                lambda: [om(y[i:i + chunk].numpy()) for i in range(0, frames, chunk)], frames, repeat=1)
+            r["memory"] = {T: _streaming_peak_rss(path, T, g.image_size) for T in memory_frames}
+            out["models"][name] = r
         op.norm()
         out["fista_s_per_frame"] = _per_frame(
             lambda: fista(op, y[:fista_frames], reg="tv", weight=3e-3, max_iter=100, tol=0.0), fista_frames, 1)
         out["fista_frames"] = fista_frames
-        out["memory"] = {T: _streaming_peak_rss(path, T, g.image_size) for T in memory_frames}
     return out
 
 
@@ -150,7 +161,8 @@ def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="lift bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("what", choices=["operator", "fista", "inference", "data"])
-    p.add_argument("--checkpoint", help="inference: a trained DANN (default: an untrained one, same speed)")
+    p.add_argument("--checkpoint", nargs="*", help="inference: trained DANN checkpoints, one camera "
+                   "(default: untrained model=dann and model=dann_fast, same speed as trained)")
     p.add_argument("--memory-frames", type=int, nargs="*", default=[1000, 10000])
     p.add_argument("--image-size", type=int, default=128)
     p.add_argument("--frames", type=int, default=1000)
@@ -167,19 +179,22 @@ def main(argv: list[str]) -> int:
                   f"{r['skimage_iradon_us']:9.1f} | {r['ratio']:5.1f}x")
         return 0
     if args.what == "inference":
-        r = bench_inference(args.image_size, args.frames, checkpoint=args.checkpoint,
+        r = bench_inference(args.image_size, args.frames, checkpoints=args.checkpoint,
                             memory_frames=tuple(args.memory_frames))
-        print(f"DANN inference, N={r['image_size']}, T={r['T']} frames, {r['threads']} threads, batches of 64")
-        rows = [("onnxruntime", r["onnx_s_per_frame"]), ("eager torch", r["torch_s_per_frame"]),
-                (f"FISTA-TV 100 it. ({r['fista_frames']} frames)", r["fista_s_per_frame"])]
-        for name, s in rows:
-            print(f"  {name:<28} {s * 1e3:9.2f} ms/frame  {1 / s:9.1f} frames/s  "
-                  f"datacube of {r['T']}: {s * r['T']:8.1f} s")
-        print(f"  onnxruntime vs eager torch: {r['torch_s_per_frame'] / r['onnx_s_per_frame']:.2f}x; "
-              f"vs FISTA-TV: {r['fista_s_per_frame'] / r['onnx_s_per_frame']:.0f}x")
-        for T, m in r["memory"].items():
-            print(f"  streaming T={T:>6} (memmap .npy -> .h5): peak RSS {m['peak_rss_mib']:7.1f} MiB, "
-                  f"{m['seconds']:.1f} s")
+        T, fista_s = r["T"], r["fista_s_per_frame"]
+        print(f"DANN inference, N={r['image_size']}, T={T} frames, {r['threads']} threads, batches of 64")
+        print(f"  {'':<34}{'ms/frame':>9}{'frames/s':>10}{'cube of ' + str(T):>14}")
+        row = lambda name, s: print(f"  {name:<34}{s * 1e3:9.2f}{1 / s:10.1f}{s * T:12.1f} s")  # noqa: E731
+        row(f"FISTA-TV 100 it. ({r['fista_frames']} frames)", fista_s)
+        for name, m in r["models"].items():
+            row(f"{name} onnxruntime", m["onnx_s_per_frame"])
+            row(f"{name} eager torch", m["torch_s_per_frame"])
+        for name, m in r["models"].items():
+            print(f"  {name} ({m['unet']}): onnxruntime {m['torch_s_per_frame'] / m['onnx_s_per_frame']:.2f}x "
+                  f"eager torch, {fista_s / m['onnx_s_per_frame']:.0f}x FISTA-TV")
+            for frames, mem in m["memory"].items():
+                print(f"    streaming T={frames:>6} (memmap .npy -> .h5): peak RSS {mem['peak_rss_mib']:7.1f} MiB, "
+                      f"{mem['seconds']:.1f} s")
         return 0
     r = bench_fista(args.image_size, args.frames)
     print(f"FISTA-TV, N={args.image_size}, 7 views, {r['iterations']} iterations, T={r['T']} frames: "

@@ -27,6 +27,21 @@ def test_unet_shapes_and_gradients(depth, size):
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters())
 
 
+def test_unet_downscale_folds_pixels_into_channels():
+    net = UNet(depth=2, base_width=4, downscale=4)
+    assert net.multiple == 16 and net.down[0][0].in_channels == 16 and net.head.out_channels == 16
+    x = torch.randn(2, 1, 32, 32, requires_grad=True)
+    out = net(x)
+    assert out.shape == x.shape
+    out.square().mean().backward()
+    assert x.grad is not None and x.grad.abs().sum() > 0
+    torch.nn.init.zeros_(net.head.weight)
+    torch.nn.init.zeros_(net.head.bias)
+    torch.testing.assert_close(net(x), x)          # residual added back at full resolution
+    with pytest.raises(ValueError, match="divisible by 16"):
+        net(torch.randn(1, 1, 24, 24))
+
+
 def test_unet_residual_output_is_input_plus_head():
     net = UNet(depth=2, base_width=4)
     torch.nn.init.zeros_(net.head.weight)
@@ -154,10 +169,11 @@ def test_dann_weights_carry_their_geometry():
         clone.load_state_dict(foreign)
 
 
-def test_dann_exports_to_onnx_with_dynamic_batch(tmp_path):
+@pytest.mark.parametrize("unet", [SMALL, {**SMALL, "downscale": 4}])
+def test_dann_exports_to_onnx_with_dynamic_batch(tmp_path, unet):
     ort = pytest.importorskip("onnxruntime")
     torch.manual_seed(0)
-    model = DANN(G32, SMALL, learn_view_weights=True)
+    model = DANN(G32, unet, learn_view_weights=True)
     model.train()
     for _ in range(2):  # non-trivial batch-norm statistics
         model(_sino(n=4, seed=1))
@@ -173,3 +189,12 @@ def test_dann_exports_to_onnx_with_dynamic_batch(tmp_path):
         ref = model(y5).numpy()
     assert out.shape == (5, 32, 32)
     assert np.abs(out - ref).max() <= 1e-4
+
+
+def test_unet_config_fills_options_added_later():
+    """Checkpoints written before an option existed still match a model built with its default."""
+    from lift_dl.models.dann import unet_config
+    old = {"depth": 2, "base_width": 4, "residual": True}
+    assert unet_config(old) == DANN(G32, SMALL).config()["unet"] == {**old, "downscale": 1}
+    with pytest.raises(ValueError, match="unknown U-net option"):
+        unet_config({"widht": 3})

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from lift_dl.geometry import LiftGeometry
-from lift_dl.operator import LiftOperator
+from lift_dl.operator import LiftOperator, TiledAdjoint, tiled_adjoint_table
 from lift_dl.phantoms import (ellipse_projections, random_ellipses, rasterize_ellipses,
                               shepp_logan_ellipses)
 
@@ -128,31 +128,31 @@ def test_dense_adjoint_matches_sparse():
     torch.testing.assert_close(op.A_adjoint_dense(y), op.A_adjoint(y), rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("size,tile", [(32, 16), (30, 8), (20, 16)])
+def test_tiled_adjoint_is_the_transpose_at_any_size(size, tile):
+    """Image sizes that are not a multiple of the tile pad and crop correctly."""
+    g = LiftGeometry.preset("lift7_limited", image_size=size, shear=0.3, shifts=[0.7, -0.4, 0, 0, 0, 0.2, 1.1])
+    op = LiftOperator(g)
+    index, weight, window = tiled_adjoint_table(g, tile)
+    side = -(-size // tile)
+    assert index.shape == (side * side, 7 * window) and weight.shape == (side * side, 7 * window, tile * tile)
+    assert np.count_nonzero(weight) == op.matrix.nnz        # every entry of A in exactly one block
+    y = torch.randn(2, 3, 7, g.n_bins, dtype=torch.float64)
+    torch.testing.assert_close(TiledAdjoint(g, tile, torch.float64)(y), op.A_adjoint(y), rtol=1e-12, atol=1e-12)
+
+
 def test_dense_adjoint_exports_to_onnx(tmp_path):
     ort = pytest.importorskip("onnxruntime")
-    g = LiftGeometry.preset("lift7_limited", image_size=32)
+    g = LiftGeometry.preset("lift7_limited", image_size=40)     # not a multiple of the tile
     op = LiftOperator(g)
-
-    class Back(torch.nn.Module):
-        def __init__(self):
-            super().__init__()
-            index, weight = op.gather_table()
-            self.register_buffer("index", index)
-            self.register_buffer("weight", weight)
-
-        def forward(self, y):
-            flat = y.reshape(y.shape[0], -1)
-            return (flat[:, self.index] * self.weight).sum(-1).reshape(-1, 32, 32)
-
     path = tmp_path / "adjoint.onnx"
     y = torch.randn(4, 7, g.n_bins)
-    torch.onnx.export(Back(), (y,), str(path), input_names=["y"], output_names=["x"],
+    torch.onnx.export(TiledAdjoint(g), (y,), str(path), input_names=["y"], output_names=["x"],
                       dynamic_axes={"y": {0: "frames"}, "x": {0: "frames"}}, dynamo=False)
     import onnx
     model = onnx.load(str(path))
     onnx.checker.check_model(model, full_check=True)
-    assert {n.op_type for n in model.graph.node} <= {"Reshape", "Gather", "Mul", "ReduceSum", "Shape",
-                                                        "Constant", "Slice", "Concat", "Unsqueeze", "Squeeze"}
+    assert "MatMul" in {n.op_type for n in model.graph.node}
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     y2 = torch.randn(9, 7, g.n_bins)
     out = sess.run(None, {"y": y2.numpy()})[0]
@@ -172,12 +172,13 @@ def test_table_memory_n128_and_n512_works():
     op = LiftOperator(g)
     x = torch.rand(128, 128)
     op.A_adjoint(op.A(x))
-    index, weight = op.gather_table()
+    op.A_adjoint_dense(op.A(x))
+    tiled = op._tiled[("cpu", torch.float32)]
     m = op.matrix
     sparse_bytes = 2 * (m.data.nbytes + m.indices.nbytes + m.indptr.nbytes)   # scipy + transpose view
     torch_bytes = sum(t.values().nbytes + t.col_indices().nbytes + t.crow_indices().nbytes
                       for t in op._mats("cpu", torch.float32))
-    total = sparse_bytes + torch_bytes + index.nbytes + weight.nbytes
+    total = sparse_bytes + torch_bytes + tiled.index.nbytes + tiled.weight.nbytes
     assert total < 50e6, total
     g512 = LiftGeometry.preset("lift7_limited", image_size=512)
     op512 = LiftOperator(g512)

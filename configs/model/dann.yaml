@@ -1,6 +1,7 @@
 # DANN: matched A^T (fixed) -> U-net with conv-BN-ReLU blocks and skip connections.
 unet:
-  depth: 3          # pooling stages; camera.image_size must be divisible by 2**depth
+  depth: 3          # pooling stages; camera.image_size must be divisible by downscale * 2**depth
   base_width: 16    # channels of the first stage, doubled per stage
   residual: true    # the U-net predicts a correction to the normalised back-projection
+  downscale: 1      # >1: stages run at 1/downscale resolution on pixel-unshuffled channels
 learn_view_weights: false  # a learnable positive weight per view before A^T

@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 from ..geometry import LiftGeometry
-from ..operator import LiftOperator
+from ..operator import LiftOperator, TiledAdjoint
 
 
 class AdjointLayer(nn.Module):
@@ -20,7 +20,8 @@ class AdjointLayer(nn.Module):
     ``s``: the DANN is then positively homogeneous, ``DANN(k y) = k DANN(y)`` for
     ``k > 0``. An all-zero input gives ``s = 0`` and ``z = 0``.
 
-    Only gather, multiply and sum are used, so the layer exports to ONNX.
+    ``A^T`` is :class:`~lift_dl.operator.TiledAdjoint` (gather, batched matmul,
+    reshapes), so the layer exports to ONNX.
 
     Args:
         geometry: the camera.
@@ -39,9 +40,7 @@ class AdjointLayer(nn.Module):
             raise TypeError(f"AdjointLayer needs a LiftGeometry, got {type(geometry).__name__}")
         self.geometry = geometry
         op = LiftOperator(geometry)
-        index, weight = op.gather_table()
-        self.register_buffer("index", index, persistent=False)
-        self.register_buffer("weight", weight, persistent=False)
+        self.transpose = TiledAdjoint(geometry)
         s_index, s_weight = geometry.sensor_table()
         self.register_buffer("sensor_index", torch.from_numpy(s_index), persistent=False)
         self.register_buffer("sensor_weight", torch.from_numpy(s_weight).float(), persistent=False)
@@ -71,10 +70,7 @@ class AdjointLayer(nn.Module):
         """Calibrated back-projection ``c * A^T (w * y)``: ``(M, V, B)`` -> ``(M, N, N)``."""
         if self.view_logits is not None:
             sino = sino * (nn.functional.softplus(self.view_logits) / math.log(2.0))[:, None]
-        flat = sino.reshape(sino.shape[0], -1)
-        bp = (flat[:, self.index] * self.weight.to(flat.dtype)).sum(-1)
-        n = self.geometry.image_size
-        return (bp * self.calibration).reshape(-1, n, n)
+        return self.transpose(sino) * self.calibration
 
     def forward(self, data: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         b = self.back_project(self.to_sinogram(data)).unsqueeze(1)

@@ -1,6 +1,7 @@
 """Deep adjoint neural network (Supplementary Note 8): data -> A^T -> U-net -> image."""
 from __future__ import annotations
 
+import inspect
 import json
 import warnings
 from typing import Any, Mapping
@@ -13,7 +14,17 @@ from .adjoint import AdjointLayer
 from .unet import UNet
 
 
-UNET_OPTIONS = {"depth", "base_width", "residual"}
+UNET_OPTIONS = ("depth", "base_width", "residual", "downscale")
+
+
+def unet_config(unet: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Every U-net option of a DANN, the given ones over :class:`UNet`'s defaults."""
+    unet = dict(unet or {})
+    unknown = sorted(set(unet) - set(UNET_OPTIONS))
+    if unknown:
+        raise ValueError(f"unknown U-net option(s) {unknown}; known: {list(UNET_OPTIONS)}")
+    defaults = inspect.signature(UNet).parameters
+    return {k: unet.get(k, defaults[k].default) for k in UNET_OPTIONS}
 
 
 def _tracing() -> bool:
@@ -29,7 +40,8 @@ class DANN(nn.Module):
 
     Args:
         geometry: the camera the model reconstructs for.
-        unet: keyword arguments of :class:`UNet` (``depth``, ``base_width``, ``residual``).
+        unet: keyword arguments of :class:`UNet` (``depth``, ``base_width``, ``residual``,
+            ``downscale``).
         learn_view_weights: see :class:`AdjointLayer`.
 
     Shape:
@@ -39,18 +51,13 @@ class DANN(nn.Module):
     def __init__(self, geometry: LiftGeometry, unet: Mapping[str, Any] | None = None,
                  learn_view_weights: bool = False):
         super().__init__()
-        unet = dict(unet or {})
-        unknown = sorted(set(unet) - UNET_OPTIONS)
-        if unknown:
-            raise ValueError(f"unknown U-net option(s) {unknown}; known: {sorted(UNET_OPTIONS)}")
+        self._unet_cfg = unet_config(unet)
         self.adjoint = AdjointLayer(geometry, learn_view_weights=learn_view_weights)
-        self.unet = UNet(**unet)
+        self.unet = UNet(**self._unet_cfg)
         n = geometry.image_size
         if n % self.unet.multiple:
             raise ValueError(f"image_size {n} of geometry {geometry.name} is not divisible by "
-                             f"2**depth = {self.unet.multiple}; change model.unet.depth or camera.image_size")
-        self._unet_cfg = {"depth": self.unet.depth, "base_width": self.unet.base_width,
-                          "residual": self.unet.residual}
+                             f"downscale * 2**depth = {self.unet.multiple}; change model.unet or camera.image_size")
         self._learn_view_weights = bool(learn_view_weights)
         self.register_buffer("geometry_record", self._geometry_record())
 

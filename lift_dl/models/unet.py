@@ -21,47 +21,52 @@ class UNet(nn.Module):
         base_width: channels of the first stage; stage k has ``base_width * 2**k``.
         in_channels, out_channels: image channels.
         residual: add the input to the output (``in_channels == out_channels``).
+        downscale: run the stages at 1/downscale resolution: the input is folded into
+            ``downscale**2`` times the channels (pixel unshuffle) and unfolded at the end
+            (pixel shuffle). 4 makes a 128 x 128 network about 5x cheaper.
 
     Shape:
-        (B, in_channels, H, W) -> (B, out_channels, H, W).
+        (B, in_channels, H, W) -> (B, out_channels, H, W); H and W must be divisible by
+        :attr:`multiple`.
     """
 
     def __init__(self, depth: int = 3, base_width: int = 16, in_channels: int = 1,
-                 out_channels: int = 1, residual: bool = True):
+                 out_channels: int = 1, residual: bool = True, downscale: int = 1):
         super().__init__()
-        for name, v in (("depth", depth), ("base_width", base_width),
-                        ("in_channels", in_channels), ("out_channels", out_channels)):
+        for name, v in (("depth", depth), ("base_width", base_width), ("in_channels", in_channels),
+                        ("out_channels", out_channels), ("downscale", downscale)):
             if isinstance(v, bool) or int(v) != v or v < 1:
                 raise ValueError(f"UNet {name} must be a positive integer, got {v!r}")
         if residual and in_channels != out_channels:
             raise ValueError(f"a residual UNet needs in_channels == out_channels, got {in_channels} and {out_channels}")
         self.depth, self.base_width, self.residual = int(depth), int(base_width), bool(residual)
         self.in_channels, self.out_channels = int(in_channels), int(out_channels)
+        self.downscale = int(downscale)
         widths = [self.base_width * 2 ** k for k in range(self.depth + 1)]
-        self.down = nn.ModuleList([_block(self.in_channels, widths[0])] +
+        self.down = nn.ModuleList([_block(self.in_channels * self.downscale ** 2, widths[0])] +
                                   [_block(widths[k], widths[k + 1]) for k in range(self.depth)])
         self.pool = nn.MaxPool2d(2)
         self.upsample = nn.ModuleList([nn.ConvTranspose2d(widths[k + 1], widths[k], 2, stride=2)
                                        for k in reversed(range(self.depth))])
         self.up = nn.ModuleList([_block(2 * widths[k], widths[k]) for k in reversed(range(self.depth))])
-        self.head = nn.Conv2d(widths[0], self.out_channels, 1)
+        self.head = nn.Conv2d(widths[0], self.out_channels * self.downscale ** 2, 1)
 
     @property
     def multiple(self) -> int:
         """H and W must be multiples of this."""
-        return 2 ** self.depth
+        return self.downscale * 2 ** self.depth
 
     def check_size(self, height: int, width: int) -> None:
         if height % self.multiple or width % self.multiple:
-            raise ValueError(f"UNet of depth {self.depth} needs H and W divisible by {self.multiple}, "
-                             f"got {height} x {width}; change model.unet.depth or the image size")
+            raise ValueError(f"UNet of depth {self.depth} and downscale {self.downscale} needs H and W divisible "
+                             f"by {self.multiple}, got {height} x {width}; change model.unet or the image size")
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.dim() != 4 or x.shape[1] != self.in_channels:
             raise ValueError(f"UNet expects (B, {self.in_channels}, H, W), got {tuple(x.shape)}")
         self.check_size(int(x.shape[-2]), int(x.shape[-1]))
         skips = []
-        h = x
+        h = nn.functional.pixel_unshuffle(x, self.downscale) if self.downscale > 1 else x
         for k, block in enumerate(self.down):
             h = block(h if k == 0 else self.pool(h))
             skips.append(h)
@@ -69,7 +74,10 @@ class UNet(nn.Module):
         for upsample, block in zip(self.upsample, self.up):
             h = block(torch.cat([skips.pop(), upsample(h)], dim=1))
         out = self.head(h)
+        if self.downscale > 1:
+            out = nn.functional.pixel_shuffle(out, self.downscale)
         return x + out if self.residual else out
 
     def extra_repr(self) -> str:
-        return f"depth={self.depth}, base_width={self.base_width}, residual={self.residual}"
+        return (f"depth={self.depth}, base_width={self.base_width}, residual={self.residual}, "
+                f"downscale={self.downscale}")

@@ -33,7 +33,7 @@ from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
 from ..geometry import LiftGeometry
-from ..models import DANN
+from ..models.dann import DANN, unet_config
 from ..operator import LiftOperator
 from . import distributed as D
 from .checkpoints import CheckpointError, atomic_write, capture_rng, load_checkpoint, restore_rng, save_checkpoint
@@ -116,7 +116,8 @@ def _checkpoint_to_resume(cfg: DictConfig, ckpt_dir: Path) -> Path | None:
 
 
 def _check_compatible(state: dict[str, Any], model: DANN, path: Path) -> None:
-    theirs, ours = state["model_config"], model.config()
+    theirs, ours = dict(state["model_config"]), model.config()
+    theirs["unet"] = unet_config(theirs.get("unet"))      # options added later take their defaults
     fp = LiftGeometry.from_dict(theirs["geometry"]).fingerprint()
     if fp != model.geometry.fingerprint():
         raise CheckpointError(f"checkpoint {path} was trained for geometry {theirs['geometry'].get('name')} ({fp}); "
