@@ -110,6 +110,17 @@ def collect(sweep: str | Path) -> list[dict]:
     return rows
 
 
+def _spread_ticks(values: list[int], min_gap: float = 0.13) -> list[int]:
+    """Values at least ``min_gap`` decades apart (the first and last kept), for log-axis ticks."""
+    kept: list[int] = []
+    for v in values:
+        if not kept or math.log10(v / kept[-1]) >= min_gap:
+            kept.append(v)
+    if values and kept[-1] != values[-1]:
+        kept[-1] = values[-1]
+    return kept
+
+
 def write_ablation(rows: list[dict], output: str | Path) -> dict[str, Path]:
     """ablation.csv, ablation.md and ablation.png (plus ablation_photons.png when swept)."""
     import matplotlib
@@ -140,7 +151,7 @@ def write_ablation(rows: list[dict], output: str | Path) -> dict[str, Path]:
     atomic_write_text(paths["md"], "\n".join(md) + "\n")
 
     done = [r for r in rows if r["status"] == "complete" and r["n_views"]]
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
     styles = {"dann": "o-", "fista": "s--", "fbp": "^:"}
     colours = {"dann": "C0", "fista": "C1", "fbp": "C2"}            # one colour per method,
     dashes = {"full": "-", "limited": "--", "dove": ":", "rot3": "-."}  # one line style per range
@@ -151,17 +162,25 @@ def write_ablation(rows: list[dict], output: str | Path) -> dict[str, Path]:
         for ax, key in zip(axes, ("psnr", "ssim")):
             ax.plot([r["n_views"] for r in group], [r[key] for r in group], styles.get(method, "o-")[0],
                     linestyle=dashes.get(label, "-"), color=colours.get(method), label=f"{method}, {label}")
+    ticks = _spread_ticks(sorted({r["n_views"] for r in done}))
     for ax, key in zip(axes, ("PSNR (dB)", "SSIM")):
-        ax.set_xlabel("number of projections n (compression factor N/n on top)")
+        ax.set_xlabel("number of projections n")
         ax.set_ylabel(key)
         ax.grid(True, alpha=0.3)
         if done:
-            size = done[0]["image_size"]
-            inv = lambda v: size / np.maximum(v, 1e-9)  # noqa: E731 (N/n and back)
-            top = ax.secondary_xaxis("top", functions=(inv, inv))
-            top.set_xlabel("N / n")
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
+            ax.set_xscale("log")
+            ax.set_xticks(ticks, [str(n) for n in ticks])
+            ax.minorticks_off()
+            top = ax.twiny()                     # the same positions labelled N / n
+            top.set_xscale("log")
+            top.set_xlim(ax.get_xlim())
+            top.set_xticks(ticks, [f"{done[0]['image_size'] / n:.2g}" for n in ticks])
+            top.minorticks_off()
+            top.set_xlabel(f"compression factor N / n (N = {done[0]['image_size']})")
+    handles, labels = axes[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), fontsize=7, frameon=False)
+    fig.tight_layout(rect=(0, 0.06 * math.ceil(len(labels) / 6), 1, 1))
     atomic_savefig(fig, paths["png"])
     plt.close(fig)
     swept = sorted({r["photons"] for r in done if r["photons"] is not None})
