@@ -253,13 +253,18 @@ def tiled_adjoint_table(g: LiftGeometry, tile: int = _TILE) -> tuple[np.ndarray,
 class TiledAdjoint(nn.Module):
     """Exact ``A^T`` as a gather of bin windows and one batched matmul per image tile.
 
+    Frames ride along the last axis inside (the small sinogram is transposed, not the
+    gathered windows), and the tiles go straight to the output layout: the image, or
+    with ``fold=f`` its pixel-unshuffled form, as the U-net of a DANN with
+    ``downscale=f`` takes it (one transpose instead of two).
+
     Args:
         geometry: the camera.
         tile: tile side in pixels.
         dtype: dtype of the stored blocks.
 
     Shape:
-        (..., V, B) -> (..., N, N).
+        (..., V, B) -> (..., N, N); with ``fold=f``: (M, f*f, N/f, N/f), M = frames.
     """
 
     def __init__(self, geometry: LiftGeometry, tile: int = _TILE, dtype=torch.float32):
@@ -267,18 +272,25 @@ class TiledAdjoint(nn.Module):
         index, weight, _ = tiled_adjoint_table(geometry, tile)
         self.geometry, self.tile = geometry, int(tile)
         self.register_buffer("index", torch.from_numpy(index), persistent=False)
-        self.register_buffer("weight", torch.from_numpy(weight).to(dtype), persistent=False)
+        self.register_buffer("weight", torch.from_numpy(weight.transpose(0, 2, 1).copy()).to(dtype),
+                             persistent=False)                        # (tiles, t * t, V * window)
 
-    def forward(self, y: torch.Tensor) -> torch.Tensor:
-        g, t = self.geometry, self.tile
+    def forward(self, y: torch.Tensor, fold: int = 1) -> torch.Tensor:
+        g, t, n = self.geometry, self.tile, self.geometry.image_size
         lead = y.shape[:-2]
-        flat = y.reshape(-1, g.n_views * g.n_bins)
-        windows = flat[:, self.index].transpose(0, 1)                  # (tiles, M, V * window)
-        blocks = torch.bmm(windows, self.weight.to(flat.dtype))         # (tiles, M, t * t)
-        side = -(-g.image_size // t)
-        image = blocks.reshape(side, side, -1, t, t).permute(2, 0, 3, 1, 4).reshape(-1, side * t, side * t)
-        n = g.image_size
-        return image[:, :n, :n].reshape(*lead, n, n)
+        columns = y.reshape(-1, g.n_views * g.n_bins).t()              # (V * B, M)
+        blocks = torch.matmul(self.weight.to(y.dtype), columns[self.index])   # (tiles, t * t, M)
+        side = -(-n // t)
+        if fold > 1 and n % t == 0 and t % fold == 0:
+            k = t // fold          # block row = i * fold + a: fold offsets a, b go to channels
+            cells = blocks.reshape(side, side, k, fold, k, fold, -1).permute(6, 3, 5, 0, 2, 1, 4)
+            return cells.reshape(-1, fold * fold, n // fold, n // fold)
+        image = blocks.reshape(side, side, t, t, -1).permute(4, 0, 2, 1, 3).reshape(-1, side * t, side * t)
+        if side * t != n:
+            image = image[:, :n, :n]
+        if fold > 1:
+            return nn.functional.pixel_unshuffle(image.unsqueeze(1), fold)
+        return image.reshape(*lead, n, n)
 
 
 @lru_cache(maxsize=64)

@@ -35,6 +35,8 @@ def test_unet_downscale_folds_pixels_into_channels():
     assert out.shape == x.shape
     out.square().mean().backward()
     assert x.grad is not None and x.grad.abs().sum() > 0
+    folded = torch.nn.functional.pixel_unshuffle(x.detach(), 4)
+    torch.testing.assert_close(net(folded, folded=True), out.detach())   # same net, folded input
     torch.nn.init.zeros_(net.head.weight)
     torch.nn.init.zeros_(net.head.bias)
     torch.testing.assert_close(net(x), x)          # residual added back at full resolution

@@ -141,6 +141,16 @@ def test_tiled_adjoint_is_the_transpose_at_any_size(size, tile):
     torch.testing.assert_close(TiledAdjoint(g, tile, torch.float64)(y), op.A_adjoint(y), rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("size", [32, 40])
+def test_tiled_adjoint_folded_output_is_the_unshuffled_image(size):
+    g = LiftGeometry.preset("lift7_full", image_size=size)
+    t = TiledAdjoint(g, dtype=torch.float64)
+    y = torch.randn(3, 7, g.n_bins, dtype=torch.float64)
+    image = t(y)
+    for f in (2, 4):
+        torch.testing.assert_close(t(y, fold=f), torch.nn.functional.pixel_unshuffle(image[:, None], f))
+
+
 def test_dense_adjoint_exports_to_onnx(tmp_path):
     ort = pytest.importorskip("onnxruntime")
     g = LiftGeometry.preset("lift7_limited", image_size=40)     # not a multiple of the tile

@@ -31,7 +31,7 @@ class AdjointLayer(nn.Module):
     Shape:
         - Input: sinogram ``(..., V, B)`` or raw sensor line ``(..., sensor_length)``.
         - Output: ``(z, s)`` with ``z`` ``(M, 1, N, N)`` (M = product of the leading
-          dims) and ``s`` ``(M, 1, 1, 1)``.
+          dims), or ``(M, fold**2, N/fold, N/fold)`` with ``fold``, and ``s`` ``(M, 1, 1, 1)``.
     """
 
     def __init__(self, geometry: LiftGeometry, learn_view_weights: bool = False):
@@ -66,15 +66,17 @@ class AdjointLayer(nn.Module):
             return (line[:, self.sensor_index] * self.sensor_weight.to(line.dtype)).sum(-1)
         raise ValueError(f"expected {self.describe_input()}, got shape {tuple(data.shape)}")
 
-    def back_project(self, sino: torch.Tensor) -> torch.Tensor:
-        """Calibrated back-projection ``c * A^T (w * y)``: ``(M, V, B)`` -> ``(M, N, N)``."""
+    def back_project(self, sino: torch.Tensor, fold: int = 1) -> torch.Tensor:
+        """Calibrated back-projection ``c * A^T (w * y)``: ``(M, V, B)`` -> ``(M, N, N)``,
+        or pixel-unshuffled ``(M, fold**2, N/fold, N/fold)`` (see :class:`TiledAdjoint`)."""
         if self.view_logits is not None:
             sino = sino * (nn.functional.softplus(self.view_logits) / math.log(2.0))[:, None]
-        return self.transpose(sino) * self.calibration
+        return self.transpose(sino, fold) * self.calibration
 
-    def forward(self, data: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        b = self.back_project(self.to_sinogram(data)).unsqueeze(1)
-        s = b.abs().mean(dim=(-2, -1), keepdim=True)
+    def forward(self, data: torch.Tensor, fold: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+        b = self.back_project(self.to_sinogram(data), fold)
+        b = b.unsqueeze(1) if fold == 1 else b
+        s = b.abs().mean(dim=(-3, -2, -1), keepdim=True)
         z = b / torch.where(s > 0, s, torch.ones_like(s))
         return z, s
 

@@ -92,8 +92,9 @@ class DANN(nn.Module):
         return self._forward(data)
 
     def _forward(self, data: torch.Tensor) -> torch.Tensor:
-        z, s = self.adjoint(data)
-        x = self.unet(z) * s
+        f = self.unet.downscale
+        z, s = self.adjoint(data, fold=f)         # straight into the U-net's folded layout
+        x = self.unet(z, folded=f > 1) * s
         n = self.geometry.image_size
         lead = data.shape[:-2] if tuple(data.shape[-2:]) == (self.geometry.n_views, self.geometry.n_bins) \
             else data.shape[:-1]

@@ -65,11 +65,11 @@ def error_runtime(model, measurements: torch.Tensor, images: torch.Tensor, onnx_
                                                    max_iter=k, tol=0.0)[0], T))
     model = model.eval()
     with torch.no_grad():
-        model(measurements[:2])
+        model(measurements[:chunk])                       # warm-up at the timed batch size
         score("dann_torch", "", *_timed(lambda: _chunks(model, measurements, chunk), T))
     if onnx_path is not None:
         om = OnnxModel(onnx_path)
-        om(measurements[:2].numpy())
+        om(measurements[:chunk].numpy())
         score("dann_onnx", "", *_timed(lambda: _chunks(lambda d: om(d.numpy()), measurements, chunk), T))
     return rows
 
