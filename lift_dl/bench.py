@@ -111,7 +111,7 @@ print(json.dumps(dict(seconds=time.perf_counter() - t0,
 
 
 # The U-nets of configs/model/dann.yaml and dann_fast.yaml (untrained: same speed as trained).
-UNTRAINED = {"dann": {"depth": 3, "base_width": 16}, "dann_fast": {"depth": 3, "base_width": 16, "downscale": 4}}
+UNTRAINED = {"dann": {"depth": 3, "base_width": 16}, "dann_fast": {"depth": 2, "base_width": 16, "downscale": 4}}
 
 
 def bench_inference(image_size: int = 128, frames: int = 1000, fista_frames: int = 64,

@@ -254,42 +254,54 @@ class TiledAdjoint(nn.Module):
     """Exact ``A^T`` as a gather of bin windows and one batched matmul per image tile.
 
     Frames ride along the last axis inside (the small sinogram is transposed, not the
-    gathered windows), and the tiles go straight to the output layout: the image, or
-    with ``fold=f`` its pixel-unshuffled form, as the U-net of a DANN with
-    ``downscale=f`` takes it (one transpose instead of two).
+    gathered windows); one 2-D transpose brings them to the front and one reshuffle
+    with contiguous runs of ``tile / fold`` pixels places the tiles. With ``fold=f``
+    the output is the pixel-unshuffled image (what the U-net of a DANN with
+    ``downscale=f`` takes): the blocks' rows are stored in that order, so it costs
+    nothing extra.
 
     Args:
         geometry: the camera.
         tile: tile side in pixels.
         dtype: dtype of the stored blocks.
+        fold: pixel-unshuffle factor of the output (1: the image).
 
     Shape:
-        (..., V, B) -> (..., N, N); with ``fold=f``: (M, f*f, N/f, N/f), M = frames.
+        (..., V, B) -> (..., N, N); with ``fold=f > 1``: (M, f*f, N/f, N/f), M = frames.
     """
 
-    def __init__(self, geometry: LiftGeometry, tile: int = _TILE, dtype=torch.float32):
+    def __init__(self, geometry: LiftGeometry, tile: int = _TILE, dtype=torch.float32, fold: int = 1):
         super().__init__()
-        index, weight, _ = tiled_adjoint_table(geometry, tile)
-        self.geometry, self.tile = geometry, int(tile)
+        n, t, f = geometry.image_size, int(tile), int(fold)
+        if f < 1 or n % f:
+            raise ValueError(f"fold must be a positive divisor of the image size {n}, got {fold}")
+        index, weight, _ = tiled_adjoint_table(geometry, t)
+        # Blocks are built in the fold order when the tiles cover the image exactly;
+        # otherwise as plain tiles, cropped and unshuffled after.
+        self.block_fold = f if n % t == 0 and t % f == 0 else 1
+        k = t // self.block_fold
+        tiles, window = weight.shape[:2]
+        rows = weight.reshape(tiles, window, k, self.block_fold, k, self.block_fold)   # row = i*f + a, col = j*f + b
+        rows = rows.transpose(0, 3, 5, 2, 4, 1).reshape(tiles, t * t, window)          # rows in (a, b, i, j) order
+        self.geometry, self.tile, self.fold = geometry, t, f
         self.register_buffer("index", torch.from_numpy(index), persistent=False)
-        self.register_buffer("weight", torch.from_numpy(weight.transpose(0, 2, 1).copy()).to(dtype),
-                             persistent=False)                        # (tiles, t * t, V * window)
+        self.register_buffer("weight", torch.from_numpy(np.ascontiguousarray(rows)).to(dtype), persistent=False)
 
-    def forward(self, y: torch.Tensor, fold: int = 1) -> torch.Tensor:
-        g, t, n = self.geometry, self.tile, self.geometry.image_size
+    def forward(self, y: torch.Tensor) -> torch.Tensor:
+        g, t, n, bf = self.geometry, self.tile, self.geometry.image_size, self.block_fold
         lead = y.shape[:-2]
-        columns = y.reshape(-1, g.n_views * g.n_bins).t()              # (V * B, M)
-        blocks = torch.matmul(self.weight.to(y.dtype), columns[self.index])   # (tiles, t * t, M)
-        side = -(-n // t)
-        if fold > 1 and n % t == 0 and t % fold == 0:
-            k = t // fold          # block row = i * fold + a: fold offsets a, b go to channels
-            cells = blocks.reshape(side, side, k, fold, k, fold, -1).permute(6, 3, 5, 0, 2, 1, 4)
-            return cells.reshape(-1, fold * fold, n // fold, n // fold)
-        image = blocks.reshape(side, side, t, t, -1).permute(4, 0, 2, 1, 3).reshape(-1, side * t, side * t)
+        columns = y.reshape(-1, g.n_views * g.n_bins).t()                          # (V * B, M)
+        blocks = torch.matmul(self.weight.to(y.dtype), columns[self.index])       # (tiles, t * t, M)
+        frames = blocks.reshape(-1, blocks.shape[-1]).t()                          # (M, tiles * t * t)
+        side, k = -(-n // t), t // bf
+        cells = frames.reshape(-1, side, side, bf, bf, k, k).permute(0, 3, 4, 1, 5, 2, 6)
+        if bf > 1:
+            return cells.reshape(-1, bf * bf, n // bf, n // bf)
+        image = cells.reshape(-1, side * t, side * t)
         if side * t != n:
             image = image[:, :n, :n]
-        if fold > 1:
-            return nn.functional.pixel_unshuffle(image.unsqueeze(1), fold)
+        if self.fold > 1:
+            return nn.functional.pixel_unshuffle(image.unsqueeze(1), self.fold)
         return image.reshape(*lead, n, n)
 
 

@@ -144,11 +144,13 @@ def test_tiled_adjoint_is_the_transpose_at_any_size(size, tile):
 @pytest.mark.parametrize("size", [32, 40])
 def test_tiled_adjoint_folded_output_is_the_unshuffled_image(size):
     g = LiftGeometry.preset("lift7_full", image_size=size)
-    t = TiledAdjoint(g, dtype=torch.float64)
     y = torch.randn(3, 7, g.n_bins, dtype=torch.float64)
-    image = t(y)
-    for f in (2, 4):
-        torch.testing.assert_close(t(y, fold=f), torch.nn.functional.pixel_unshuffle(image[:, None], f))
+    image = TiledAdjoint(g, dtype=torch.float64)(y)
+    for f in (2, 4, 8):
+        folded = TiledAdjoint(g, dtype=torch.float64, fold=f)(y)
+        torch.testing.assert_close(folded, torch.nn.functional.pixel_unshuffle(image[:, None], f))
+    with pytest.raises(ValueError, match="fold must be a positive divisor"):
+        TiledAdjoint(g, fold=3)
 
 
 def test_dense_adjoint_exports_to_onnx(tmp_path):

@@ -1,10 +1,10 @@
 # @package _global_
-# The acquisition-loop model at the paper's 128 x 128, trained on a CPU in about 20 min:
+# The acquisition-loop model at the paper's 128 x 128, trained on a 2-core CPU in about 5 min:
 #   python train.py experiment=fast hydra.run.dir=RUN
 #   python export/export_onnx.py checkpoint=RUN/checkpoints/best.ckpt output=RUN/dann.onnx
 #   lift report error-runtime --checkpoint RUN/checkpoints/best.ckpt --data RUN/data/test.h5 --output OUT
-# model=dann_fast runs the U-net's stages at 32 x 32 (see configs/model/dann_fast.yaml), so
-# onnxruntime reconstructs a frame in well under a millisecond on 2 CPU cores.
+# model=dann_fast runs the U-net's stages at 32 x 32 and below (configs/model/dann_fast.yaml),
+# so onnxruntime reconstructs a frame in well under a millisecond on 2 CPU cores.
 defaults:
   - override /camera: lift7_limited
   - override /source: mix

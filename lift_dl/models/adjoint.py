@@ -27,20 +27,23 @@ class AdjointLayer(nn.Module):
         geometry: the camera.
         learn_view_weights: learn a positive weight per view applied to the sinogram
             before ``A^T`` (initialised to 1); off by default, ``A^T`` is then fixed.
+        fold: give ``z`` pixel-unshuffled by this factor (the input of a U-net with
+            ``downscale=fold``).
 
     Shape:
         - Input: sinogram ``(..., V, B)`` or raw sensor line ``(..., sensor_length)``.
         - Output: ``(z, s)`` with ``z`` ``(M, 1, N, N)`` (M = product of the leading
-          dims), or ``(M, fold**2, N/fold, N/fold)`` with ``fold``, and ``s`` ``(M, 1, 1, 1)``.
+          dims), or ``(M, fold**2, N/fold, N/fold)``, and ``s`` ``(M, 1, 1, 1)``.
     """
 
-    def __init__(self, geometry: LiftGeometry, learn_view_weights: bool = False):
+    def __init__(self, geometry: LiftGeometry, learn_view_weights: bool = False, fold: int = 1):
         super().__init__()
         if not isinstance(geometry, LiftGeometry):
             raise TypeError(f"AdjointLayer needs a LiftGeometry, got {type(geometry).__name__}")
         self.geometry = geometry
         op = LiftOperator(geometry)
-        self.transpose = TiledAdjoint(geometry)
+        self.fold = int(fold)
+        self.transpose = TiledAdjoint(geometry, fold=self.fold)
         s_index, s_weight = geometry.sensor_table()
         self.register_buffer("sensor_index", torch.from_numpy(s_index), persistent=False)
         self.register_buffer("sensor_weight", torch.from_numpy(s_weight).float(), persistent=False)
@@ -66,16 +69,16 @@ class AdjointLayer(nn.Module):
             return (line[:, self.sensor_index] * self.sensor_weight.to(line.dtype)).sum(-1)
         raise ValueError(f"expected {self.describe_input()}, got shape {tuple(data.shape)}")
 
-    def back_project(self, sino: torch.Tensor, fold: int = 1) -> torch.Tensor:
+    def back_project(self, sino: torch.Tensor) -> torch.Tensor:
         """Calibrated back-projection ``c * A^T (w * y)``: ``(M, V, B)`` -> ``(M, N, N)``,
         or pixel-unshuffled ``(M, fold**2, N/fold, N/fold)`` (see :class:`TiledAdjoint`)."""
         if self.view_logits is not None:
             sino = sino * (nn.functional.softplus(self.view_logits) / math.log(2.0))[:, None]
-        return self.transpose(sino, fold) * self.calibration
+        return self.transpose(sino) * self.calibration
 
-    def forward(self, data: torch.Tensor, fold: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
-        b = self.back_project(self.to_sinogram(data), fold)
-        b = b.unsqueeze(1) if fold == 1 else b
+    def forward(self, data: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        b = self.back_project(self.to_sinogram(data))
+        b = b.unsqueeze(1) if self.fold == 1 else b
         s = b.abs().mean(dim=(-3, -2, -1), keepdim=True)
         z = b / torch.where(s > 0, s, torch.ones_like(s))
         return z, s

@@ -52,12 +52,14 @@ class DANN(nn.Module):
                  learn_view_weights: bool = False):
         super().__init__()
         self._unet_cfg = unet_config(unet)
-        self.adjoint = AdjointLayer(geometry, learn_view_weights=learn_view_weights)
-        self.unet = UNet(**self._unet_cfg)
+        net = UNet(**self._unet_cfg)
         n = geometry.image_size
-        if n % self.unet.multiple:
+        if n % net.multiple:
             raise ValueError(f"image_size {n} of geometry {geometry.name} is not divisible by "
-                             f"downscale * 2**depth = {self.unet.multiple}; change model.unet or camera.image_size")
+                             f"downscale * 2**depth = {net.multiple}; change model.unet or camera.image_size")
+        # adjoint first: the parameter order (and so optimizer state) stays that of earlier versions
+        self.adjoint = AdjointLayer(geometry, learn_view_weights=learn_view_weights, fold=net.downscale)
+        self.unet = net
         self._learn_view_weights = bool(learn_view_weights)
         self.register_buffer("geometry_record", self._geometry_record())
 
@@ -92,9 +94,8 @@ class DANN(nn.Module):
         return self._forward(data)
 
     def _forward(self, data: torch.Tensor) -> torch.Tensor:
-        f = self.unet.downscale
-        z, s = self.adjoint(data, fold=f)         # straight into the U-net's folded layout
-        x = self.unet(z, folded=f > 1) * s
+        z, s = self.adjoint(data)                 # pixel-unshuffled when the U-net downscales
+        x = self.unet(z, folded=self.unet.downscale > 1) * s
         n = self.geometry.image_size
         lead = data.shape[:-2] if tuple(data.shape[-2:]) == (self.geometry.n_views, self.geometry.n_bins) \
             else data.shape[:-1]

@@ -13,6 +13,7 @@ def main(argv: list[str]) -> int:
     er.add_argument("--output", required=True, help="folder for error_runtime.csv/.md/.png")
     er.add_argument("--onnx", help="exported model (default: export the checkpoint into --output)")
     er.add_argument("--frames", type=int, default=200)
+    er.add_argument("--repeat", type=int, default=3, help="time each method this many times, keep the best")
     er.add_argument("--fista-weight", type=float, help="default: the weight tuned by the training run")
     ab = sub.add_parser("ablation", help="one table and plots from a train.py -m sweep folder")
     ab.add_argument("sweep", help="the sweep folder (hydra.sweep.dir)")
@@ -21,7 +22,8 @@ def main(argv: list[str]) -> int:
     try:
         if args.what == "error-runtime":
             from .error_runtime import run
-            rows = run(args.checkpoint, args.data, args.output, args.onnx, args.frames, args.fista_weight)
+            rows = run(args.checkpoint, args.data, args.output, args.onnx, args.frames, args.fista_weight,
+                       args.repeat)
             for r in rows:
                 print(f"{r['method']:<11} {str(r['iterations']):>4}  PSNR {r['psnr']:6.2f} dB  "
                       f"SSIM {r['ssim']:.3f}  {r['ms_per_frame']:9.3f} ms/frame")

@@ -21,10 +21,15 @@ FISTA_ITERATIONS = (5, 10, 20, 50, 100, 200)
 FIELDS = ("method", "iterations", "psnr", "ssim", "ms_per_frame")
 
 
-def _timed(fn, frames: int):
-    t0 = time.perf_counter()
-    out = fn()
-    return out, (time.perf_counter() - t0) / frames * 1e3
+def _timed(fn, frames: int, repeat: int):
+    """fn()'s output and its best-of-``repeat`` milliseconds per frame (the machine's noise
+    only ever adds time)."""
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return out, best / frames * 1e3
 
 
 def _chunks(fn, data, chunk: int):
@@ -42,8 +47,10 @@ def fista_weight_of_run(checkpoint: Path, default: float = 0.01) -> float:
 
 
 def error_runtime(model, measurements: torch.Tensor, images: torch.Tensor, onnx_path: str | None,
-                  fista_weight: float, iterations=FISTA_ITERATIONS, chunk: int = 64) -> list[dict]:
-    """Rows of FIELDS for every method on the same frames (T, V, B) / (T, N, N)."""
+                  fista_weight: float, iterations=FISTA_ITERATIONS, chunk: int = 64,
+                  repeat: int = 3) -> list[dict]:
+    """Rows of FIELDS for every method on the same frames (T, V, B) / (T, N, N); every
+    time is the best of ``repeat`` runs."""
     from ..export import OnnxModel
     from ..metrics import psnr, ssim
     from ..operator import LiftOperator
@@ -59,18 +66,18 @@ def error_runtime(model, measurements: torch.Tensor, images: torch.Tensor, onnx_
         rows.append(dict(method=name, iterations=its, psnr=float(psnr(x, images).mean()),
                          ssim=float(ssim(x, images).mean()), ms_per_frame=ms))
 
-    score("fbp", "", *_timed(lambda: fbp(op, measurements), T))
+    score("fbp", "", *_timed(lambda: fbp(op, measurements), T, repeat))
     for k in iterations:
         score("fista_tv", k, *_timed(lambda: fista(op, measurements, reg="tv", weight=fista_weight,
-                                                   max_iter=k, tol=0.0)[0], T))
+                                                   max_iter=k, tol=0.0)[0], T, repeat))
     model = model.eval()
     with torch.no_grad():
         model(measurements[:chunk])                       # warm-up at the timed batch size
-        score("dann_torch", "", *_timed(lambda: _chunks(model, measurements, chunk), T))
+        score("dann_torch", "", *_timed(lambda: _chunks(model, measurements, chunk), T, repeat))
     if onnx_path is not None:
         om = OnnxModel(onnx_path)
         om(measurements[:chunk].numpy())
-        score("dann_onnx", "", *_timed(lambda: _chunks(lambda d: om(d.numpy()), measurements, chunk), T))
+        score("dann_onnx", "", *_timed(lambda: _chunks(lambda d: om(d.numpy()), measurements, chunk), T, repeat))
     return rows
 
 
@@ -116,13 +123,15 @@ def write_report(rows: list[dict], output: Path, title: str) -> dict[str, Path]:
 
 
 def run(checkpoint: str, data: str, output: str, onnx: str | None = None, frames: int = 200,
-        fista_weight: float | None = None) -> list[dict]:
+        fista_weight: float | None = None, repeat: int = 3) -> list[dict]:
     """The whole report for a training checkpoint and a dataset file of its geometry."""
     from ..data import LiftDataset
     from ..export import export_onnx
     from ..models import DANN
 
     ckpt, out = Path(checkpoint), Path(output)
+    if isinstance(repeat, bool) or int(repeat) != repeat or repeat < 1:
+        raise ValueError(f"repeat must be a positive integer, got {repeat!r}")
     if not ckpt.is_file():
         raise ValueError(f"checkpoint {ckpt} does not exist")
     model = DANN.from_checkpoint(ckpt)
@@ -136,8 +145,8 @@ def run(checkpoint: str, data: str, output: str, onnx: str | None = None, frames
         onnx = str(out / "dann.onnx")
         export_onnx(model, onnx, verify_frames=measurements[:16])
     weight = fista_weight if fista_weight is not None else fista_weight_of_run(ckpt)
-    rows = error_runtime(model, measurements, images, onnx, weight)
+    rows = error_runtime(model, measurements, images, onnx, weight, repeat=repeat)
     g = model.geometry
     write_report(rows, out, f"Error against run time: {g.name}, N={g.image_size}, {g.n_views} views, "
-                            f"{n} test frames, {torch.get_num_threads()} CPU threads")
+                            f"{n} test frames, {torch.get_num_threads()} CPU threads, best of {repeat} runs")
     return rows
