@@ -14,6 +14,8 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import MissingConfigException
 from omegaconf import OmegaConf
 
+from lift_dl.geometry import LiftGeometry
+from lift_dl.models import DANN
 from lift_dl.metrics import psnr, ssim
 from lift_dl.train import CheckpointError, TrainingDiverged, load_checkpoint, load_model, run
 from lift_dl.train.checkpoints import atomic_write, save_checkpoint
@@ -309,6 +311,10 @@ def test_experiment_configs_compose(tmp_path):
     with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
         quick = compose("train", overrides=["experiment=quick", f"run_dir={tmp_path}"])
         paper = compose("train", overrides=["experiment=paper", f"run_dir={tmp_path}"])
+        fast = compose("train", overrides=["experiment=fast", f"run_dir={tmp_path}"])
+    model = DANN(LiftGeometry.from_dict(OmegaConf.to_container(fast.camera)), OmegaConf.to_container(fast.model.unet))
+    assert model.geometry.image_size == 128 and model.unet.downscale == 4 and model.unet.depth == 2
+    assert model.adjoint.fold == 4 and fast.data.on_the_fly
     assert paper.camera.preset == "lift7_limited" and paper.camera.image_size == 128
     assert (paper.data.n_train, paper.data.n_test, paper.data.batch_size, paper.trainer.max_epochs) == (48000, 1000, 16, 5)
     assert paper.optim.optimizer._target_ == "torch.optim.Adam"
