@@ -43,9 +43,12 @@ def test_poisson_noise_statistics_match_note_5_2():
 
 
 def test_photon_scale_is_per_sample_and_units_are_kept():
-    clean = torch.rand(64, 7, 30, dtype=torch.float64) * torch.logspace(-2, 2, 64, dtype=torch.float64)[:, None, None]
+    clean = torch.rand(64, 7, 30, dtype=torch.float64, generator=gen(1)) * torch.logspace(
+        -2, 2, 64, dtype=torch.float64)[:, None, None]
     y = NoiseModel(1e6).apply(clean, gen())
-    assert torch.allclose(y, clean, rtol=0, atol=2e-3 * float(clean.abs().max()))
+    # sample i is scaled to K photons per pixel on average: a pixel of value v has std sqrt(v * mean_i / K)
+    sigma = (clean * clean.mean(dim=(1, 2), keepdim=True) / 1e6).sqrt()
+    assert torch.all((y - clean).abs() <= 6 * sigma)
     rel = ((y - clean).norm(dim=(1, 2)) / clean.norm(dim=(1, 2)))
     assert rel.max() / rel.min() < 2                           # same SNR whatever the brightness
 

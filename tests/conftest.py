@@ -1,0 +1,14 @@
+"""Every test starts from the same global random state, so its random inputs do not
+depend on which tests ran before it (or on test order)."""
+import random
+
+import numpy as np
+import pytest
+import torch
+
+
+@pytest.fixture(autouse=True)
+def _seed_global_rngs():
+    random.seed(0)
+    np.random.seed(0)
+    torch.manual_seed(0)
