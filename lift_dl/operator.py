@@ -13,7 +13,7 @@ Two evaluation paths hold the same numbers:
 
 * sparse CSR matmul (``A``, ``A_adjoint``): fast, batched over any leading dims;
 * a block-dense tiled transpose (``A_adjoint_dense``, :class:`TiledAdjoint`): every
-  16 x 16 image tile reads only a short window of consecutive bins per view, so A^T is
+  8 x 8 image tile reads only a short window of consecutive bins per view, so A^T is
   one gather of those windows and one batched matmul per tile. It uses gather, matmul
   and reshapes only, exports to ONNX (the DANN's adjoint layer) and is about ten times
   faster there than a per-pixel gather table.
@@ -32,7 +32,7 @@ from torch import nn
 from .geometry import LiftGeometry
 
 _FRAME_BLOCK = 64  # frames per sparse matmul on CPU (cache-sized blocks)
-_TILE = 16  # image tile side (pixels) of the tiled transpose
+_TILE = 8  # image tile side (pixels) of the tiled transpose: 8 and 16 run alike, 8 stores half
 _NARROW = 1e-6  # a box narrower than this (pixel units) is treated as a delta
 
 

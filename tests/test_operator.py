@@ -141,16 +141,16 @@ def test_tiled_adjoint_is_the_transpose_at_any_size(size, tile):
     torch.testing.assert_close(TiledAdjoint(g, tile, torch.float64)(y), op.A_adjoint(y), rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("size", [32, 40])
-def test_tiled_adjoint_folded_output_is_the_unshuffled_image(size):
+@pytest.mark.parametrize("size,folds", [(32, (2, 4, 8)), (36, (2, 4))])   # 36: tiles overhang the image
+def test_tiled_adjoint_folded_output_is_the_unshuffled_image(size, folds):
     g = LiftGeometry.preset("lift7_full", image_size=size)
     y = torch.randn(3, 7, g.n_bins, dtype=torch.float64)
     image = TiledAdjoint(g, dtype=torch.float64)(y)
-    for f in (2, 4, 8):
+    for f in folds:
         folded = TiledAdjoint(g, dtype=torch.float64, fold=f)(y)
         torch.testing.assert_close(folded, torch.nn.functional.pixel_unshuffle(image[:, None], f))
     with pytest.raises(ValueError, match="fold must be a positive divisor"):
-        TiledAdjoint(g, fold=3)
+        TiledAdjoint(g, fold=5)
 
 
 def test_dense_adjoint_exports_to_onnx(tmp_path):
