@@ -216,6 +216,17 @@ def test_tiny_training_writes_everything(finished_run):
     assert model.geometry.fingerprint() == g.fingerprint() and not model.training
 
 
+def test_export_entry_point_writes_a_verified_model_and_no_log(finished_run, tmp_path):
+    run_dir, _ = finished_run
+    out = tmp_path / "dann.onnx"
+    done = subprocess.run([sys.executable, str(ROOT / "export" / "export_onnx.py"),
+                           f"checkpoint={run_dir / 'checkpoints' / 'best.ckpt'}", f"output={out}"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert out.is_file() and '"lift_dl.fingerprint"' in done.stdout
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dann.onnx"]     # no log or .hydra next to it
+
+
 def test_resume_auto_on_a_finished_run_returns_its_metrics(finished_run, shared_data):
     run_dir, metrics = finished_run
     before = (run_dir / "checkpoints" / "last.ckpt").stat().st_mtime_ns
