@@ -21,15 +21,22 @@ from .geometry import LiftGeometry
 from .operator import LiftOperator
 
 
-def _per_frame(fn, frames: int, repeat: int = 3) -> float:
-    """Best-of-``repeat`` seconds per frame of ``fn()`` that handles ``frames`` frames."""
-    fn()
-    best = float("inf")
+def best_time(fn, repeat: int):
+    """``(fn()'s last output, the best of repeat wall-clock seconds)``: other load on the
+    machine only ever adds time."""
+    best, out = float("inf"), None
     for _ in range(repeat):
         t0 = time.perf_counter()
-        fn()
+        out = fn()
         best = min(best, time.perf_counter() - t0)
-    return best / frames
+    return out, best
+
+
+def _per_frame(fn, frames: int, repeat: int = 3) -> float:
+    """Best-of-``repeat`` seconds per frame of ``fn()`` (after one warm-up call) that
+    handles ``frames`` frames."""
+    fn()
+    return best_time(fn, repeat)[1] / frames
 
 
 def bench_operator(image_size: int = 128, preset: str = "lift7_limited",

@@ -42,14 +42,18 @@ class AdjointLayer(nn.Module):
             raise TypeError(f"AdjointLayer needs a LiftGeometry, got {type(geometry).__name__}")
         self.geometry = geometry
         op = LiftOperator(geometry)
-        self.fold = int(fold)
-        self.transpose = TiledAdjoint(geometry, fold=self.fold)
+        self.transpose = TiledAdjoint(geometry, fold=fold)
         s_index, s_weight = geometry.sensor_table()
         self.register_buffer("sensor_index", torch.from_numpy(s_index), persistent=False)
         self.register_buffer("sensor_weight", torch.from_numpy(s_weight).float(), persistent=False)
         ones = torch.ones(geometry.image_size, geometry.image_size, dtype=torch.float64)
         self.calibration = float(1.0 / op.A_adjoint(op.A(ones)).mean())
         self.view_logits = nn.Parameter(torch.zeros(geometry.n_views)) if learn_view_weights else None
+
+    @property
+    def fold(self) -> int:
+        """Pixel-unshuffle factor of ``z`` (1: the image)."""
+        return self.transpose.fold
 
     def describe_input(self) -> str:
         g = self.geometry

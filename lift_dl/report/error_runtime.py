@@ -10,11 +10,11 @@ from __future__ import annotations
 import csv
 import io
 import json
-import time
 from pathlib import Path
 
 import torch
 
+from ..bench import best_time
 from ..files import atomic_savefig, atomic_write_text
 
 FISTA_ITERATIONS = (5, 10, 20, 50, 100, 200)
@@ -22,14 +22,9 @@ FIELDS = ("method", "iterations", "psnr", "ssim", "ms_per_frame")
 
 
 def _timed(fn, frames: int, repeat: int):
-    """fn()'s output and its best-of-``repeat`` milliseconds per frame (the machine's noise
-    only ever adds time)."""
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return out, best / frames * 1e3
+    """fn()'s output and its best-of-``repeat`` milliseconds per frame."""
+    out, seconds = best_time(fn, repeat)
+    return out, seconds / frames * 1e3
 
 
 def _chunks(fn, data, chunk: int):

@@ -145,6 +145,12 @@ def tune_fista(op: LiftOperator, y: torch.Tensor, x: torch.Tensor, weights: Sequ
 ORIENTATIONS = ("horizontal", "vertical")
 
 
+def _across(image_size: int, width: int) -> torch.Tensor:
+    """Pixel index relative to the start of a centred 3-bar element: 0 .. 5w-1 covers
+    bar, gap, bar, gap, bar (and the bars' length, which is also 5w)."""
+    return torch.arange(image_size) - (image_size // 2 - (5 * int(width)) // 2)
+
+
 def _element_masks(image_size: int, width: int, orientation: str) -> tuple[torch.Tensor, torch.Tensor]:
     """(bars, gaps) boolean masks of a 3-bar resolution element (bar width ``width``,
     length ``5 * width``, USAF-style) centred in the frame; the gaps are the two between bars."""
@@ -152,17 +158,15 @@ def _element_masks(image_size: int, width: int, orientation: str) -> tuple[torch
         raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {orientation!r}")
     if int(width) != width or width < 1 or 5 * width > image_size // 2:
         raise ValueError(f"bar width must be an integer in [1, {image_size // 10}] for N={image_size}, got {width!r}")
-    n, w = image_size, int(width)
-    idx = torch.arange(n)
-    across = idx - (n // 2 - (5 * w) // 2)           # 0 .. 5w-1 over bar, gap, bar, gap, bar
+    w = int(width)
+    across = _across(image_size, w)
     inside = (across >= 0) & (across < 5 * w)
     band = torch.div(across, w, rounding_mode="floor")
-    along = (idx - (n // 2 - (5 * w) // 2) >= 0) & (idx - (n // 2 - (5 * w) // 2) < 5 * w)
     bars_1d, gaps_1d = inside & (band % 2 == 0), inside & (band % 2 == 1)
     # horizontal bars run along X: "across" is the row index
     if orientation == "horizontal":
-        return bars_1d[:, None] & along[None, :], gaps_1d[:, None] & along[None, :]
-    return along[:, None] & bars_1d[None, :], along[:, None] & gaps_1d[None, :]
+        return bars_1d[:, None] & inside[None, :], gaps_1d[:, None] & inside[None, :]
+    return inside[:, None] & bars_1d[None, :], inside[:, None] & gaps_1d[None, :]
 
 
 def bar_target(image_size: int, width: int, orientation: str) -> torch.Tensor:
@@ -174,10 +178,9 @@ def bar_modulation(image: torch.Tensor, width: int, orientation: str) -> float:
     """(mean on bars - mean in the gaps) / (their sum) of a reconstructed :func:`bar_target`,
     over the middle three fifths of the bar length: 1 for a perfect one, 0 when lost."""
     bars, gaps = _element_masks(image.shape[-1], width, orientation)
-    n, w = image.shape[-1], int(width)
-    middle = torch.zeros(n, dtype=torch.bool)
-    start = n // 2 - (5 * w) // 2
-    middle[start + w: start + 4 * w] = True
+    w = int(width)
+    along = _across(image.shape[-1], w)
+    middle = (along >= w) & (along < 4 * w)
     keep = middle[None, :] if orientation == "horizontal" else middle[:, None]
     img = image.double().clamp(0.0, 1.0)
     bright, dark = img[bars & keep].mean(), img[gaps & keep].mean()

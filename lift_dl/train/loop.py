@@ -324,9 +324,9 @@ def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits
     (y_val, x_val), (y_test, x_test) = splits.val, splits.test
     model = load_model(best, map_location=device)
     wedge = missing_wedge(geometry)
+    op = LiftOperator(geometry)
     out: dict[str, Any] = {"dann": evaluate_model(model, y_test, x_test, int(ev.batch_size), device, show, wedge)}
     if ev.baselines:
-        op = LiftOperator(geometry)
         k = min(int(ev.tune_frames), y_val.shape[0])
         weight, table = tune_fista(op, y_val[:k], x_val[:k], list(ev.fista_weights), int(ev.fista_max_iter),
                                    float(ev.fista_tol), show)
@@ -335,7 +335,6 @@ def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits
         out["fbp"] = evaluate_fbp(op, y_test, x_test, int(ev.batch_size), show, wedge)
     widths = [int(w) for w in ev.bar_widths if int(w) <= geometry.image_size // 10]
     if widths:
-        op = LiftOperator(geometry)
         recons = {"dann": lambda y: model(y.to(device))}
         if ev.baselines:
             recons["fista"] = lambda y: fista(op, y, reg="tv", weight=out["fista"]["weight"],
