@@ -51,10 +51,10 @@ def bench_operator(image_size: int = 128, preset: str = "lift7_limited",
     img = rng.random((image_size, image_size))
     sk_sino = radon(img, theta=angles, circle=False)
     sk_a = _per_frame(lambda: [radon(img, theta=angles, circle=False) for _ in range(skimage_frames)],
-                      skimage_frames, repeat=1)
+                      skimage_frames)
     sk_at = _per_frame(lambda: [iradon(sk_sino, theta=angles, filter_name=None, circle=False,
                                        output_size=image_size) for _ in range(skimage_frames)],
-                       skimage_frames, repeat=1)
+                       skimage_frames)
     rows = []
     for T in frames:
         x = torch.rand(T, image_size, image_size)
@@ -178,7 +178,8 @@ def main(argv: list[str]) -> int:
         return importlib.import_module("lift_dl.data.bench").main(rest)
     if args.what == "operator":
         print(f"LIFT operator, N={args.image_size}, 7 views over [-45, 45] deg, "
-              f"{torch.get_num_threads()} threads (per-frame times, microseconds)")
+              f"{torch.get_num_threads()} threads (per-frame times, microseconds;")
+        print("inputs frames-first as a user passes them, outputs frames-last in memory; best of 3)")
         print(f"{'T':>6} {'A':>9} {'A^T':>9} {'A+A^T':>9} | {'sk radon':>9} {'sk iradon':>9} | {'ratio':>6}")
         for r in bench_operator(args.image_size, frames=(1, 64, args.frames)):
             print(f"{r['T']:>6} {r['ours_A_us']:9.1f} {r['ours_AT_us']:9.1f} "

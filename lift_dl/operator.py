@@ -11,7 +11,11 @@ to round-off by construction.
 
 Two evaluation paths hold the same numbers:
 
-* sparse CSR matmul (``A``, ``A_adjoint``): fast, batched over any leading dims;
+* sparse CSR matmul (``A``, ``A_adjoint``): fast, batched over any leading dims. Batched
+  results are frames-last in memory (like channels_last: logical shape (..., V, B) or
+  (..., N, N), the frame index innermost), which is the layout the sparse product reads
+  and writes fastest, so A^T of an A (and A of an A^T) reads its input without a copy.
+  Such a result is not ``contiguous()``; ``reshape`` works, ``view`` may not;
 * a block-dense tiled transpose (``A_adjoint_dense``, :class:`TiledAdjoint`): every
   8 x 8 image tile reads only a short window of consecutive bins per view, so A^T is
   one gather of those windows and one batched matmul per tile. It uses gather, matmul
@@ -96,6 +100,14 @@ def _cached_matrix(g: LiftGeometry) -> sp.csr_matrix:
     return projection_matrix(g)
 
 
+def _frames_last(x2d: torch.Tensor) -> torch.Tensor:
+    """(B, cols) -> contiguous (cols, B). The copy goes through a 3-D view: torch copies
+    a 2-D transpose on one thread, this on all of them (about 3x faster on 2 cores)."""
+    n, cols = x2d.shape
+    inner = math.gcd(cols, 64)
+    return x2d.reshape(n, cols // inner, inner).permute(1, 2, 0).contiguous().reshape(cols, n)
+
+
 class _SparseLinear(torch.autograd.Function):
     """y = M x for x (B, cols); the gradient uses the stored transpose."""
 
@@ -133,29 +145,38 @@ class LiftOperator(nn.Module):
     def _mats(self, device, dtype):
         key = (str(device), dtype)
         if key not in self._torch_mats:
+            index = np.int32 if self.matrix.nnz < 2**31 - 1 else np.int64
+
             def to_torch(m):
                 m = m.tocsr()
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")  # "sparse CSR is beta": we use mm only
-                    return torch.sparse_csr_tensor(
-                        torch.from_numpy(m.indptr.astype(np.int64)),
-                        torch.from_numpy(m.indices.astype(np.int64)),
+                    return torch.sparse_csr_tensor(   # int32 indices: MKL's own, no per-call cast
+                        torch.from_numpy(m.indptr.astype(index)),
+                        torch.from_numpy(m.indices.astype(index)),
                         torch.from_numpy(m.data).to(dtype), size=m.shape, device=device,
                         check_invariants=False)
             self._torch_mats[key] = (to_torch(self.matrix), to_torch(self.matrix.T))
         return self._torch_mats[key]
 
     def _matmul(self, x2d: torch.Tensor, transpose: bool) -> torch.Tensor:
-        """(B, cols) -> (B, rows); frames go through in blocks that stay in cache."""
+        """(B, cols) -> (B, rows), returned frames-last in memory (a transposed view of a
+        contiguous (rows, B), like channels_last), so one operator's output feeds the next
+        without a copy. On CPU the frames go through in cache-sized blocks, each written
+        straight into its columns of the output; frames-first inputs are transposed block
+        by block."""
         M = self._mats(x2d.device, x2d.dtype)[1 if transpose else 0]
-        if x2d.shape[0] == 1:
+        n = x2d.shape[0]
+        if n == 1:
             return torch.mv(M, x2d[0])[None]       # one frame: SpMV avoids the matmul set-up
-        if x2d.shape[0] <= _FRAME_BLOCK or x2d.is_cuda:
+        if x2d.is_cuda:
             return torch.sparse.mm(M, x2d.t()).t()
-        out = x2d.new_empty(x2d.shape[0], M.shape[0])
-        for i in range(0, x2d.shape[0], _FRAME_BLOCK):
-            out[i:i + _FRAME_BLOCK] = torch.sparse.mm(M, x2d[i:i + _FRAME_BLOCK].t()).t()
-        return out
+        out = x2d.new_empty(M.shape[0], n)
+        frames_last = x2d.t().is_contiguous()
+        for i in range(0, n, _FRAME_BLOCK):
+            block = x2d[i:i + _FRAME_BLOCK]
+            torch.mm(M, block.t() if frames_last else _frames_last(block), out=out[:, i:i + _FRAME_BLOCK])
+        return out.t()
 
     def _check(self, x: torch.Tensor, tail: tuple[int, ...], what: str) -> torch.Tensor:
         if not isinstance(x, torch.Tensor):
