@@ -40,8 +40,9 @@ def _per_frame(fn, frames: int, repeat: int = 3) -> float:
 
 
 def bench_operator(image_size: int = 128, preset: str = "lift7_limited",
-                   frames=(1, 64, 1000), skimage_frames: int = 20) -> list[dict]:
-    """Rows of {T, ours_A_us, ours_AT_us, skimage_radon_us, skimage_iradon_us, ratio}."""
+                   frames=(1, 64, 1000), skimage_frames: int = 20, repeat: int = 5) -> list[dict]:
+    """Rows of {T, ours_A_us, ours_AT_us, skimage_radon_us, skimage_iradon_us, ratio}; every
+    figure is the best of ``repeat`` timed calls."""
     from skimage.transform import iradon, radon
 
     g = LiftGeometry.preset(preset, image_size=image_size)
@@ -51,16 +52,16 @@ def bench_operator(image_size: int = 128, preset: str = "lift7_limited",
     img = rng.random((image_size, image_size))
     sk_sino = radon(img, theta=angles, circle=False)
     sk_a = _per_frame(lambda: [radon(img, theta=angles, circle=False) for _ in range(skimage_frames)],
-                      skimage_frames)
+                      skimage_frames, repeat)
     sk_at = _per_frame(lambda: [iradon(sk_sino, theta=angles, filter_name=None, circle=False,
                                        output_size=image_size) for _ in range(skimage_frames)],
-                       skimage_frames)
+                       skimage_frames, repeat)
     rows = []
     for T in frames:
         x = torch.rand(T, image_size, image_size)
         y = op.A(x)
-        a = _per_frame(lambda: op.A(x), T)
-        at = _per_frame(lambda: op.A_adjoint(y), T)
+        a = _per_frame(lambda: op.A(x), T, repeat)
+        at = _per_frame(lambda: op.A_adjoint(y), T, repeat)
         rows.append(dict(T=T, ours_A_us=a * 1e6, ours_AT_us=at * 1e6, skimage_radon_us=sk_a * 1e6,
                          skimage_iradon_us=sk_at * 1e6, ratio=(sk_a + sk_at) / (a + at)))
     return rows
@@ -179,7 +180,7 @@ def main(argv: list[str]) -> int:
     if args.what == "operator":
         print(f"LIFT operator, N={args.image_size}, 7 views over [-45, 45] deg, "
               f"{torch.get_num_threads()} threads (per-frame times, microseconds;")
-        print("inputs frames-first as a user passes them, outputs frames-last in memory; best of 3)")
+        print("inputs frames-first as a user passes them, outputs frames-last in memory; best of 5)")
         print(f"{'T':>6} {'A':>9} {'A^T':>9} {'A+A^T':>9} | {'sk radon':>9} {'sk iradon':>9} | {'ratio':>6}")
         for r in bench_operator(args.image_size, frames=(1, 64, args.frames)):
             print(f"{r['T']:>6} {r['ours_A_us']:9.1f} {r['ours_AT_us']:9.1f} "
