@@ -172,7 +172,8 @@ class LiftGeometry:
 
         Names: ``lift7_limited`` (7 views uniform over [-45, 45] deg, the paper's camera),
         ``lift7_full`` (7 views uniform over [0, 180)), ``uniform`` (``n_views``,
-        ``angle_range`` in degrees; a range spanning 180 deg is half-open),
+        ``angle_range`` in degrees; a range spanning 180 deg is half-open; resampling
+        off by default where views come too close to 90 deg, see :meth:`uniform`),
         ``lift7_dof`` and ``lift7_depth`` (the authors' calibrated arrangements,
         mapped by :func:`author_angle_to_theta`). Extra keyword arguments are fields.
         """
@@ -193,7 +194,11 @@ class LiftGeometry:
     def uniform(cls, n_views: int, angle_range: Sequence[float], image_size: int = 128,
                 **kwargs: Any) -> "LiftGeometry":
         """``n_views`` angles uniform over ``angle_range`` (deg). A range of 180 deg
-        or more is half-open (the end equals the start); otherwise both ends are views."""
+        or more is half-open (the end equals the start); otherwise both ends are views.
+
+        ``resampling`` defaults to on where a turned lenslet can record every view
+        (|cos theta| >= ``COS_MIN``) and to off otherwise, an ideal detector, as for 64
+        views over [0, 180); ``resampling=True`` with such views is refused."""
         if int(n_views) != n_views or n_views < 1:
             raise ValueError(f"n_views must be a positive integer, got {n_views}")
         lo, hi = (float(a) for a in angle_range)
@@ -207,6 +212,9 @@ class LiftGeometry:
         else:
             angles = np.linspace(lo, hi, int(n_views))
         kwargs.setdefault("name", f"uniform{n_views}_{lo:g}_{hi:g}")
+        lenslets = kwargs.get("lenslet_angles_deg")
+        lenslets = angles if lenslets is None else np.asarray(lenslets, dtype=float)
+        kwargs.setdefault("resampling", bool(np.all(np.abs(np.cos(np.deg2rad(lenslets))) >= COS_MIN)))
         return cls(image_size=image_size, angles_deg=tuple(angles.tolist()), **kwargs)
 
     # --------------------------------------------------------------- transforms

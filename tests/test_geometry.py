@@ -27,8 +27,14 @@ def test_limited_and_full_angles():
     np.testing.assert_allclose(lim.angles_deg, np.linspace(-45, 45, 7))
     full = LiftGeometry.preset("lift7_full", image_size=32)
     np.testing.assert_allclose(full.angles_deg, np.arange(7) * 180 / 7)
-    u = LiftGeometry.preset("uniform", image_size=64, n_views=64, angle_range=(0, 180), resampling=False)
+    u = LiftGeometry.preset("uniform", image_size=64, n_views=64, angle_range=(0, 180))
     assert u.n_views == 64 and u.angles_deg[-1] < 180
+    assert not u.resampling          # views at 87-93 deg: an ideal detector by default
+    assert u == LiftGeometry.preset("uniform", image_size=64, n_views=64, angle_range=(0, 180), resampling=False)
+    with pytest.raises(ValueError, match="cannot be recorded"):
+        LiftGeometry.preset("uniform", image_size=64, n_views=64, angle_range=(0, 180), resampling=True)
+    assert LiftGeometry.preset("uniform", image_size=64, n_views=9, angle_range=(-45, 45)).resampling
+    assert full.resampling           # 7 views over [0, 180): the nearest to 90 deg is 77 deg
 
 
 def test_author_angles_mapping():

@@ -3,4 +3,4 @@ preset: uniform
 image_size: 128
 n_views: 7
 angle_range: [-45.0, 45.0]
-resampling: true
+resampling: null   # on where a turned lenslet can record every view, else an ideal detector
