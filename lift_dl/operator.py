@@ -15,7 +15,8 @@ Two evaluation paths hold the same numbers:
   results are frames-last in memory (like channels_last: logical shape (..., V, B) or
   (..., N, N), the frame index innermost), which is the layout the sparse product reads
   and writes fastest, so A^T of an A (and A of an A^T) reads its input without a copy.
-  Such a result is not ``contiguous()``; ``reshape`` works, ``view`` may not;
+  Such a result is not ``contiguous()``; ``reshape`` works, ``view`` may not. Results
+  above 32 MB reuse memory that earlier results released (see ``_output_block``);
 * a block-dense tiled transpose (``A_adjoint_dense``, :class:`TiledAdjoint`): every
   8 x 8 image tile reads only a short window of consecutive bins per view, so A^T is
   one gather of those windows and one batched matmul per tile. It uses gather, matmul
@@ -25,6 +26,8 @@ Two evaluation paths hold the same numbers:
 from __future__ import annotations
 
 import math
+import threading
+import weakref
 from functools import lru_cache
 
 import numpy as np
@@ -36,6 +39,8 @@ from torch import nn
 from .geometry import LiftGeometry
 
 _FRAME_BLOCK = 64  # frames per sparse matmul on CPU (cache-sized blocks)
+_POOLED_BYTES = 32 << 20  # outputs this large reuse freed blocks (glibc unmaps them on free)
+_SPARE_BYTES = 256 << 20  # at most this much freed output memory is kept for reuse
 _TILE = 8  # image tile side (pixels) of the tiled transpose: 8 and 16 run alike, 8 stores half
 _NARROW = 1e-6  # a box narrower than this (pixel units) is treated as a delta
 
@@ -100,12 +105,38 @@ def _cached_matrix(g: LiftGeometry) -> sp.csr_matrix:
     return projection_matrix(g)
 
 
-def _frames_last(x2d: torch.Tensor) -> torch.Tensor:
-    """(B, cols) -> contiguous (cols, B). The copy goes through a 3-D view: torch copies
-    a 2-D transpose on one thread, this on all of them (about 3x faster on 2 cores)."""
-    n, cols = x2d.shape
-    inner = math.gcd(cols, 64)
-    return x2d.reshape(n, cols // inner, inner).permute(1, 2, 0).contiguous().reshape(cols, n)
+_spare: list[torch.Tensor] = []
+_spare_lock = threading.RLock()  # reentrant: a finalizer may run inside the lock (GC)
+
+
+def _output_block(rows: int, cols: int, dtype: torch.dtype) -> torch.Tensor:
+    """An uninitialised (rows, cols) CPU tensor for a batched result.
+
+    glibc returns every freed block above 32 MB to the kernel, and faulting 65 MB back in
+    costs a quarter to a third of a 1000-frame A^T. Such outputs therefore take a block that an
+    earlier output has released: the tensor's storage holds a NumPy view of the block,
+    and when the last tensor on it dies, the block is free again. Peak memory is
+    unchanged; at most 256 MB of freed blocks stay allocated for reuse."""
+    nbytes = rows * cols * torch.empty((), dtype=dtype).element_size()
+    if nbytes < _POOLED_BYTES:
+        return torch.empty(rows, cols, dtype=dtype)
+    with _spare_lock:
+        block = next((b for b in _spare if b.numel() == nbytes), None)
+        if block is not None:
+            _spare.remove(block)
+    if block is None:
+        block = torch.empty(nbytes, dtype=torch.uint8)   # torch aligns it for vector stores
+    handle = block.numpy()                # lives exactly as long as the tensor's storage
+    weakref.finalize(handle, _release, block).atexit = False
+    return torch.frombuffer(handle, dtype=dtype).view(rows, cols)
+
+
+def _release(block: torch.Tensor) -> None:
+    """Keep a freed output block, newest first, within ``_SPARE_BYTES``."""
+    with _spare_lock:
+        _spare.insert(0, block)
+        while sum(b.numel() for b in _spare) > _SPARE_BYTES:
+            _spare.pop()
 
 
 class _SparseLinear(torch.autograd.Function):
@@ -162,20 +193,32 @@ class LiftOperator(nn.Module):
     def _matmul(self, x2d: torch.Tensor, transpose: bool) -> torch.Tensor:
         """(B, cols) -> (B, rows), returned frames-last in memory (a transposed view of a
         contiguous (rows, B), like channels_last), so one operator's output feeds the next
-        without a copy. On CPU the frames go through in cache-sized blocks, each written
-        straight into its columns of the output; frames-first inputs are transposed block
-        by block."""
+        with no transpose. On CPU the frames go through in blocks of 64: each block is
+        staged in a contiguous (cols, 64) buffer (frames-first inputs through a 3-D view,
+        so the transposing copy runs on all cores), multiplied into a contiguous
+        (rows, 64) buffer and copied into its columns of the output. MKL runs 2-3x
+        slower on strided blocks than on these cache-sized contiguous ones."""
         M = self._mats(x2d.device, x2d.dtype)[1 if transpose else 0]
         n = x2d.shape[0]
         if n == 1:
             return torch.mv(M, x2d[0])[None]       # one frame: SpMV avoids the matmul set-up
         if x2d.is_cuda:
             return torch.sparse.mm(M, x2d.t()).t()
-        out = x2d.new_empty(M.shape[0], n)
-        frames_last = x2d.t().is_contiguous()
-        for i in range(0, n, _FRAME_BLOCK):
-            block = x2d[i:i + _FRAME_BLOCK]
-            torch.mm(M, block.t() if frames_last else _frames_last(block), out=out[:, i:i + _FRAME_BLOCK])
+        rows, cols = M.shape
+        out = _output_block(rows, n, x2d.dtype)
+        width = min(n, _FRAME_BLOCK)
+        src, dst = x2d.new_empty(cols * width), x2d.new_empty(rows * width)
+        frames_last, inner = x2d.t().is_contiguous(), math.gcd(cols, 64)
+        for i in range(0, n, width):
+            k = min(width, n - i)
+            block, into = src[:cols * k].view(cols, k), dst[:rows * k].view(rows, k)
+            if frames_last:
+                block.copy_(x2d[i:i + k].t())
+            else:
+                block.view(cols // inner, inner, k).copy_(
+                    x2d[i:i + k].reshape(k, cols // inner, inner).permute(1, 2, 0))
+            torch.mm(M, block, out=into)
+            out[:, i:i + k].copy_(into)
         return out.t()
 
     def _check(self, x: torch.Tensor, tail: tuple[int, ...], what: str) -> torch.Tensor:

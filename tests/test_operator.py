@@ -130,6 +130,27 @@ def test_any_memory_layout_gives_the_matrix_product(layout):
     assert z.reshape(130, -1).t().is_contiguous()
 
 
+def test_large_outputs_reuse_released_blocks_only():
+    """Outputs above 32 MB take memory an earlier output released, never a live one's."""
+    from lift_dl import operator
+    g = LiftGeometry.preset("lift7_limited", image_size=128)
+    op = LiftOperator(g)
+    y = op.A(torch.rand(520, 128, 128))            # A^T of 520 frames: 34 MB
+    first = op.A_adjoint(y)
+    expected = (op.matrix.T @ y.reshape(520, -1).numpy().T.astype(np.float64)).T
+    np.testing.assert_allclose(first.reshape(520, -1).numpy(), expected, rtol=1e-4, atol=1e-3)
+    held = first.data_ptr()
+    second = op.A_adjoint(y)                       # first is alive: other memory
+    assert second.data_ptr() != held
+    torch.testing.assert_close(second, first)
+    del first
+    assert any(b.data_ptr() == held for b in operator._spare)
+    third = op.A_adjoint(2 * y)                    # first's block, released, is reused
+    assert third.data_ptr() == held
+    torch.testing.assert_close(third, 2 * second)
+    assert sum(b.numel() for b in operator._spare) <= operator._SPARE_BYTES
+
+
 def test_gradcheck_both_ways():
     g = LiftGeometry.preset("lift7_limited", image_size=8, n_bins=13, psf=[0.25, 0.5, 0.25], shear=0.2)
     op = LiftOperator(g)
