@@ -105,6 +105,15 @@ def _cached_matrix(g: LiftGeometry) -> sp.csr_matrix:
     return projection_matrix(g)
 
 
+def _frames_last(x2d: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+    """Copy frames-first (B, cols) into a contiguous (cols, B) ``out`` through a 3-D view:
+    torch copies a 2-D transpose on one thread, this on all of them (3x faster on 2 cores)."""
+    n, cols = x2d.shape
+    inner = math.gcd(cols, 64)
+    out.view(cols // inner, inner, n).copy_(x2d.reshape(n, cols // inner, inner).permute(1, 2, 0))
+    return out
+
+
 _spare: list[torch.Tensor] = []
 _spare_lock = threading.RLock()  # reentrant: a finalizer may run inside the lock (GC)
 
@@ -193,11 +202,10 @@ class LiftOperator(nn.Module):
     def _matmul(self, x2d: torch.Tensor, transpose: bool) -> torch.Tensor:
         """(B, cols) -> (B, rows), returned frames-last in memory (a transposed view of a
         contiguous (rows, B), like channels_last), so one operator's output feeds the next
-        with no transpose. On CPU the frames go through in blocks of 64: each block is
-        staged in a contiguous (cols, 64) buffer (frames-first inputs through a 3-D view,
-        so the transposing copy runs on all cores), multiplied into a contiguous
-        (rows, 64) buffer and copied into its columns of the output. MKL runs 2-3x
-        slower on strided blocks than on these cache-sized contiguous ones."""
+        with no transpose. On CPU more than 64 frames go through in blocks of 64: each is
+        staged in a contiguous (cols, 64) buffer, multiplied into a contiguous (rows, 64)
+        buffer and copied into its columns of the output (MKL runs 2-3x slower on strided
+        blocks than on these cache-sized contiguous ones)."""
         M = self._mats(x2d.device, x2d.dtype)[1 if transpose else 0]
         n = x2d.shape[0]
         if n == 1:
@@ -206,17 +214,18 @@ class LiftOperator(nn.Module):
             return torch.sparse.mm(M, x2d.t()).t()
         rows, cols = M.shape
         out = _output_block(rows, n, x2d.dtype)
-        width = min(n, _FRAME_BLOCK)
-        src, dst = x2d.new_empty(cols * width), x2d.new_empty(rows * width)
-        frames_last, inner = x2d.t().is_contiguous(), math.gcd(cols, 64)
-        for i in range(0, n, width):
-            k = min(width, n - i)
+        frames_last = x2d.t().is_contiguous()
+        if n <= _FRAME_BLOCK:                      # one block: straight in and out
+            src = x2d.t() if frames_last else _frames_last(x2d, x2d.new_empty(cols, n))
+            return torch.mm(M, src, out=out).t()
+        src, dst = x2d.new_empty(cols * _FRAME_BLOCK), x2d.new_empty(rows * _FRAME_BLOCK)
+        for i in range(0, n, _FRAME_BLOCK):
+            k = min(_FRAME_BLOCK, n - i)
             block, into = src[:cols * k].view(cols, k), dst[:rows * k].view(rows, k)
             if frames_last:
                 block.copy_(x2d[i:i + k].t())
             else:
-                block.view(cols // inner, inner, k).copy_(
-                    x2d[i:i + k].reshape(k, cols // inner, inner).permute(1, 2, 0))
+                _frames_last(x2d[i:i + k], block)
             torch.mm(M, block, out=into)
             out[:, i:i + k].copy_(into)
         return out.t()

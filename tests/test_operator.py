@@ -111,23 +111,24 @@ def test_leading_dims_and_dtypes():
     torch.testing.assert_close(op.A_adjoint(op.A(big))[70], op.A_adjoint(op.A(big[70])))
 
 
+@pytest.mark.parametrize("frames", [20, 130])      # one block, and blocks with a remainder
 @pytest.mark.parametrize("layout", ["frames_first", "frames_last", "strided"])
-def test_any_memory_layout_gives_the_matrix_product(layout):
-    """Inputs of more frames than one cache block, in any memory layout, give M @ x per
-    frame; batched outputs are frames-last in memory, so A^T reads A's output as it is."""
+def test_any_memory_layout_gives_the_matrix_product(layout, frames):
+    """Inputs in any memory layout give M @ x per frame; batched outputs are frames-last
+    in memory, so A^T reads A's output as it is."""
     g = LiftGeometry.preset("lift7_limited", image_size=16)
     op = LiftOperator(g)
-    base = torch.rand(260, 256, dtype=torch.float64)
-    x2d = {"frames_first": base[:130], "frames_last": base.t().contiguous().t()[:130],
+    base = torch.rand(2 * frames, 256, dtype=torch.float64)
+    x2d = {"frames_first": base[:frames], "frames_last": base.t().contiguous().t()[:frames],
            "strided": base[::2]}[layout]
-    x = x2d.reshape(130, 16, 16)
+    x = x2d.reshape(frames, 16, 16)
     y = op.A(x)
-    np.testing.assert_allclose(y.reshape(130, -1).numpy(), (op.matrix @ x2d.numpy().T).T, rtol=1e-12, atol=1e-12)
-    assert y.reshape(130, -1).t().is_contiguous()
+    np.testing.assert_allclose(y.reshape(frames, -1).numpy(), (op.matrix @ x2d.numpy().T).T, rtol=1e-12, atol=1e-12)
+    assert y.reshape(frames, -1).t().is_contiguous()
     z = op.A_adjoint(y)
-    np.testing.assert_allclose(z.reshape(130, -1).numpy(), (op.matrix.T @ y.reshape(130, -1).numpy().T).T,
-                               rtol=1e-12, atol=1e-12)
-    assert z.reshape(130, -1).t().is_contiguous()
+    np.testing.assert_allclose(z.reshape(frames, -1).numpy(),
+                               (op.matrix.T @ y.reshape(frames, -1).numpy().T).T, rtol=1e-12, atol=1e-12)
+    assert z.reshape(frames, -1).t().is_contiguous()
 
 
 def test_large_outputs_reuse_released_blocks_only():
