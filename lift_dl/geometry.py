@@ -36,6 +36,12 @@ import numpy as np
 COS_MIN = 0.1
 MIN_IMAGE_SIZE = 8
 
+
+def unrecordable_angles(lenslet_angles_deg) -> list[float]:
+    """The lenslet angles (deg) that resampling cannot record: ``|cos theta| < COS_MIN``."""
+    angles = [float(a) for a in lenslet_angles_deg]
+    return [a for a, c in zip(angles, np.abs(np.cos(np.deg2rad(angles)))) if c < COS_MIN]
+
 #: The authors' calibrated lenslet angles (their convention, degrees).
 AUTHOR_ANGLES = {
     "lift7_dof": (49.4, 60.6, 77.0, 87.1, 97.6, 113.2, 135.0),
@@ -130,9 +136,7 @@ class LiftGeometry:
         if not all(math.isfinite(a) for a in self.lenslet_angles_deg):
             raise ValueError(f"lenslet_angles_deg must be finite, got {self.lenslet_angles_deg}")
         if self.resampling:
-            lens = self.lenslet_angles_deg
-            cos = np.abs(np.cos(np.deg2rad(lens)))
-            bad = [a for a, c in zip(lens, cos) if c < COS_MIN]
+            bad = unrecordable_angles(self.lenslet_angles_deg)
             if bad:
                 raise ValueError(
                     f"view angle(s) {bad} deg have |cos theta| < {COS_MIN}: with resampling on, "
@@ -213,8 +217,7 @@ class LiftGeometry:
             angles = np.linspace(lo, hi, int(n_views))
         kwargs.setdefault("name", f"uniform{n_views}_{lo:g}_{hi:g}")
         lenslets = kwargs.get("lenslet_angles_deg")
-        lenslets = angles if lenslets is None else np.asarray(lenslets, dtype=float)
-        kwargs.setdefault("resampling", bool(np.all(np.abs(np.cos(np.deg2rad(lenslets))) >= COS_MIN)))
+        kwargs.setdefault("resampling", not unrecordable_angles(angles if lenslets is None else lenslets))
         return cls(image_size=image_size, angles_deg=tuple(angles.tolist()), **kwargs)
 
     # --------------------------------------------------------------- transforms

@@ -126,7 +126,7 @@ def _output_block(rows: int, cols: int, dtype: torch.dtype) -> torch.Tensor:
     earlier output has released: the tensor's storage holds a NumPy view of the block,
     and when the last tensor on it dies, the block is free again. Peak memory is
     unchanged; at most 256 MB of freed blocks stay allocated for reuse."""
-    nbytes = rows * cols * torch.empty((), dtype=dtype).element_size()
+    nbytes = rows * cols * dtype.itemsize
     if nbytes < _POOLED_BYTES:
         return torch.empty(rows, cols, dtype=dtype)
     with _spare_lock:
