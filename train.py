@@ -1,6 +1,8 @@
 """Train a DANN: ``python train.py experiment=quick`` (see configs/train.yaml).
 
-Also under ``torchrun --standalone --nproc-per-node=K train.py ...`` (DDP).
+Also under ``torchrun --standalone --nproc-per-node=K train.py ...`` (DDP). Expected errors
+(bad config, dataset, resume, checkpoint or device) end with one line and exit status 1
+(:mod:`lift_dl.errors`); ``HYDRA_FULL_ERROR=1`` shows their traceback.
 """
 import sys
 
@@ -12,8 +14,10 @@ from lift_dl.train.distributed import hydra_overrides_for_rank
 
 @hydra.main(version_base="1.3", config_path="configs", config_name="train")
 def main(cfg: DictConfig) -> None:
+    from lift_dl.errors import user_errors
     from lift_dl.train import run
-    run(cfg)
+    with user_errors("train.py"):
+        run(cfg)
 
 
 if __name__ == "__main__":

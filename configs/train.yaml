@@ -27,6 +27,7 @@ eval:               # final test-split comparison -> metrics.json
   bar_widths: [1, 2, 3, 4, 5, 6]  # 3-bar resolution elements (widths > N/10 are skipped); [] to skip
 
 hydra:
+  output_subdir: null   # .hydra/ is written by the run once it is accepted (lift_dl/train/record.py)
   run:
     dir: outputs/train/${now:%Y-%m-%d}/${now:%H-%M-%S}
   sweep:

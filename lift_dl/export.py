@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from .files import temp_path
 from .geometry import LiftGeometry
 
 INPUT_LAYOUTS = ("sinogram", "sensor")
@@ -80,8 +80,7 @@ def export_onnx(model: torch.nn.Module, path: str | os.PathLike, layout: str = "
                 "lift_dl.normalisation": NORMALISATION, "lift_dl.run_id": str(run_id),
                 "lift_dl.version": _version()}
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".onnx.tmp", dir=path.parent)
-    os.close(fd)
+    tmp = str(temp_path(path))   # the usual file mode, not mkstemp's 0600
     try:
         example = verify_frames[:2]
         with torch.no_grad(), warnings.catch_warnings():

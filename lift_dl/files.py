@@ -1,30 +1,87 @@
 """Atomic file writes: a temp file next to the target, then one rename.
 
-An interrupted run leaves the last good file, never a truncated one.
+An interrupted run leaves the last good file, never a truncated one. Temp files are
+named ``.<name>.<pid>-<random>.tmp``: the next write of the same target removes those
+whose process is gone (after kill -9), and a SIGTERM ends the process through
+``SystemExit`` (when no other handler is installed), so the pending temp files are
+removed on the way out.
 """
 from __future__ import annotations
 
 import os
-import tempfile
+import re
+import secrets
+import signal
+import sys
+import threading
 from pathlib import Path
+
+
+def _exit_on_sigterm(signum, frame):
+    sys.exit(128 + signum)
+
+
+def _cleanup_on_sigterm() -> None:
+    """Let SIGTERM unwind the stack (finally blocks drop temp files) instead of killing outright."""
+    if threading.current_thread() is threading.main_thread() and \
+            signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _exit_on_sigterm)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clean_stale(path) -> list[Path]:
+    """Remove the temp files of ``path`` left by processes that no longer run; returns them."""
+    path = Path(path)
+    pattern = re.compile(re.escape(f".{path.name}.") + r"(\d+)-[0-9a-f]+\.tmp")
+    removed = []
+    if path.parent.is_dir():
+        for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+            m = pattern.fullmatch(tmp.name)
+            if m and int(m.group(1)) != os.getpid() and not _alive(int(m.group(1))):
+                tmp.unlink(missing_ok=True)
+                removed.append(tmp)
+    return removed
+
+
+def temp_path(path) -> Path:
+    """A new empty temp file beside ``path`` with the usual file mode (0666 less the umask);
+    stale temp files of ``path`` are removed first. The caller renames or removes it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a folder; a file name is needed here")
+    clean_stale(path)
+    _cleanup_on_sigterm()
+    while True:
+        tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
+        try:
+            os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
+            return tmp
+        except FileExistsError:
+            continue
 
 
 def atomic_write(path, write) -> Path:
     """Call ``write(binary_file)`` on a temp file next to ``path``, then rename it over ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    umask = os.umask(0)
-    os.umask(umask)
+    tmp = temp_path(path)
     try:
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
-        with os.fdopen(fd, "wb") as f:
+        with open(tmp, "wb") as f:
             write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
     return path
 

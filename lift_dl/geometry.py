@@ -105,7 +105,11 @@ class LiftGeometry:
 
     def __post_init__(self) -> None:
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
-        if isinstance(self.image_size, bool) or int(self.image_size) != self.image_size:
+        try:
+            whole = not isinstance(self.image_size, bool) and int(self.image_size) == self.image_size
+        except (TypeError, ValueError):
+            whole = False
+        if not whole:
             raise ValueError(f"image_size must be an integer, got {self.image_size!r}")
         set_("image_size", int(self.image_size))
         if self.image_size < MIN_IMAGE_SIZE:
@@ -334,17 +338,24 @@ class LiftGeometry:
                 raise ValueError(f"unknown geometry transform {transform!r}; known: 'dove'")
             g = g.with_dove_prism() if transform == "dove" else g
             return g.with_rotations(int(rotations)) if rotations else g
+        known = set(cls.__dataclass_fields__)
         if "preset" in d:
             name = d.pop("preset")
+            unknown = set(d) - known - {"n_views", "angle_range"}
+            if unknown:
+                raise ValueError(f"unknown geometry field(s) {sorted(unknown)} for preset {name!r}; "
+                                 f"known: {sorted(known)}")
             size = d.pop("image_size", 128)
             d = {k: v for k, v in d.items() if v is not None}
             if "angle_range" in d:
                 d["angle_range"] = tuple(d["angle_range"])
             return cls.preset(name, image_size=size, **d)
-        known = set(cls.__dataclass_fields__)
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"unknown geometry field(s) {sorted(unknown)}; known: {sorted(known)}")
+        missing = [k for k in ("image_size", "angles_deg") if k not in d]
+        if missing:
+            raise ValueError(f"a geometry needs the field(s) {missing} (or a 'preset'); got {sorted(d)}")
         if d.get("psf") is not None:
             d["psf"] = tuple(tuple(r) for r in d["psf"])
         return cls(**d)
@@ -354,7 +365,11 @@ class LiftGeometry:
 
     @classmethod
     def from_json(cls, text: str) -> "LiftGeometry":
-        return cls.from_dict(json.loads(text))
+        try:
+            d = json.loads(text)
+        except ValueError as err:
+            raise ValueError(f"geometry JSON is malformed: {err}") from None
+        return cls.from_dict(_mapping(d))
 
     def to_yaml(self) -> str:
         import yaml
@@ -363,7 +378,20 @@ class LiftGeometry:
     @classmethod
     def from_yaml(cls, text: str) -> "LiftGeometry":
         import yaml
-        return cls.from_dict(yaml.safe_load(text))
+        try:
+            d = yaml.safe_load(text)
+        except yaml.YAMLError as err:
+            raise ValueError(f"geometry YAML is malformed: {' '.join(str(err).split())}") from None
+        return cls.from_dict(_mapping(d))
+
+    def differences(self, other: "LiftGeometry") -> str:
+        """The fields in which ``other`` differs, e.g. ``"image_size 32 vs 64"`` (``"none"``
+        when only the name differs)."""
+        a, b = self.to_dict(), other.to_dict()
+        keys = [k for k in a if k != "name" and a[k] != b[k]]
+        primary = [k for k in keys if k not in _DERIVED]   # derived fields follow from these
+        diff = [f"{k} {_short(a[k])} vs {_short(b[k])}" for k in (primary or keys)]
+        return ", ".join(diff) or "none"
 
     def fingerprint(self) -> str:
         """Stable 16-hex-digit hash of everything that changes the operator
@@ -394,6 +422,26 @@ ARRANGEMENTS = {
 }
 
 PRESETS = ("lift7_limited", "lift7_full", "uniform", *AUTHOR_ANGLES)
+
+
+#: Fields that follow from the others when left unset (named only when nothing else differs).
+_DERIVED = ("n_bins", "sensor_centers", "sensor_length", "lenslet_angles_deg")
+
+
+def _mapping(d) -> dict:
+    if not isinstance(d, dict):
+        raise ValueError(f"a geometry file must hold a mapping of fields, got {type(d).__name__}")
+    return d
+
+
+def _short(v) -> str:
+    """A field value for a message: rounded numbers, long lists cut."""
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, list):
+        items = [_short(x) for x in v[:8]]
+        return "[" + ", ".join(items) + (", ...]" if len(v) > 8 else "]")
+    return repr(v) if isinstance(v, str) else str(v)
 
 
 def _sensor_gather(g: LiftGeometry, line):

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -35,7 +34,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from ..files import StagedWriter
+from ..files import StagedWriter, temp_path
 from ..geometry import LiftGeometry
 
 FORMAT_VERSION = 1
@@ -49,12 +48,6 @@ def _as_array(x, name: str, kind: str) -> np.ndarray:
         raise ValueError(f"{name} must be {'a floating' if kind == 'float' else 'an integer'} array, "
                          f"got dtype {a.dtype}")
     return a
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def _attr(v: Any):
@@ -85,9 +78,7 @@ class DatasetWriter(StagedWriter):
         self.path, self.n, self.geometry, self.count = Path(path), int(n), geometry, 0
         self.sensor_lines = bool(sensor_lines)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
-        os.close(fd)
-        self.tmp = Path(tmp)
+        self.tmp = temp_path(self.path)
         try:
             self.file = h5py.File(self.tmp, "w")
             g, N = geometry, geometry.image_size
@@ -148,7 +139,6 @@ class DatasetWriter(StagedWriter):
             self.abort()
             raise ValueError(f"{self.path}: {self.count} of {self.n} samples written; file discarded")
         self.file.close()
-        os.chmod(self.tmp, 0o666 & ~_umask())      # mkstemp made it private
         os.replace(self.tmp, self.path)
         return self.path
 
@@ -242,7 +232,7 @@ class LiftDataset(Dataset):
                 raise ValueError(
                     f"{self.path} was made for camera {self.geometry.name!r} (fingerprint "
                     f"{self.info['fingerprint']}), but the caller expects {geometry.name!r} "
-                    f"(fingerprint {geometry.fingerprint()})")
+                    f"(fingerprint {geometry.fingerprint()}): {self.geometry.differences(geometry)}")
         self.with_labels = bool(with_labels)
         self._file: h5py.File | None = None
         self._pid: int | None = None
@@ -287,6 +277,25 @@ class LiftDataset(Dataset):
 
     def __getitem__(self, i: int):
         return tuple(t[0] for t in self.batch([i]))
+
+    def check_finite(self, block: int = 1024, progress: bool = False) -> None:
+        """Raise ValueError naming the file, split, dataset and first sample index that
+        holds a NaN or Inf in ``measurements`` or ``images`` (read in blocks of samples)."""
+        from tqdm.auto import tqdm
+        n = len(self)
+        with tqdm(total=n, desc=f"checking {self.path.name}", unit="samples", disable=not progress) as bar:
+            for start in range(0, n, block):
+                for name in ("measurements", "images"):
+                    try:
+                        values = self._h5()[name][start:start + block]
+                    except OSError as e:
+                        raise ValueError(f"{self.path}: cannot read {name!r} (corrupt file?): {e}") from e
+                    bad = ~np.isfinite(values.reshape(values.shape[0], -1)).all(axis=1)
+                    if bad.any():
+                        raise ValueError(f"{self.path} (split {self.info.get('split')!r}): {name} of sample "
+                                         f"{start + int(np.argmax(bad))} holds NaN or Inf "
+                                         f"({int(bad.sum())} bad samples in {start}..{start + len(bad) - 1})")
+                bar.update(min(block, n - start))
 
     def __getitems__(self, indices: Sequence[int]) -> list[tuple[torch.Tensor, ...]]:
         return list(zip(*self.batch(indices)))

@@ -18,8 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import one_line
 from ..geometry import LiftGeometry
 from ..io import CaptureLayout, CubeWriter, load_capture, read_frames
+from ..io.cube import CUBE_SUFFIXES, cube_file_datasets
 from .focus import focus_shear
 from .reconstructor import BACKENDS, make_reconstructor
 
@@ -61,13 +63,64 @@ class RowView:
 
 
 def _read_geometry(path: str) -> LiftGeometry:
-    text = Path(path).read_text()
     suffix = Path(path).suffix.lower()
-    if suffix == ".json":
-        return LiftGeometry.from_json(text)
-    if suffix in (".yaml", ".yml"):
-        return LiftGeometry.from_yaml(text)
-    raise ValueError(f"--geometry must be a .yaml/.yml or .json file, got {path}")
+    if suffix not in (".json", ".yaml", ".yml"):
+        raise ValueError(f"--geometry must be a .yaml/.yml or .json file, got {path}")
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"--geometry {path} does not exist")
+    text = Path(path).read_text()
+    try:
+        return LiftGeometry.from_json(text) if suffix == ".json" else LiftGeometry.from_yaml(text)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"--geometry {path}: {err}") from None
+
+
+def _file_geometry(path: str) -> LiftGeometry | None:
+    """The camera a LIFT-DL dataset or cube ``.h5`` carries (its ``geometry`` attribute), if any."""
+    if Path(path).suffix.lower() not in (".h5", ".hdf5"):
+        return None
+    import h5py
+    try:
+        with h5py.File(path, "r") as fh:
+            text = fh.attrs.get("geometry")
+    except OSError:
+        return None  # read_frames names the problem
+    return LiftGeometry.from_json(text.decode() if isinstance(text, bytes) else text) if text else None
+
+
+def check_args(args) -> None:
+    """Every argument checked before any work: one clear error naming the option."""
+    for flag, value, low in (("--iterations", args.iterations, 1), ("--rl-iterations", args.rl_iterations, 1),
+                             ("--chunk", args.chunk, 1), ("--threads", args.threads, 1)):
+        if value is not None and value < low:
+            raise ValueError(f"{flag} must be >= {low}, got {value}")
+    if args.weight is not None and not (args.weight >= 0 and np.isfinite(args.weight)):
+        raise ValueError(f"--weight must be a finite number >= 0, got {args.weight}")
+    if args.method != "fista":
+        given = [f for f, v in (("--iterations", args.iterations), ("--reg", args.reg), ("--weight", args.weight))
+                 if v is not None]
+        if given:
+            raise ValueError(f"{', '.join(given)} apply to --method fista only, not {args.method}")
+    if args.shear not in (None, "auto"):
+        try:
+            float(args.shear)
+        except ValueError:
+            raise ValueError(f"--shear must be a number or 'auto', got {args.shear!r}") from None
+    if args.montage is not None and Path(args.montage).suffix.lower() != ".png":
+        raise ValueError(f"--montage must name a .png file, got {args.montage}")
+    out, inp = Path(args.output), Path(args.input)
+    if out.is_dir():
+        raise ValueError(f"--output {out} is a folder; name the cube file, e.g. {out / 'cube.h5'}")
+    if out.suffix.lower() not in CUBE_SUFFIXES:
+        raise ValueError(f"--output {out} has an unknown suffix {out.suffix!r}; known: {', '.join(CUBE_SUFFIXES)}")
+    for flag, path in (("--output", out), ("--montage", Path(args.montage) if args.montage else None)):
+        if path is not None and inp.exists() and path.exists() and path.samefile(inp):
+            raise ValueError(f"{flag} {path} is the input file; write the result elsewhere")
+    if out.suffix.lower() in (".h5", ".hdf5") and out.is_file() and not args.overwrite:
+        others = cube_file_datasets(out)
+        if others:
+            raise ValueError(f"--output {out} holds other datasets {others[:4]}; replacing it would lose them "
+                             "(pass --overwrite to replace it anyway)")
 
 
 def _capture_frames(args, notes: dict):
@@ -116,17 +169,20 @@ def _model_geometry(args) -> LiftGeometry | None:
 def _file_frames(args, notes: dict):
     """The same for a frame file with ``--geometry`` (or the camera of ``--model``)."""
     model_geometry = _model_geometry(args)
-    if args.geometry is None and model_geometry is None:
-        raise ValueError(f"{args.input} is not a capture .mat: give its camera with --geometry")
+    own = _file_geometry(args.input) if args.geometry is None else None
+    if args.geometry is None and model_geometry is None and own is None:
+        raise ValueError(f"{args.input} is not a capture .mat and carries no geometry: give its camera "
+                         "with --geometry")
     for flag, value in (("--shear", args.shear), ("--depth", args.depth), ("--calibration", args.calibration)):
         if value is not None:
             raise ValueError(f"{flag} applies to capture .mat files; a frame file's camera is its --geometry")
     if args.resample_windows or args.no_distortion:
         raise ValueError("--resample-windows and --no-distortion apply to capture .mat files only")
-    geometry = _read_geometry(args.geometry) if args.geometry else model_geometry
+    geometry = _read_geometry(args.geometry) if args.geometry else (model_geometry or own)
     if model_geometry is not None and geometry.fingerprint() != model_geometry.fingerprint():
         raise ValueError(f"--model {args.model} was made for geometry {model_geometry.name} "
-                         f"({model_geometry.fingerprint()}), --geometry is {geometry.name} ({geometry.fingerprint()})")
+                         f"({model_geometry.fingerprint()}), --geometry is {geometry.name} ({geometry.fingerprint()}): "
+                         f"{model_geometry.differences(geometry)}")
     frames = read_frames(args.input, args.key)
     if frames.ndim == 1 or (frames.ndim == 2 and frames.shape[-1] != geometry.sensor_length):
         raise ValueError(f"{args.input}: frames of shape {frames.shape} need a leading time axis "
@@ -136,7 +192,10 @@ def _file_frames(args, notes: dict):
     if args.deconvolve:
         if args.psf is None:
             raise ValueError("--deconvolve on a frame file needs --psf (a 2D .npy)")
-        psf = np.load(args.psf)
+        psf = read_frames(args.psf)
+        if psf.ndim != 2:
+            raise ValueError(f"--psf {args.psf} must hold a 2D array, got shape {psf.shape}")
+        psf = np.asarray(psf)
     notes.update(source=str(args.input))
     return dict(frames=RowView(frames, rows), geometry=geometry, psf=psf, rows=rows,
                 iterations=50, support=None, measured=None)
@@ -159,8 +218,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", help="for --method onnx: the exported .onnx; for torch: a training checkpoint")
     p.add_argument("--rows", help="time rows a:b (python slice; default all)")
     p.add_argument("--iterations", type=int, help="FISTA iterations (default 50 for one line, 30 for a volume)")
-    p.add_argument("--reg", default="l1", choices=["l1", "tv", "none"])
-    p.add_argument("--weight", type=float, default=1e-3, help="regularisation weight, relative to the data scale")
+    p.add_argument("--reg", choices=["l1", "tv", "none"],
+                   help="FISTA regulariser; default l1 for captures (sparse light-in-flight scenes, as the "
+                        "authors) and tv for frame files (extended scenes: 21.5 against 20.1 dB for l1 on "
+                        "synthetic test frames)")
+    p.add_argument("--weight", type=float, help="regularisation weight, relative to the data scale (default 1e-3)")
     p.add_argument("--deconvolve", action="store_true", help="Richardson-Lucy with the calibrated PSF")
     p.add_argument("--rl-iterations", type=int, default=10)
     p.add_argument("--psf", help="2D PSF .npy for --deconvolve on frame files")
@@ -173,7 +235,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="resample each window to N samples (the authors' way) instead of raw pixels")
     p.add_argument("--no-distortion", action="store_true", help="skip the streak distortion correction")
     p.add_argument("--support", choices=["disc", "none"], help="default: disc for captures, none for frames")
-    p.add_argument("--key", help="dataset name in an .h5 input")
+    p.add_argument("--key", help="dataset name in an .h5 input (default: frames, sinograms, lines, measurements, "
+                                 "cube, image_t, or the only dataset)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an --output .h5 that holds datasets other than a cube")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: the per-frame operations are small, and on a busy "
                         "2-core machine 2 threads ran 6x slower)")
@@ -183,13 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(args) -> dict:
     """Do what ``args`` say; returns the notes stored with the cube plus timings."""
-    if args.shear not in (None, "auto"):
-        try:
-            float(args.shear)
-        except ValueError:
-            raise ValueError(f"--shear must be a number or 'auto', got {args.shear!r}") from None
-    if args.threads < 1:
-        raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    check_args(args)
     import torch
     before = torch.get_num_threads()
     torch.set_num_threads(args.threads)
@@ -212,15 +271,18 @@ def _run(args) -> dict:
         options.update(model=args.model, **({"threads": args.threads} if args.method == "onnx" else {}))
         notes.update(model=str(args.model))
     if args.method == "fista":
-        options.update(reg=None if args.reg == "none" else args.reg, weight=args.weight,
-                       iterations=args.iterations or job["iterations"])
-        notes.update(reg=args.reg, weight=args.weight, iterations=options["iterations"])
+        reg = args.reg or ("l1" if is_capture else "tv")
+        weight = 1e-3 if args.weight is None else args.weight
+        options.update(reg=None if reg == "none" else reg, weight=weight,
+                       iterations=job["iterations"] if args.iterations is None else args.iterations)
+        notes.update(reg=reg, weight=weight, iterations=options["iterations"])
     recon = make_reconstructor(args.method, geometry, **options)
     recon.frame_kind(frames.shape)  # raises for a shape that fits neither sinograms nor lines
     n_frames = frames.shape[0]
     notes.update(method=args.method, rows=[rows.start, rows.stop], deconvolve=bool(args.deconvolve),
                  support=support or "none")
     n = geometry.image_size
+    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     try:
         with CubeWriter(args.output, (n_frames, n, n), geometry, notes) as writer:
             stats = recon.stream(frames, writer.write)
@@ -244,8 +306,8 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     try:
         out = run(args)
-    except (ValueError, FileNotFoundError) as err:
-        parser.exit(2, f"lift reconstruct: {err}\n")
+    except (ValueError, OSError) as err:
+        parser.exit(2, f"lift reconstruct: {one_line(err)}\n")
     focus = f", focus {out['focus_seconds']:.1f} s (shear {out['shear']})" if "focus_seconds" in out else ""
     print(f"lift reconstruct: {out['summary']}{focus}; {out['total_seconds']:.1f} s in all; wrote {args.output}"
           + (f" and {args.montage}" if args.montage else ""))

@@ -11,7 +11,8 @@ from .reconstructor import Reconstructor, register_backend
 def _same_camera(model_geometry: LiftGeometry, geometry: LiftGeometry | None, source: str) -> LiftGeometry:
     if geometry is not None and geometry.fingerprint() != model_geometry.fingerprint():
         raise ValueError(f"{source} was made for geometry {model_geometry.name} ({model_geometry.fingerprint()}), "
-                         f"the data are for {geometry.name} ({geometry.fingerprint()})")
+                         f"the data are for {geometry.name} ({geometry.fingerprint()}): "
+                         f"{model_geometry.differences(geometry)}")
     return model_geometry
 
 

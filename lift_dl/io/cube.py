@@ -10,17 +10,16 @@ from __future__ import annotations
 
 import json
 import os
-import uuid
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..files import StagedWriter, atomic_write_text
+from ..files import StagedWriter, atomic_write_text, temp_path
 from ..geometry import LiftGeometry
 
 CUBE_SUFFIXES = (".npy", ".h5", ".hdf5", ".tif", ".tiff")
-FRAME_KEYS = ("frames", "sinograms", "lines", "cube", "image_t")
+FRAME_KEYS = ("frames", "sinograms", "lines", "measurements", "cube", "image_t")  # measurements: dataset files
 
 
 def _suffix(path: Path, allowed: tuple[str, ...], what: str) -> str:
@@ -69,7 +68,7 @@ class CubeWriter(StagedWriter):
         self.geometry = geometry
         self.written = 0
         # a unique name beside the target, created by the format's own writer (usual file mode)
-        self._tmp = self.path.with_name(f".{self.path.name}.{uuid.uuid4().hex}.tmp")
+        self._tmp = temp_path(self.path)
         self._handle = self._open()
 
     # ------------------------------------------------------------ formats
@@ -148,6 +147,16 @@ def write_cube(path, cube, geometry: LiftGeometry | None = None, attrs=None) -> 
     return writer.path
 
 
+def cube_file_datasets(path) -> list[str]:
+    """Datasets of an existing .h5 other than ``cube`` (what replacing it would lose)."""
+    import h5py
+    try:
+        with h5py.File(path, "r") as fh:
+            return sorted(k for k in fh if k != "cube")
+    except OSError:
+        return []  # not HDF5 (or unreadable): nothing of ours to lose
+
+
 def read_metadata(path) -> dict[str, Any]:
     """The metadata a cube was written with (``geometry`` decoded to a :class:`LiftGeometry`)."""
     path = Path(path)
@@ -184,20 +193,37 @@ def read_frames(path, key: str | None = None):
     """Frames from a file, lazily where the format allows (memmap / HDF5 dataset).
 
     ``.npy``; ``.h5``/``.hdf5`` (dataset ``key``, else the first of
-    ``frames, sinograms, lines, cube, image_t``, else the only dataset); ``.tif``/``.tiff``.
-    Returns an array-like of shape (T, ...) that can be sliced along T.
+    ``frames, sinograms, lines, measurements, cube, image_t``, else the only dataset);
+    ``.tif``/``.tiff``. Returns an array-like of shape (T, ...) that can be sliced along T.
+    A file that is not what its suffix says raises ValueError naming it.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no such file: {path}")
     fmt = _suffix(path, (".npy", ".h5", ".hdf5", ".tif", ".tiff"), "input")
     if fmt == ".npy":
-        return np.load(path, mmap_mode="r")
+        try:
+            data = np.load(path, mmap_mode="r", allow_pickle=False)
+        except (ValueError, OSError, EOFError) as err:
+            raise ValueError(f"{path} is not a readable .npy array (another format, pickled objects "
+                             f"or a truncated file: {type(err).__name__})") from None
+        if data.dtype.kind not in "fiu":
+            raise ValueError(f"{path} holds {data.dtype} values; frames must be real numbers")
+        return data
     if fmt in (".tif", ".tiff"):
         import tifffile
-        return tifffile.imread(path)
+        try:
+            data = tifffile.imread(path)
+        except Exception as err:  # tifffile raises its own types for non-TIFF data
+            raise ValueError(f"{path} is not a readable TIFF ({type(err).__name__}: {err})") from None
+        if data.size == 0:
+            raise ValueError(f"{path} is a TIFF without image data")
+        return data
     import h5py
-    fh = h5py.File(path, "r")
+    try:
+        fh = h5py.File(path, "r")
+    except OSError as err:
+        raise ValueError(f"{path} is not a readable HDF5 file (truncated or corrupt?): {err}") from None
     names = [k for k in fh if isinstance(fh[k], h5py.Dataset)]
     if key is None:
         key = next((k for k in FRAME_KEYS if k in names), names[0] if len(names) == 1 else None)

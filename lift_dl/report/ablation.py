@@ -77,9 +77,18 @@ def collect(sweep: str | Path) -> list[dict]:
         raise ValueError(f"sweep folder {sweep} does not exist")
     jobs = sorted((p for p in sweep.iterdir() if (p / ".hydra" / "config.yaml").is_file()),
                   key=lambda p: (len(p.name), p.name))
+    if not jobs:
+        raise ValueError(f"{sweep} holds no sweep jobs (no <job>/.hydra/config.yaml); give the folder "
+                         "of a train.py -m run (its hydra.sweep.dir)")
     rows = []
     for job in jobs:
-        cfg = yaml.safe_load((job / ".hydra" / "config.yaml").read_text())
+        try:
+            cfg = yaml.safe_load((job / ".hydra" / "config.yaml").read_text())
+        except yaml.YAMLError as err:
+            raise ValueError(f"job {job.name}: {job / '.hydra' / 'config.yaml'} is malformed: "
+                             f"{' '.join(str(err).split())}") from None
+        if not isinstance(cfg, dict):
+            raise ValueError(f"job {job.name}: {job / '.hydra' / 'config.yaml'} holds no config mapping")
         camera = dict(cfg.get("camera") or {})
         try:
             g = LiftGeometry.from_dict(camera)
@@ -127,6 +136,8 @@ def write_ablation(rows: list[dict], output: str | Path) -> dict[str, Path]:
     import matplotlib.pyplot as plt
 
     out = Path(output)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--output {out} is a file; the report needs a folder")
     out.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=FIELDS)
@@ -199,4 +210,6 @@ def write_ablation(rows: list[dict], output: str | Path) -> dict[str, Path]:
         paths["photons_png"] = out / "ablation_photons.png"
         atomic_savefig(fig, paths["photons_png"])
         plt.close(fig)
+    else:  # a photon plot of an earlier report would describe another sweep
+        (out / "ablation_photons.png").unlink(missing_ok=True)
     return paths

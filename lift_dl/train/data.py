@@ -9,7 +9,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import Dataset
 
-from ..data import LiftDataset, SyntheticPairs, generate_splits, read_info
+from ..data import LiftDataset, NoiseModel, SyntheticPairs, generate_splits, read_info
 from ..geometry import LiftGeometry
 from .distributed import DistContext, barrier
 
@@ -29,9 +29,33 @@ class Splits:
 def _load_all(path: Path, geometry: LiftGeometry) -> tuple[torch.Tensor, torch.Tensor]:
     ds = LiftDataset(path, geometry=geometry)
     try:
+        ds.check_finite()
         return ds.batch(range(len(ds)))
     finally:
         ds.close()
+
+
+def check_provenance(path: Path, info: dict, cfg: DictConfig) -> None:
+    """Refuse a dataset file made with another noise model, seed or image source than the
+    run's config says (``info`` from :func:`read_info`), naming the override that matches it."""
+    source = (info.get("source") or {}).get("name") if isinstance(info.get("source"), dict) else None
+    if source == "captured" or cfg.source.name == "captured":
+        return  # a capture's file records how it was captured, not a noise model
+    ours = {"noise": NoiseModel.from_dict(OmegaConf.to_container(cfg.noise, resolve=True)).to_dict(),
+            "seed": int(cfg.seed), "source.name": cfg.source.name}
+    theirs = {"noise": info.get("noise"), "seed": info.get("seed"), "source.name": source}
+    diff = []
+    for key in ours:
+        if theirs[key] is None or theirs[key] == ours[key]:
+            continue
+        if key == "noise":
+            diff += [f"noise.{k}={theirs[key].get(k)!r} (config: {v!r})" for k, v in ours[key].items()
+                     if isinstance(theirs[key], dict) and theirs[key].get(k) != v]
+        else:
+            diff.append(f"{key}={theirs[key]!r} (config: {ours[key]!r})")
+    if diff:
+        raise ValueError(f"{path} was made with {', '.join(diff)}; pass those values as overrides "
+                         "or point data.dir at data made with the run's config")
 
 
 def build_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path, ctx: DistContext) -> Splits:
@@ -39,7 +63,8 @@ def build_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path, ctx: Di
 
     ``cfg`` is the whole training config: ``data`` (counts, ``dir``, ``on_the_fly``),
     ``source``, ``noise``, ``camera`` and ``seed``. Files live in ``data.dir``, default
-    ``<run_dir>/data``; a file whose sample count differs from the config is refused.
+    ``<run_dir>/data``; a file whose sample count, noise, seed or source differs from the
+    config, or that holds NaN or Inf, is refused before training starts.
     With ``data.on_the_fly`` training pairs come from :class:`SyntheticPairs`
     (``data.n_train`` per epoch) and only val/test files are made.
     """
@@ -58,14 +83,18 @@ def build_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path, ctx: Di
                          **{f"n_{s}": counts[s] for s in missing}})
     barrier(ctx)
     for s in splits:
-        have = read_info(folder / f"{s}.h5")["n_samples"]
+        info = read_info(folder / f"{s}.h5")
+        have = info["n_samples"]
         if have != counts[s]:
-            raise ValueError(f"{folder / f'{s}.h5'} holds {have} samples but data.n_{s}={counts[s]}; "
-                             "point data.dir at another folder or remove the file to regenerate it")
+            raise ValueError(f"{folder / f'{s}.h5'} holds {have} samples but data.n_{s}={counts[s]}; pass "
+                             f"data.n_{s}={have} to use it, point data.dir at another folder or remove the file "
+                             "to regenerate it")
+        check_provenance(folder / f"{s}.h5", info, cfg)
     if data.on_the_fly:
         train: Dataset = SyntheticPairs(geometry, OmegaConf.to_container(cfg.source, resolve=True),
                                         OmegaConf.to_container(cfg.noise, resolve=True),
                                         length=int(data.n_train), seed=int(cfg.seed))
     else:
         train = LiftDataset(folder / "train.h5", geometry=geometry)
+        train.check_finite(progress=ctx.is_main and bool(cfg.trainer.progress))  # every rank: none waits
     return Splits(train, _load_all(folder / "val.h5", geometry), _load_all(folder / "test.h5", geometry), folder)

@@ -38,6 +38,7 @@ from ..operator import LiftOperator
 from . import distributed as D
 from .checkpoints import CheckpointError, atomic_write, capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from .data import build_splits
+from .record import check_same_config, config_hash, save_hydra_record
 from ..recon import fbp, fista
 from .evaluation import (bar_resolution, evaluate_fbp, evaluate_fista, evaluate_model, missing_wedge, score,
                          timed_batches, tune_fista)
@@ -121,7 +122,8 @@ def _check_compatible(state: dict[str, Any], model: DANN, path: Path) -> None:
     fp = LiftGeometry.from_dict(theirs["geometry"]).fingerprint()
     if fp != model.geometry.fingerprint():
         raise CheckpointError(f"checkpoint {path} was trained for geometry {theirs['geometry'].get('name')} ({fp}); "
-                              f"this run's camera is {model.geometry.name} ({model.geometry.fingerprint()})")
+                              f"this run's camera is {model.geometry.name} ({model.geometry.fingerprint()}): "
+                              f"{LiftGeometry.from_dict(theirs['geometry']).differences(model.geometry)}")
     if {k: v for k, v in theirs.items() if k != "geometry"} != {k: v for k, v in ours.items() if k != "geometry"}:
         raise CheckpointError(f"checkpoint {path} holds a different model ({theirs['unet']}, view weights "
                               f"{theirs['learn_view_weights']}) than this run's ({ours['unet']}, "
@@ -197,7 +199,13 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
     metrics_path = run_dir / "metrics.json"
     seed_everything(int(cfg.seed))
 
-    geometry = LiftGeometry.from_dict(OmegaConf.to_container(cfg.camera, resolve=True))
+    try:
+        geometry = LiftGeometry.from_dict(OmegaConf.to_container(cfg.camera, resolve=True))
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"camera: {err}") from None
+    if ctx.is_main and ctx.distributed:
+        log.info("distributed training: %d ranks (%s backend), device %s", ctx.world_size,
+                 dist.get_backend(), ctx.device)
     model = DANN(geometry, OmegaConf.to_container(cfg.model.unet, resolve=True),
                  bool(cfg.model.learn_view_weights)).to(ctx.device)
     optimizer = instantiate(cfg.optim.optimizer)(model.parameters())
@@ -207,12 +215,15 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
     if resume_from is not None:
         state = load_checkpoint(resume_from, map_location=ctx.device)
         _check_compatible(state, model, resume_from)
+        check_same_config(state.get("config"), cfg, run_dir)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         progress, history = Progress(**state["progress"]), list(state["history"])
         restore_rng(state["rng"])
         if ctx.is_main:
             log.info("resumed from %s: epoch %d, step %d", resume_from, progress.epoch, progress.global_step)
+    if ctx.is_main:  # the run is accepted: now it may record its config
+        save_hydra_record(cfg, run_dir)
     max_epochs = int(cfg.trainer.max_epochs)
     if progress.epoch >= max_epochs and metrics_path.exists():
         if ctx.is_main:
@@ -306,6 +317,7 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
     if not ctx.is_main:
         return {}
     metrics = final_evaluation(cfg, geometry, ckpt_dir / "best.ckpt", splits, ctx.device)
+    metrics["config_hash"] = config_hash(OmegaConf.to_container(cfg, resolve=True))
     metrics["train"] = {"epochs": progress.epoch, "steps": progress.global_step, "train_s": round(progress.train_s, 2),
                         "best_val_psnr": progress.best_psnr, "world_size": ctx.world_size,
                         "device": str(ctx.device)}

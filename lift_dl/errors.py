@@ -1,0 +1,56 @@
+"""Expected errors end an entry point with one line and exit status 1.
+
+The project's validation raises ``ValueError`` (and its subclasses such as
+``CheckpointError``) naming the key or file at fault; file-system problems are
+``OSError``; OmegaConf raises its own errors for a bad key or interpolation, and a
+diverged training is :class:`~lift_dl.train.TrainingDiverged`. Those are what a user
+can fix, so the Hydra entry points (``train.py``, ``data_gen/generate.py``,
+``export/export_onnx.py``) print them as ``<program>: error: <message>``. Anything
+else is a bug and keeps its traceback, as does everything under ``HYDRA_FULL_ERROR=1``.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+
+
+def expected_errors() -> tuple[type[BaseException], ...]:
+    """The exception types a user caused (imports kept lazy for fast entry points)."""
+    from omegaconf.errors import OmegaConfBaseException
+    types: list[type[BaseException]] = [ValueError, OSError, OmegaConfBaseException]
+    with contextlib.suppress(ImportError):
+        from .train.loop import TrainingDiverged
+        types.append(TrainingDiverged)
+    return tuple(types)
+
+
+def one_line(err: BaseException) -> str:
+    """``err`` as one line (OmegaConf's multi-line messages joined)."""
+    text = " ".join(str(err).split()) or type(err).__name__
+    return text if isinstance(err, (ValueError, OSError)) else f"{type(err).__name__}: {text}"
+
+
+@contextlib.contextmanager
+def user_errors(program: str):
+    """Turn an expected error raised in the block into one line on stderr and ``exit(1)``.
+
+    Inside a Hydra multirun the error is re-raised (the launcher records the failed
+    job); under ``HYDRA_FULL_ERROR=1`` too, with its traceback.
+    """
+    try:
+        yield
+    except expected_errors() as err:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1" or _in_multirun():
+            raise
+        print(f"{program}: error: {one_line(err)}", file=sys.stderr)
+        sys.exit(1)
+
+
+def _in_multirun() -> bool:
+    try:
+        from hydra.core.hydra_config import HydraConfig
+        from hydra.types import RunMode
+        return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+    except ImportError:
+        return False

@@ -1,0 +1,73 @@
+"""What a run was made with: its config hash, the keys two configs differ in, and the
+run folder's ``.hydra/`` record, written only once the run has been accepted.
+
+``configs/train.yaml`` sets ``hydra.output_subdir: null``, so Hydra no longer writes
+``.hydra/`` before the task starts: a refused run (wrong resume, another config in
+a finished run's folder) leaves the existing run's record as it was.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from ..files import atomic_write_text
+
+#: Keys that change where, how fast or how verbosely a run goes, not what it computes.
+#: ``trainer.max_epochs`` may grow on resume (a longer schedule continues the run).
+RUNTIME_KEYS = ("run_dir", "resume", "threads", "device", "trainer.progress", "trainer.tensorboard",
+                "trainer.max_epochs", "trainer.checkpoint_every_n_steps", "trainer.log_every_n_steps",
+                "data.dir", "data.num_workers", "data.gen_workers")
+
+
+def flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    """``{"a": {"b": 1}}`` -> ``{"a.b": 1}`` (lists kept whole)."""
+    if not isinstance(d, dict):
+        return {prefix: d}
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(flatten(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {f"{prefix}{k}": v})
+    return out
+
+
+def _result_keys(config: dict) -> dict[str, Any]:
+    return {k: v for k, v in flatten(config).items() if k not in RUNTIME_KEYS}
+
+
+def config_hash(config: dict) -> str:
+    """16-hex hash of a resolved config's result-changing keys."""
+    text = json.dumps(_result_keys(config), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def config_diff(old: dict, new: dict) -> list[str]:
+    """``["noise.photons 4 -> 64", ...]``: result-changing keys that differ."""
+    a, b = _result_keys(old), _result_keys(new)
+    return [f"{k} {a.get(k, '<unset>')!r} -> {b.get(k, '<unset>')!r}" for k in sorted(set(a) | set(b))
+            if a.get(k, "<unset>") != b.get(k, "<unset>")]
+
+
+def check_same_config(old: dict | None, cfg: DictConfig, run_dir: Path) -> None:
+    """Refuse to continue or reuse the run in ``run_dir`` (made with ``old``) under another config."""
+    if old is None:
+        return
+    diff = config_diff(old, OmegaConf.to_container(cfg, resolve=True))
+    if diff:
+        shown = "; ".join(diff[:6]) + (f"; and {len(diff) - 6} more" if len(diff) > 6 else "")
+        raise ValueError(f"{run_dir} holds a run made with another config ({shown}); give the run its own "
+                         "folder (hydra.run.dir / hydra.sweep.dir) or repeat the run's own values")
+
+
+def save_hydra_record(cfg: DictConfig, run_dir: Path) -> None:
+    """Write ``run_dir/.hydra/{config,hydra,overrides}.yaml`` as Hydra would (no-op outside Hydra)."""
+    from hydra.core.hydra_config import HydraConfig
+    if not HydraConfig.initialized():
+        return
+    hc = HydraConfig.get()
+    folder = run_dir / ".hydra"
+    atomic_write_text(folder / "config.yaml", OmegaConf.to_yaml(cfg))
+    atomic_write_text(folder / "hydra.yaml", OmegaConf.to_yaml(OmegaConf.create({"hydra": hc})))
+    atomic_write_text(folder / "overrides.yaml", OmegaConf.to_yaml(hc.overrides.task))
