@@ -13,7 +13,7 @@ n_val: 1000
 n_test: 1000
 splits: [train, val, test]
 seed: 0
-output: data/${source.name}_${camera.preset}_N${camera.image_size}
+output: data/${source.name}_${oc.select:camera.preset,${oc.select:camera.name,custom}}_N${camera.image_size}  # no preset: the camera's name
 batch_size: 512       # samples per vectorised block (part of the config: changes the streams)
 workers: 2            # single-threaded processes rendering blocks (0: in this process)
 sensor_lines: false   # also store the raw sensor lines

@@ -6,7 +6,7 @@ defaults:
 checkpoint: null     # DIR/checkpoints/best.ckpt
 output: null         # DIR/dann.onnx
 layout: sinogram     # sinogram: (frames, V, B); sensor: (frames, sensor_length)
-data: null           # optional dataset .h5 whose frames verify the export
+verify_data: null    # optional dataset .h5 whose frames verify the export (not `data`: that is a config group)
 frames: 32
 atol: 1.0e-4
 hydra:

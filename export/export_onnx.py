@@ -1,7 +1,9 @@
 """Export a trained DANN to ONNX and verify it against eager torch.
 
     python export/export_onnx.py checkpoint=DIR/checkpoints/best.ckpt output=DIR/dann.onnx
-        [layout=sinogram|sensor] [data=DATA/test.h5] [frames=32] [atol=1e-4]
+        [layout=sinogram|sensor] [verify_data=DATA/test.h5] [frames=32] [atol=1e-4]
+
+Bad settings end with one line and exit status 1 (:mod:`lift_dl.errors`).
 """
 import json
 import sys
@@ -9,6 +11,7 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
+from lift_dl.errors import user_errors
 from lift_dl.export import export_checkpoint
 
 
@@ -16,11 +19,9 @@ from lift_dl.export import export_checkpoint
 def main(cfg: DictConfig) -> None:
     if not cfg.checkpoint or not cfg.output:
         sys.exit("export_onnx: give checkpoint=PATH/best.ckpt and output=PATH/dann.onnx")
-    try:
-        record = export_checkpoint(cfg.checkpoint, cfg.output, layout=cfg.layout, data=cfg.data,
+    with user_errors("export_onnx"):
+        record = export_checkpoint(cfg.checkpoint, cfg.output, layout=cfg.layout, data=cfg.verify_data,
                                    frames=cfg.frames, atol=cfg.atol)
-    except (ValueError, RuntimeError) as err:
-        sys.exit(f"export_onnx: {err}")
     print(json.dumps({k: record[k] for k in ("path", "max_abs_diff", "frames", "lift_dl.fingerprint")}, indent=2))
 
 

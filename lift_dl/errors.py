@@ -2,9 +2,8 @@
 
 The project's validation raises ``ValueError`` (and its subclasses such as
 ``CheckpointError``) naming the key or file at fault; file-system problems are
-``OSError``; OmegaConf raises its own errors for a bad key or interpolation, and a
-diverged training is :class:`~lift_dl.train.TrainingDiverged`. Those are what a user
-can fix, so the Hydra entry points (``train.py``, ``data_gen/generate.py``,
+``OSError``; OmegaConf raises its own errors for a bad key or interpolation. Those are what a user
+can fix (with :class:`ExpectedError` for the few that are not ValueErrors), so the Hydra entry points (``train.py``, ``data_gen/generate.py``,
 ``export/export_onnx.py``) print them as ``<program>: error: <message>``. Anything
 else is a bug and keeps its traceback, as does everything under ``HYDRA_FULL_ERROR=1``.
 """
@@ -15,14 +14,15 @@ import os
 import sys
 
 
+class ExpectedError(Exception):
+    """Mixin for expected failures that are not ValueErrors (a diverged training, an
+    export that fails its verification)."""
+
+
 def expected_errors() -> tuple[type[BaseException], ...]:
-    """The exception types a user caused (imports kept lazy for fast entry points)."""
+    """The exception types a user caused."""
     from omegaconf.errors import OmegaConfBaseException
-    types: list[type[BaseException]] = [ValueError, OSError, OmegaConfBaseException]
-    with contextlib.suppress(ImportError):
-        from .train.loop import TrainingDiverged
-        types.append(TrainingDiverged)
-    return tuple(types)
+    return ValueError, OSError, OmegaConfBaseException, ExpectedError
 
 
 def one_line(err: BaseException) -> str:

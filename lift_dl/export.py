@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from .errors import ExpectedError
 from .files import temp_path
 from .geometry import LiftGeometry
 
@@ -36,6 +37,10 @@ def _version() -> str:
         return version("lift-dl")
     except Exception:  # running from a source tree without installation
         return "unknown"
+
+
+class ExportVerificationError(ExpectedError, RuntimeError):
+    """onnxruntime's output differs from torch's by more than the tolerance."""
 
 
 def input_shape(geometry: LiftGeometry, layout: str) -> tuple[int, ...]:
@@ -79,7 +84,8 @@ def export_onnx(model: torch.nn.Module, path: str | os.PathLike, layout: str = "
                 "lift_dl.output_shape": json.dumps(["frames", g.image_size, g.image_size]),
                 "lift_dl.normalisation": NORMALISATION, "lift_dl.run_id": str(run_id),
                 "lift_dl.version": _version()}
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() != ".onnx":
+        raise ValueError(f"output {path} must be an .onnx file" + (" (it is a folder)" if path.is_dir() else ""))
     tmp = str(temp_path(path))   # the usual file mode, not mkstemp's 0600
     try:
         example = verify_frames[:2]
@@ -98,7 +104,7 @@ def export_onnx(model: torch.nn.Module, path: str | os.PathLike, layout: str = "
         onnx.checker.check_model(tmp, full_check=True)
         diff = _max_abs_diff(tmp, model, verify_frames)
         if not diff <= atol:
-            raise RuntimeError(f"ONNX export failed verification: onnxruntime differs from torch by "
+            raise ExportVerificationError(f"ONNX export failed verification: onnxruntime differs from torch by "
                                f"{diff:.3g} > {atol:g}; {path} was not replaced")
         os.replace(tmp, path)
     finally:

@@ -169,10 +169,12 @@ class LiftOperator(nn.Module):
 
     Shape:
         ``A``: (..., N, N) -> (..., V, B); ``A_adjoint``: (..., V, B) -> (..., N, N).
-        Leading dims broadcast; float32 and float64; differentiable in both directions.
+        Leading dims broadcast; float32 and float64 (float16 and bfloat16 are computed in
+        float32; complex input is refused); differentiable in both directions.
     """
 
     def __init__(self, geometry: LiftGeometry):
+        """Build (or reuse from a per-process cache) the sparse matrix of ``geometry``."""
         super().__init__()
         if not isinstance(geometry, LiftGeometry):
             raise TypeError(f"LiftOperator needs a LiftGeometry, got {type(geometry).__name__}")
@@ -236,9 +238,8 @@ class LiftOperator(nn.Module):
         if x.dim() < len(tail) or tuple(x.shape[-len(tail):]) != tail:
             raise ValueError(f"{what} must end in shape {tail} for geometry "
                              f"{self.geometry.name} ({self.geometry.fingerprint()}), got {tuple(x.shape)}")
-        if not x.is_floating_point():
-            x = x.float()
-        return x
+        from .recon._checks import as_float_tensor  # here: lift_dl.recon imports this module
+        return as_float_tensor(x, what)  # float16/bfloat16 computed in float32, complex refused
 
     # ---------------------------------------------------------------- public
     @property

@@ -1,4 +1,5 @@
-"""Stiff and extreme cases of the LIFT operator and the classical solvers.
+"""Stiff and extreme cases of the LIFT operator, the classical solvers and the DANN
+(eager torch and its ONNX export).
 
 Every check returns ``(passed, figure)``; ``lift check-stability`` runs them all
 and prints a table (case | result | figure). The test-suite runs the same checks
@@ -7,9 +8,12 @@ and prints a table (case | result | figure). The test-suite runs the same checks
 from __future__ import annotations
 
 import argparse
+import functools
 import math
+import tempfile
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -283,9 +287,98 @@ def conditioning():
                 + "; ".join(figures))
 
 
+# ------------------------------------------------------------ DANN and ONNX
+# The DANN divides its back-projection by the per-frame mean |A^T y| and multiplies the
+# U-net's output back by it: for any weights, DANN(c y) = c DANN(y) for c > 0 and an
+# all-zero frame gives exactly zero. An untrained model of the shipped shape checks it.
+@functools.lru_cache(maxsize=1)
+def _dann():
+    """(geometry, eager DANN, its ONNX export in onnxruntime), built once per process."""
+    from .export import OnnxModel, export_onnx
+    from .models import DANN
+    torch.manual_seed(0)
+    g = LiftGeometry.preset("lift7_limited", image_size=32)
+    model = DANN(g, {"depth": 2, "base_width": 4}).eval()
+    folder = Path(tempfile.mkdtemp(prefix="lift-stability-"))
+    export_onnx(model, folder / "dann.onnx")
+    onnx_model = OnnxModel(str(folder / "dann.onnx"))
+    (folder / "dann.onnx").unlink()
+    folder.rmdir()
+    return g, model, onnx_model
+
+
+def _both(y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The DANN's torch and ONNX outputs for float32 frames (T, V, B)."""
+    _, model, onnx_model = _dann()
+    with torch.no_grad():
+        return model(y), torch.from_numpy(onnx_model(y.numpy()))
+
+
+def _dann_frames(k: int = 4) -> torch.Tensor:
+    g = _dann()[0]
+    gen = torch.Generator().manual_seed(1)
+    return LiftOperator(g).A(torch.rand(k, g.image_size, g.image_size, generator=gen))
+
+
+def _finite_and_parity(y: torch.Tensor, what: str) -> tuple[bool, str]:
+    xt, xo = _both(y)
+    dev = _rel(xo, xt)
+    ok = bool(torch.isfinite(xt).all() and torch.isfinite(xo).all()) and dev < 1e-4
+    return ok, f"{what}: output finite, max |x| {float(xt.abs().max()):.3g}, ONNX vs torch rel dev {dev:.1e}"
+
+
+@_check("DANN / ONNX: all-zero frames")
+def dann_zero():
+    g = _dann()[0]
+    xt, xo = _both(torch.zeros(3, g.n_views, g.n_bins))
+    return bool((xt == 0).all() and (xo == 0).all()), "torch and ONNX outputs exactly zero (no 0/0)"
+
+
+@_check("DANN / ONNX: one photon per frame")
+def dann_one_photon():
+    g = _dann()[0]
+    y = torch.zeros(g.n_views, g.n_views, g.n_bins)
+    y[torch.arange(g.n_views), torch.arange(g.n_views), g.n_bins // 2] = 1.0   # frame k: one count in view k
+    return _finite_and_parity(y, f"{g.n_views} frames of one count")
+
+
+def _dann_scaling(factor: float) -> tuple[bool, str]:
+    y = _dann_frames()
+    (xt, xo), (st, so) = _both(y), _both(y * factor)
+    et, eo = _rel(st, xt * factor), _rel(so, xo * factor)
+    return max(et, eo) < 1e-5, f"DANN(c y) = c DANN(y): rel dev torch {et:.1e}, ONNX {eo:.1e}"
+
+
+@_check("DANN / ONNX: input scaled by 1e-8")
+def dann_scale_small():
+    return _dann_scaling(1e-8)
+
+
+@_check("DANN / ONNX: input scaled by 1e8")
+def dann_scale_large():
+    return _dann_scaling(1e8)
+
+
+@_check("DANN / ONNX: saturated (clipped) sensor lines")
+def dann_saturated():
+    y = _dann_frames()
+    clipped = y.clamp(max=float(y.quantile(0.5)))
+    return _finite_and_parity(clipped, f"{float((y > clipped).float().mean()):.0%} of bins clipped")
+
+
+@_check("DANN / ONNX: negative (background-subtracted) data")
+def dann_negative():
+    y = _dann_frames()
+    y = y - y.mean(dim=(-2, -1), keepdim=True)
+    return _finite_and_parity(y, f"{float((y < 0).float().mean()):.0%} of bins < 0")
+
+
 # --------------------------------------------------------------------- runner
 def run_checks(include_slow: bool = True, only: str | None = None) -> list[CheckResult]:
-    """Run the registered checks; an exception counts as a failure with its message."""
+    """Run the registered checks; an exception counts as a failure with its message.
+    ``only`` that matches no case raises ValueError listing the cases."""
+    if only and not any(only.lower() in c.case.lower() for c in CHECKS):
+        raise ValueError(f"--only {only!r} matches no case; cases: {'; '.join(c.case for c in CHECKS)}")
     out = []
     for check in CHECKS:
         if (check.slow and not include_slow) or (only and only.lower() not in check.case.lower()):
@@ -310,7 +403,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="skip the slow cases (N=512)")
     parser.add_argument("--only", help="run the cases whose name contains this text")
     args = parser.parse_args(argv)
-    results = run_checks(include_slow=not args.quick, only=args.only)
+    try:
+        results = run_checks(include_slow=not args.quick, only=args.only)
+    except ValueError as err:
+        parser.error(str(err))
     print(format_table(results))
     failed = [r.case for r in results if not r.passed]
     print(f"\n{len(results) - len(failed)} of {len(results)} cases pass")

@@ -195,3 +195,193 @@ def test_real_bugs_keep_their_traceback():
     from lift_dl.errors import user_errors
     with pytest.raises(KeyError), user_errors("train.py"):
         raise KeyError("a bug")
+
+
+def test_nan_in_a_dataset_is_found_before_training_naming_file_split_and_sample(tiny_run, tmp_path):
+    data = tmp_path / "data"
+    data.mkdir()
+    for split in ("train", "val", "test"):
+        (data / f"{split}.h5").write_bytes((tiny_run[0] / "data" / f"{split}.h5").read_bytes())
+    with h5py.File(data / "train.h5", "r+") as fh:
+        fh["images"][5, 3, 3] = np.nan
+    with pytest.raises(ValueError, match=r"train.h5 \(split 'train'\): images of sample 5 holds NaN"):
+        run(make_cfg(tmp_path / "run", f"data.dir={data}"))
+    assert not (tmp_path / "run" / "checkpoints").exists()      # found before the first step
+    with h5py.File(data / "train.h5", "r+") as fh:
+        fh["images"][5, 3, 3] = 0.0
+    with h5py.File(data / "val.h5", "r+") as fh:
+        fh["measurements"][2, 0, 0] = np.inf
+    with pytest.raises(ValueError, match=r"val.h5 \(split 'val'\): measurements of sample 2"):
+        run(make_cfg(tmp_path / "run", f"data.dir={data}"))
+
+
+def test_geometry_mismatch_names_the_field_that_differs(tiny_run, tmp_path):
+    with pytest.raises(ValueError, match="image_size 32 vs 64"):
+        run(make_cfg(tmp_path, f"data.dir={tiny_run[0] / 'data'}", "camera.image_size=64"))
+    g32, g64 = (LiftGeometry.preset("lift7_limited", image_size=n) for n in (32, 64))
+    assert g32.differences(g64) == "image_size 32 vs 64"
+    assert g32.differences(g32.with_shear(1.0)) == "shear 0 vs 1"
+
+
+def test_export_documented_command_with_verify_data(tiny_run, tmp_path):
+    run_dir = tiny_run[0]
+    cmd = [sys.executable, str(ROOT / "export" / "export_onnx.py"), f"checkpoint={run_dir}/checkpoints/best.ckpt"]
+    out = subprocess.run([*cmd, f"output={tmp_path}/m/dann.onnx", f"verify_data={run_dir}/data/test.h5"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["frames"] == 8
+    assert (tmp_path / "m" / "dann.onnx").stat().st_mode & 0o777 == 0o666 & ~_umask()   # not 0600
+    bad = subprocess.run([*cmd, f"output={tmp_path}"], capture_output=True, text=True, timeout=300)
+    err = bad.stderr.strip().splitlines()
+    assert bad.returncode == 1 and len(err) == 1 and "must be an .onnx file (it is a folder)" in err[0]
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def test_data_gen_output_that_is_a_file_and_a_custom_camera(tmp_path):
+    from lift_dl.data import generate_splits
+    (tmp_path / "file").write_text("x")
+    cfg = {"source": {"name": "shepp_logan"}, "camera": {"preset": "lift7_limited", "image_size": N},
+           "n_train": 2, "n_val": 2, "n_test": 2, "workers": 0, "progress": False}
+    with pytest.raises(ValueError, match="is a file; data_gen writes a folder"):
+        generate_splits({**cfg, "output": str(tmp_path / "file")})
+    with pytest.raises(ValueError, match=r"camera: unknown geometry field\(s\) \['foo'\]"):
+        generate_splits({**cfg, "output": str(tmp_path / "d"), "camera": {"preset": "lift7_limited", "foo": 1}})
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        custom = compose("data_gen", overrides=["~camera.preset", "+camera.angles_deg=[-40,-20,0,20,40]",
+                                                f"camera.image_size={N}"])
+    assert custom.output == f"data/mnist_style_custom_N{N}"     # no 'camera.preset' interpolation error
+
+
+# ------------------------------------------------------------------ reconstruct: errors and quiet wrongs
+@pytest.mark.parametrize("setup, argv, msg", [
+    (lambda d: (d / "bad.yaml").write_text("image_size: [32\n"), ["--geometry", "bad.yaml"], "geometry YAML is malformed"),
+    (lambda d: (d / "inc.yaml").write_text("image_size: 32\n"), ["--geometry", "inc.yaml"], "needs the field(s) ['angles_deg']"),
+    (None, ["--output", "."], "is a folder; name the cube file"),
+    (None, ["--iterations", "0"], "--iterations must be >= 1, got 0"),
+    (None, ["--method", "fbp", "--iterations", "5"], "--iterations apply to --method fista only"),
+    (None, ["--method", "fbp", "--weight", "0.1", "--reg", "tv"], "--reg, --weight apply to --method fista only"),
+    (None, ["--weight", "-1"], "--weight must be a finite number >= 0"),
+    (None, ["--montage", "x.xyz"], "--montage must name a .png file"),
+])
+def test_reconstruct_checks_every_argument_first(frames, capsys, tmp_path, setup, argv, msg):
+    import shutil
+    for name in ("f.npy", "g.yaml"):
+        shutil.copy(frames / name, tmp_path / name)
+    if setup:
+        setup(tmp_path)
+    argv = [str(tmp_path / a) if a.endswith(".yaml") or a == "." else a for a in argv]
+    args = ["--input", tmp_path / "f.npy", "--output", tmp_path / "cube.npy", "--geometry", tmp_path / "g.yaml"]
+    rc, err = reconstruct(capsys, *args, *argv)
+    assert rc == 2 and msg in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "cube.npy").exists()          # nothing written before the check
+
+
+@pytest.mark.parametrize("name, content, msg", [
+    ("t.npy", b"hello", "is not a readable .npy array"),
+    ("g.tif", b"garbage" * 10, "is not a readable TIFF"),
+    ("t.h5", None, "is not a readable HDF5 file (truncated"),
+])
+def test_reconstruct_names_an_unreadable_input(frames, capsys, tmp_path, name, content, msg):
+    path = tmp_path / name
+    path.write_bytes(content if content is not None else (frames / "f.h5").read_bytes()[:3000])
+    rc, err = reconstruct(capsys, "--input", path, "--output", tmp_path / "o.npy", "--geometry", frames / "g.yaml")
+    assert rc == 2 and msg in err and "allow_pickle" not in err and "shape (0,)" not in err
+
+
+def test_reconstruct_papercuts(frames, capsys, tmp_path):
+    """A dataset .h5 needs neither --geometry nor --key; the output folder is created;
+    FISTA on frame files defaults to TV."""
+    from lift_dl.io import read_metadata
+    out = tmp_path / "new" / "folder" / "cube.h5"
+    rc, err = reconstruct(capsys, "--input", frames / "f.h5", "--output", out, "--iterations", "5")
+    assert rc == 0, err
+    meta = read_metadata(out)
+    assert meta["reg"] == "tv" and meta["iterations"] == 5 and meta["geometry"].image_size == N
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_half_precision_is_computed_in_float32(geom, dtype):
+    from lift_dl.recon import fbp, fista
+    op = LiftOperator(geom)
+    x = torch.rand(2, N, N)
+    y = op.A(x.to(dtype))
+    assert y.dtype == torch.float32 and torch.allclose(y, op.A(x.to(dtype).float()))
+    assert op.A_adjoint(y.to(dtype)).dtype == torch.float32
+    assert fbp(op, y.to(dtype)).dtype == torch.float32
+    assert torch.isfinite(fista(op, y.to(dtype), max_iter=3)[0]).all()
+
+
+def test_complex_input_is_refused(geom):
+    from lift_dl.recon import fbp
+    op = LiftOperator(geom)
+    with pytest.raises(ValueError, match="complex"):
+        op.A(torch.rand(N, N, dtype=torch.complex64))
+    with pytest.raises(ValueError, match="complex"):
+        fbp(op, torch.zeros(geom.n_views, geom.n_bins, dtype=torch.complex64))
+
+
+def test_check_stability_refuses_an_unknown_case(capsys):
+    with pytest.raises(SystemExit) as e:
+        lift(["check-stability", "--only", "nosuchcase"])
+    assert e.value.code == 2 and "matches no case" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ 18-20: temp files, modes, logs
+def test_stale_temp_files_are_removed_on_the_next_run(tmp_path):
+    from lift_dl.files import atomic_write_text, temp_path
+    target = tmp_path / "x.json"
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    stale = tmp_path / f".x.json.{int(dead.stdout)}-abcd1234.tmp"   # left by a process that is gone
+    stale.write_text("half")
+    mine = temp_path(target)                                          # a live writer's (this process)
+    atomic_write_text(target, "{}")
+    assert not stale.exists() and mine.exists() and target.read_text() == "{}"
+    mine.unlink()
+
+
+def test_sigterm_removes_the_temp_file(tmp_path):
+    code = ("import sys, time; from lift_dl.files import atomic_write\n"
+            "def slow(f):\n    f.write(b'x'); print('writing', flush=True); time.sleep(60)\n"
+            f"atomic_write({str(tmp_path / 'out.bin')!r}, slow)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.stdout.readline().strip() == "writing"
+    assert len(list(tmp_path.glob(".out.bin.*.tmp"))) == 1
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) == 128 + signal.SIGTERM
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_progress_off_a_terminal_writes_a_few_lines(tmp_path):
+    import io
+    from lift_dl.progress import tqdm
+    log = io.StringIO()
+    with tqdm(total=2000, file=log, desc="epoch 1") as bar:
+        for _ in range(2000):
+            time.sleep(0.0001)
+            bar.update()
+    lines = [s for s in log.getvalue().replace("\r", "\n").splitlines() if s.strip()]
+    assert 1 <= len(lines) <= 4 and "2000/2000" in lines[-1] and len(log.getvalue()) < 500
+
+
+def test_error_runtime_checks_before_work_and_warns_on_folded_timings(tiny_run, tmp_path, capsys):
+    from lift_dl.report.error_runtime import monotonicity_warnings
+    ckpt = tiny_run[0] / "checkpoints" / "best.ckpt"
+    for extra, msg in ((["--data", str(tmp_path / "none.h5")], "--data"),
+                       (["--data", str(tiny_run[0] / "data" / "test.h5"), "--frames", "0"], "--frames must be a positive"),
+                       (["--data", str(tiny_run[0] / "data" / "test.h5"), "--fista-weight", "-1"], "--fista-weight"),
+                       (["--data", str(tiny_run[0] / "data" / "test.h5"), "--threads", "0"], "--threads")):
+        with pytest.raises(SystemExit) as e:
+            lift(["report", "error-runtime", "--checkpoint", str(ckpt), "--output", str(tmp_path / "r"), *extra])
+        assert e.value.code == 2 and msg in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()                      # no export before the checks
+    rows = [dict(method="fista_tv", iterations=k, ms_per_frame=ms) for k, ms in ((5, 1.0), (10, 2.0), (200, 1.5))]
+    assert monotonicity_warnings(rows) == [
+        "FISTA-TV at 200 iterations (1.5 ms) timed faster than at 10 (2 ms): other load on the machine; "
+        "rerun or raise --repeat"]
+    assert monotonicity_warnings(rows[:2]) == []

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, Dataset
-from tqdm.auto import tqdm
+from ..progress import tqdm
 
 from ..geometry import LiftGeometry
 from ..operator import LiftOperator
@@ -108,13 +108,18 @@ def generate_splits(cfg: Mapping) -> dict[str, Path]:
     seed = _int(cfg, "seed", 0, lo=0)
     batch = _int(cfg, "batch_size", 512)
     workers = _int(cfg, "workers", 2, lo=0)
-    geometry = LiftGeometry.from_dict(cfg["camera"])
+    try:
+        geometry = LiftGeometry.from_dict(cfg["camera"])
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"camera: {err}") from None
     noise = NoiseModel.from_dict(cfg.get("noise"))
     src_cfg = dict(cfg["source"])
     name = src_cfg.pop("name", None)
     if name is None:
         raise ValueError("source config needs a 'name'")
     out = Path(cfg["output"])
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"output {out} is a file; data_gen writes a folder of <split>.h5 files")
     paths = {s: out / f"{s}.h5" for s in splits}
     extra = {"seed": seed, "config": json.dumps(cfg, sort_keys=True, default=str)}
     progress = bool(cfg.get("progress", True))

@@ -281,7 +281,7 @@ class LiftDataset(Dataset):
     def check_finite(self, block: int = 1024, progress: bool = False) -> None:
         """Raise ValueError naming the file, split, dataset and first sample index that
         holds a NaN or Inf in ``measurements`` or ``images`` (read in blocks of samples)."""
-        from tqdm.auto import tqdm
+        from ..progress import tqdm
         n = len(self)
         with tqdm(total=n, desc=f"checking {self.path.name}", unit="samples", disable=not progress) as bar:
             for start in range(0, n, block):

@@ -220,8 +220,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int, help="FISTA iterations (default 50 for one line, 30 for a volume)")
     p.add_argument("--reg", choices=["l1", "tv", "none"],
                    help="FISTA regulariser; default l1 for captures (sparse light-in-flight scenes, as the "
-                        "authors) and tv for frame files (extended scenes: 21.5 against 20.1 dB for l1 on "
-                        "synthetic test frames)")
+                        "authors) and tv for frame files (extended scenes; issue 17 measured 21.5 dB for tv "
+                        "against 20.1 dB for l1 on synthetic test frames)")
     p.add_argument("--weight", type=float, help="regularisation weight, relative to the data scale (default 1e-3)")
     p.add_argument("--deconvolve", action="store_true", help="Richardson-Lucy with the calibrated PSF")
     p.add_argument("--rl-iterations", type=int, default=10)

@@ -84,6 +84,17 @@ class DANN(nn.Module):
         return load_model(path, map_location=map_location)
 
     def forward(self, data: torch.Tensor) -> torch.Tensor:
+        """Reconstruct images from LIFT data.
+
+        Args:
+            data: sinograms ``(..., V, B)`` or sensor lines ``(..., sensor_length)`` of this
+                model's geometry, in any intensity unit: the back-projection is divided by its
+                per-frame mean ``|A^T y|`` and the output multiplied back by it, so
+                ``model(c * y) == c * model(y)`` for ``c > 0`` and zero frames give zero.
+
+        Returns:
+            images ``(..., N, N)``. NaN or Inf in ``data`` raises ValueError.
+        """
         if _tracing():
             # The branches below depend only on the static trailing dims.
             with warnings.catch_warnings():

@@ -4,11 +4,19 @@ from __future__ import annotations
 import torch
 
 
+#: Computed in float32: the sparse products and FFTs have no half-precision kernels on CPU.
+LOW_PRECISION = (torch.float16, torch.bfloat16)
+
+
 def as_float_tensor(x, name: str) -> torch.Tensor:
-    """A floating tensor view of ``x`` (ints and numpy arrays become float32 tensors)."""
+    """A float32/float64 tensor of ``x``: ints, numpy arrays, float16 and bfloat16 become
+    float32; complex input is refused (a LIFT measurement is real)."""
     if not isinstance(x, torch.Tensor):
         x = torch.as_tensor(x)
-    if not x.is_floating_point():
+    if x.is_complex():
+        raise ValueError(f"{name} is complex ({x.dtype}); LIFT images and measurements are real: "
+                         "pass x.real or x.abs() as you mean it")
+    if not x.is_floating_point() or x.dtype in LOW_PRECISION:
         x = x.float()
     return x
 

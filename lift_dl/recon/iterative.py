@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 
 import torch
-from tqdm.auto import tqdm
+from ..progress import tqdm
 
 from ..operator import LiftOperator
 from ._checks import as_float_tensor, check_finite, check_tail

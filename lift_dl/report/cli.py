@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from ..errors import one_line
+
 
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="lift report")
@@ -15,18 +17,22 @@ def main(argv: list[str]) -> int:
     er.add_argument("--frames", type=int, default=200)
     er.add_argument("--repeat", type=int, default=3, help="time each method this many times, keep the best")
     er.add_argument("--fista-weight", type=float, help="default: the weight tuned by the training run")
+    er.add_argument("--threads", type=int, default=1, help="CPU threads for every method, torch and onnxruntime "
+                                                           "(default 1: stable timings on a shared machine)")
     ab = sub.add_parser("ablation", help="one table and plots from a train.py -m sweep folder")
     ab.add_argument("sweep", help="the sweep folder (hydra.sweep.dir)")
     ab.add_argument("--output", required=True, help="folder for ablation.csv/.md/.png")
     args = p.parse_args(argv)
     try:
         if args.what == "error-runtime":
-            from .error_runtime import run
+            from .error_runtime import monotonicity_warnings, run
             rows = run(args.checkpoint, args.data, args.output, args.onnx, args.frames, args.fista_weight,
-                       args.repeat)
+                       args.repeat, args.threads)
             for r in rows:
                 print(f"{r['method']:<11} {str(r['iterations']):>4}  PSNR {r['psnr']:6.2f} dB  "
                       f"SSIM {r['ssim']:.3f}  {r['ms_per_frame']:9.3f} ms/frame")
+            for line in monotonicity_warnings(rows):
+                print(f"warning: {line}")
             print(f"wrote {args.output}/error_runtime.csv, .md, .png")
         else:
             from .ablation import collect, write_ablation
@@ -36,6 +42,6 @@ def main(argv: list[str]) -> int:
             print(f"{len({r['job'] for r in rows})} jobs, {len(rows)} rows -> {', '.join(map(str, paths.values()))}")
             for job, status in bad:
                 print(f"   job {job}: {status}")
-    except ValueError as err:
-        p.exit(2, f"lift report: {err}\n")
+    except (ValueError, OSError) as err:
+        p.exit(2, f"lift report: {one_line(err)}\n")
     return 0

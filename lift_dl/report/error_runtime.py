@@ -4,12 +4,19 @@
 Writes ``error_runtime.csv`` (method, iterations, psnr, ssim, ms_per_frame),
 ``error_runtime.md`` and ``error_runtime.png`` (PSNR and SSIM against ms per frame,
 log axis). This is the check of the exported model against the FISTA baselines.
+
+Timings hold on a shared machine: every method runs at one thread count (``threads``,
+torch and onnxruntime alike), each is warmed up on its own first, each time is the best
+of ``repeat`` runs, and a FISTA time that falls as the iteration count grows (another
+job took the CPU) is reported as a warning, in the table too.
 """
 from __future__ import annotations
 
 import csv
 import io
 import json
+import math
+import warnings
 from pathlib import Path
 
 import torch
@@ -22,9 +29,18 @@ FIELDS = ("method", "iterations", "psnr", "ssim", "ms_per_frame")
 
 
 def _timed(fn, frames: int, repeat: int):
-    """fn()'s output and its best-of-``repeat`` milliseconds per frame."""
+    """fn()'s output and its best-of-``repeat`` milliseconds per frame, after one warm-up call."""
+    fn()
     out, seconds = best_time(fn, repeat)
     return out, seconds / frames * 1e3
+
+
+def monotonicity_warnings(rows: list[dict]) -> list[str]:
+    """One line per FISTA iteration count timed faster than a smaller count."""
+    fi = [r for r in rows if r["method"] == "fista_tv"]
+    return [f"FISTA-TV at {b['iterations']} iterations ({b['ms_per_frame']:.3g} ms) timed faster than at "
+            f"{a['iterations']} ({a['ms_per_frame']:.3g} ms): other load on the machine; rerun or raise --repeat"
+            for a, b in zip(fi, fi[1:]) if b["ms_per_frame"] < a["ms_per_frame"]]
 
 
 def _chunks(fn, data, chunk: int):
@@ -43,9 +59,19 @@ def fista_weight_of_run(checkpoint: Path, default: float = 0.01) -> float:
 
 def error_runtime(model, measurements: torch.Tensor, images: torch.Tensor, onnx_path: str | None,
                   fista_weight: float, iterations=FISTA_ITERATIONS, chunk: int = 64,
-                  repeat: int = 3) -> list[dict]:
+                  repeat: int = 3, threads: int = 1) -> list[dict]:
     """Rows of FIELDS for every method on the same frames (T, V, B) / (T, N, N); every
-    time is the best of ``repeat`` runs."""
+    method runs on ``threads`` CPU threads, warmed up, best of ``repeat`` runs."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return _error_runtime(model, measurements, images, onnx_path, fista_weight, iterations, chunk, repeat,
+                              threads)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _error_runtime(model, measurements, images, onnx_path, fista_weight, iterations, chunk, repeat, threads):
     from ..export import OnnxModel
     from ..metrics import psnr, ssim
     from ..operator import LiftOperator
@@ -62,17 +88,19 @@ def error_runtime(model, measurements: torch.Tensor, images: torch.Tensor, onnx_
                          ssim=float(ssim(x, images).mean()), ms_per_frame=ms))
 
     score("fbp", "", *_timed(lambda: fbp(op, measurements), T, repeat))
-    for k in iterations:
-        score("fista_tv", k, *_timed(lambda: fista(op, measurements, reg="tv", weight=fista_weight,
-                                                   max_iter=k, tol=0.0)[0], T, repeat))
+    fista(op, measurements, reg="tv", weight=fista_weight, max_iter=min(iterations), tol=0.0)  # warm-up
+    for k in iterations:  # one warm-up for the series: a warm-up per count would double its cost
+        out, seconds = best_time(lambda: fista(op, measurements, reg="tv", weight=fista_weight, max_iter=k,
+                                               tol=0.0)[0], repeat)
+        score("fista_tv", k, out, seconds / T * 1e3)
     model = model.eval()
     with torch.no_grad():
-        model(measurements[:chunk])                       # warm-up at the timed batch size
         score("dann_torch", "", *_timed(lambda: _chunks(model, measurements, chunk), T, repeat))
     if onnx_path is not None:
-        om = OnnxModel(onnx_path)
-        om(measurements[:chunk].numpy())
+        om = OnnxModel(onnx_path, threads=threads)
         score("dann_onnx", "", *_timed(lambda: _chunks(lambda d: om(d.numpy()), measurements, chunk), T, repeat))
+    for line in monotonicity_warnings(rows):
+        warnings.warn(line, RuntimeWarning, stacklevel=2)
     return rows
 
 
@@ -93,6 +121,7 @@ def write_report(rows: list[dict], output: Path, title: str) -> dict[str, Path]:
     md = [f"# {title}", "", "| method | iterations | PSNR (dB) | SSIM | ms per frame |", "|---|---|---|---|---|"]
     md += [f"| {r['method']} | {r['iterations']} | {r['psnr']:.2f} | {r['ssim']:.3f} | {r['ms_per_frame']:.3f} |"
            for r in rows]
+    md += [""] + [f"Warning: {line}" for line in monotonicity_warnings(rows)]
     atomic_write_text(paths["md"], "\n".join(md) + "\n")
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for ax, key, label in ((axes[0], "psnr", "PSNR (dB)"), (axes[1], "ssim", "SSIM")):
@@ -118,30 +147,38 @@ def write_report(rows: list[dict], output: Path, title: str) -> dict[str, Path]:
 
 
 def run(checkpoint: str, data: str, output: str, onnx: str | None = None, frames: int = 200,
-        fista_weight: float | None = None, repeat: int = 3) -> list[dict]:
-    """The whole report for a training checkpoint and a dataset file of its geometry."""
+        fista_weight: float | None = None, repeat: int = 3, threads: int = 1) -> list[dict]:
+    """The whole report for a training checkpoint and a dataset file of its geometry; every
+    argument is checked before any work."""
     from ..data import LiftDataset
-    from ..export import export_onnx
+    from ..export import OnnxModel, export_onnx
     from ..models import DANN
 
     ckpt, out = Path(checkpoint), Path(output)
-    if isinstance(repeat, bool) or int(repeat) != repeat or repeat < 1:
-        raise ValueError(f"repeat must be a positive integer, got {repeat!r}")
+    for name, value in (("--repeat", repeat), ("--frames", frames), ("--threads", threads)):
+        if isinstance(value, bool) or int(value) != value or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if fista_weight is not None and not (fista_weight >= 0 and math.isfinite(fista_weight)):
+        raise ValueError(f"--fista-weight must be a finite number >= 0, got {fista_weight}")
     if not ckpt.is_file():
         raise ValueError(f"checkpoint {ckpt} does not exist")
+    if not Path(data).is_file():
+        raise ValueError(f"--data {data} does not exist (a dataset .h5 of the model's camera, e.g. RUN/data/test.h5)")
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--output {out} is a file; the report needs a folder")
     model = DANN.from_checkpoint(ckpt)
+    if onnx is not None:
+        OnnxModel(onnx)  # a missing or foreign model fails here, before the timings
     ds = LiftDataset(data, geometry=model.geometry)
     n = min(int(frames), len(ds))
-    if n < 1:
-        raise ValueError(f"{data} holds no frames")
     measurements, images = (t.float() for t in ds.batch(range(n)))
     out.mkdir(parents=True, exist_ok=True)
     if onnx is None:
         onnx = str(out / "dann.onnx")
         export_onnx(model, onnx, verify_frames=measurements[:16])
     weight = fista_weight if fista_weight is not None else fista_weight_of_run(ckpt)
-    rows = error_runtime(model, measurements, images, onnx, weight, repeat=repeat)
+    rows = error_runtime(model, measurements, images, onnx, weight, repeat=repeat, threads=threads)
     g = model.geometry
     write_report(rows, out, f"Error against run time: {g.name}, N={g.image_size}, {g.n_views} views, "
-                            f"{n} test frames, {torch.get_num_threads()} CPU threads, best of {repeat} runs")
+                            f"{n} test frames, {threads} CPU thread(s) for every method, best of {repeat} runs")
     return rows

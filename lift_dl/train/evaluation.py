@@ -16,7 +16,7 @@ import time
 from typing import Any, Callable, Sequence
 
 import torch
-from tqdm.auto import tqdm
+from ..progress import tqdm
 
 from ..geometry import LiftGeometry
 from ..metrics import psnr, ssim

@@ -30,8 +30,9 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
-from tqdm.auto import tqdm
+from ..progress import tqdm
 
+from ..errors import ExpectedError
 from ..geometry import LiftGeometry
 from ..models.dann import DANN, unet_config
 from ..operator import LiftOperator
@@ -50,7 +51,7 @@ CSV_FIELDS = ("epoch", "global_step", "train_loss", "val_loss", "val_psnr", "val
               "epoch_s", "images_per_s")
 
 
-class TrainingDiverged(RuntimeError):
+class TrainingDiverged(ExpectedError, RuntimeError):
     """The loss or the gradients became NaN or Inf."""
 
 
