@@ -144,7 +144,7 @@ def test_dataset_made_with_other_noise_seed_or_source_is_refused(tiny_run, tmp_p
     data = tiny_run[0] / "data"
     for i, (override, msg) in enumerate((("noise.photons=7", "noise.photons=100.0 (config: 7.0)"),
                           ("seed=5", "seed=0 (config: 5)"),
-                          ("source=mnist_style", "source.name='mix' (config: 'mnist_style')"))):
+                          ("source=mnist_style", "source='mix' (config: 'mnist_style')"))):
         with pytest.raises(ValueError, match=msg.replace("(", r"\(").replace(")", r"\)")):
             run(make_cfg(tmp_path / str(i), f"data.dir={data}", override))
 

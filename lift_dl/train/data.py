@@ -42,8 +42,8 @@ def check_provenance(path: Path, info: dict, cfg: DictConfig) -> None:
     if source == "captured" or cfg.source.name == "captured":
         return  # a capture's file records how it was captured, not a noise model
     ours = {"noise": NoiseModel.from_dict(OmegaConf.to_container(cfg.noise, resolve=True)).to_dict(),
-            "seed": int(cfg.seed), "source.name": cfg.source.name}
-    theirs = {"noise": info.get("noise"), "seed": info.get("seed"), "source.name": source}
+            "seed": int(cfg.seed), "source": cfg.source.name}       # source=NAME picks the group
+    theirs = {"noise": info.get("noise"), "seed": info.get("seed"), "source": source}
     diff = []
     for key in ours:
         if theirs[key] is None or theirs[key] == ours[key]:
