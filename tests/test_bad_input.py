@@ -120,6 +120,10 @@ def test_ablation_report_drops_a_stale_photon_plot_and_names_a_malformed_job(tmp
     with pytest.raises(SystemExit):
         lift(["report", "ablation", str(sweep), "--output", str(out)])
     assert "job 1:" in capsys.readouterr().err
+    (sweep / "1" / ".hydra" / "config.yaml").unlink()          # job 1 gone: the sweep is job 0
+    with pytest.raises(SystemExit):
+        lift(["report", "ablation", str(sweep), "--output", str(sweep / "0" / "metrics.json")])
+    assert "is a file; the report needs a folder" in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")
@@ -380,8 +384,21 @@ def test_error_runtime_checks_before_work_and_warns_on_folded_timings(tiny_run, 
             lift(["report", "error-runtime", "--checkpoint", str(ckpt), "--output", str(tmp_path / "r"), *extra])
         assert e.value.code == 2 and msg in capsys.readouterr().err
     assert not (tmp_path / "r").exists()                      # no export before the checks
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(SystemExit):
+        lift(["report", "error-runtime", "--checkpoint", str(ckpt), "--data", str(tiny_run[0] / "data" / "test.h5"),
+              "--output", str(tmp_path / "file")])
+    assert "is a file; the report needs a folder" in capsys.readouterr().err
     rows = [dict(method="fista_tv", iterations=k, ms_per_frame=ms) for k, ms in ((5, 1.0), (10, 2.0), (200, 1.5))]
     assert monotonicity_warnings(rows) == [
         "FISTA-TV at 200 iterations (1.5 ms) timed faster than at 10 (2 ms): other load on the machine; "
         "rerun or raise --repeat"]
     assert monotonicity_warnings(rows[:2]) == []
+
+
+def test_docstrings_say_what_the_api_does():
+    import lift_dl
+    from lift_dl.models import DANN
+    assert "light field tomography" in lift_dl.__doc__
+    assert "model(c * y) == c * model(y)" in DANN.forward.__doc__
+    assert "sparse matrix" in LiftOperator.__init__.__doc__

@@ -376,3 +376,4 @@ def test_torchrun_two_processes_share_one_run_folder(tmp_path, shared_data):
     state = load_checkpoint(runs[0] / "checkpoints" / "last.ckpt")
     assert state["progress"]["global_step"] == math.ceil(48 / 2 / 8)   # each rank: half the data
     assert json.loads((runs[0] / "metrics.json").read_text())["train"]["world_size"] == 2
+    assert "distributed training: 2 ranks" in (runs[0] / "train.log").read_text()   # the run says so
