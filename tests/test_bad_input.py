@@ -253,6 +253,10 @@ def test_data_gen_output_that_is_a_file_and_a_custom_camera(tmp_path):
            "n_train": 2, "n_val": 2, "n_test": 2, "workers": 0, "progress": False}
     with pytest.raises(ValueError, match="is a file; data_gen writes a folder"):
         generate_splits({**cfg, "output": str(tmp_path / "file")})
+    from lift_dl.errors import user_errors
+    with pytest.raises(SystemExit) as e, user_errors("data_gen"):            # unwritable: under a file
+        generate_splits({**cfg, "output": str(tmp_path / "file" / "sub")})
+    assert e.value.code == 1
     with pytest.raises(ValueError, match=r"camera: unknown geometry field\(s\) \['foo'\]"):
         generate_splits({**cfg, "output": str(tmp_path / "d"), "camera": {"preset": "lift7_limited", "foo": 1}})
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
