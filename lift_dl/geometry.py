@@ -49,6 +49,12 @@ AUTHOR_ANGLES = {
 }
 
 
+def disc_support(n: int) -> np.ndarray:
+    """The inscribed disc of an N x N grid (bool, N x N): a lenslet's field of view."""
+    c = np.arange(n) - (n - 1) / 2
+    return c[:, None] ** 2 + c[None, :] ** 2 <= (n / 2) ** 2
+
+
 def author_angle_to_theta(angle_deg: float) -> float:
     """Map an authors' calibration ``Angle`` (deg) to our theta (deg)."""
     return float(angle_deg) - 90.0
@@ -86,6 +92,12 @@ class LiftGeometry:
         lenslet_angles_deg: each lenslet's angle relative to the sensor line, which
             sets the resampling factor cos(lenslet angle); default ``angles_deg``.
             It differs from the view angle behind a Dove prism or a turned camera.
+        support_disc: the camera sees the inscribed disc of the grid only: A reads
+            no pixel outside it (a calibrated lenslet's field of view).
+        measured_bins: per view, the bins ``[start, stop)`` that are data (a calibrated
+            capture's own sub-image); A writes 0 elsewhere. None: all bins.
+        calibration_id: fingerprint of the calibration file the camera was built from
+            (:meth:`lift_dl.io.CameraCalibration.fingerprint`), or None.
         name: preset name, informational (not part of the fingerprint).
     """
 
@@ -101,6 +113,9 @@ class LiftGeometry:
     sensor_centers: tuple[float, ...] | None = None
     sensor_length: int | None = None
     lenslet_angles_deg: tuple[float, ...] | None = None
+    support_disc: bool = False
+    measured_bins: tuple[tuple[int, int], ...] | None = None
+    calibration_id: str | None = None
     name: str = field(default="custom", compare=False)
 
     def __post_init__(self) -> None:
@@ -168,6 +183,16 @@ class LiftGeometry:
         set_("sensor_length", int(self.sensor_length))
         if self.sensor_length < 1 or not all(math.isfinite(c) for c in self.sensor_centers):
             raise ValueError("sensor_centers must be finite and sensor_length positive")
+        set_("support_disc", bool(self.support_disc))
+        if self.measured_bins is not None:
+            runs = np.asarray(self.measured_bins, dtype=float)
+            if runs.shape != (n, 2) or not np.all(runs == np.round(runs)) or np.any(runs[:, 0] < 0) \
+                    or np.any(runs[:, 1] > self.n_bins) or np.any(runs[:, 1] <= runs[:, 0]):
+                raise ValueError(f"measured_bins must hold one (start, stop) per view ({n}) with "
+                                 f"0 <= start < stop <= n_bins={self.n_bins}, got {self.measured_bins}")
+            set_("measured_bins", tuple((int(a), int(b)) for a, b in runs))
+        if self.calibration_id is not None:
+            set_("calibration_id", str(self.calibration_id))
 
     # ------------------------------------------------------------------ presets
     @classmethod
@@ -277,6 +302,24 @@ class LiftGeometry:
         b = np.arange(self.n_bins, dtype=np.float64) - (self.n_bins - 1) / 2
         return self.bin_spacing()[:, None] * (b[None, :] - self.bin_offsets()[:, None])
 
+    def support_mask(self) -> np.ndarray | None:
+        """(N, N) bool: the pixels the camera sees (``support_disc``), or None for all."""
+        return disc_support(self.image_size) if self.support_disc else None
+
+    def visible(self, images: np.ndarray) -> np.ndarray:
+        """The part of images (..., N, N) that the camera sees: zero outside the support
+        (a training target cannot hold what no view records)."""
+        support = self.support_mask()
+        return images if support is None else images * support.astype(images.dtype)
+
+    def measured_mask(self) -> np.ndarray | None:
+        """(V, B) bool: the bins that are data (``measured_bins``), or None for all."""
+        if self.measured_bins is None:
+            return None
+        b = np.arange(self.n_bins)[None, :]
+        runs = np.asarray(self.measured_bins)
+        return (b >= runs[:, :1]) & (b < runs[:, 1:])
+
     def psf_array(self) -> np.ndarray | None:
         """Per-view 1D PSF, shape (views, taps), or None."""
         return None if self.psf is None else np.asarray(self.psf, dtype=np.float64)
@@ -320,8 +363,13 @@ class LiftGeometry:
         """Inverse of :meth:`to_dict`; also accepts a Hydra/OmegaConf mapping and a
         preset form ``{"preset": name, "image_size": N, ...}``, optionally with
         ``transform: dove`` and/or ``rotations: k`` (applied in that order), or an
-        ``arrangement`` naming one of :data:`ARRANGEMENTS` (used by ablation sweeps)."""
+        ``arrangement`` naming one of :data:`ARRANGEMENTS` (used by ablation sweeps), or a
+        capture form ``{"calibration": Calib_Res path, "shear": s, ...}`` (see
+        :func:`lift_dl.io.capture.capture_geometry`)."""
         d = {k: v for k, v in dict(d).items()}
+        if "calibration" in d:   # a calibrated capture camera: configs/camera/capture.yaml
+            from .io.capture import capture_geometry
+            return capture_geometry(**d)
         arrangement = d.pop("arrangement", None)
         if arrangement is not None:
             if arrangement not in ARRANGEMENTS:
@@ -345,8 +393,9 @@ class LiftGeometry:
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"unknown geometry field(s) {sorted(unknown)}; known: {sorted(known)}")
-        if d.get("psf") is not None:
-            d["psf"] = tuple(tuple(r) for r in d["psf"])
+        for key in ("psf", "measured_bins"):
+            if d.get(key) is not None:
+                d[key] = tuple(tuple(r) for r in d[key])
         return cls(**d)
 
     def to_json(self) -> str:

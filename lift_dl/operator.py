@@ -86,6 +86,11 @@ def projection_matrix(g: LiftGeometry) -> sp.csr_matrix:
     psf = g.psf_array()
     if psf is not None:
         A = (_psf_matrix(psf, g.n_bins) @ A).tocsr()
+    measured, support = g.measured_mask(), g.support_mask()   # M A m: a calibrated camera's masks
+    if measured is not None:
+        A = (sp.diags(measured.reshape(-1).astype(np.float64)) @ A).tocsr()
+    if support is not None:
+        A = (A @ sp.diags(support.reshape(-1).astype(np.float64))).tocsr()
     A.eliminate_zeros()
     A.sort_indices()
     return A

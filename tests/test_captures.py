@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from scipy import ndimage as ndi
 from scipy.stats import spearmanr
 
 from lift_dl.infer import SupportOperator, disc_support, focus_shear, make_reconstructor
 from lift_dl.io import CaptureLayout, correct_distortion, load_calibration, load_capture
 from lift_dl.recon import fista
+from lift_dl.report.captures import central, helix_figures, pulse_track, spot_figures, straight_fibre_figures
 
 DATA = Path(os.environ.get("LIFT_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "lift-data"))
 LIF = DATA / "LIF"
@@ -47,23 +47,6 @@ def reconstruct(capture, rows, shear, *, psf=None, iterations=30, **layout):
     rec = make_reconstructor("fista", lay.geometry, support="disc", measured=lay.measured, psf=psf,
                              iterations=iterations, progress=False)
     return rec(sino)
-
-
-def central(n: int, frac: float = 0.8) -> np.ndarray:
-    """The disc of radius ``frac * N/2``: the rim of the field is seen by few views."""
-    c = np.arange(n) - (n - 1) / 2
-    return c[:, None] ** 2 + c[None, :] ** 2 <= (frac * n / 2) ** 2
-
-
-def pulse_track(cube, rel: float = 0.3):
-    """(frame, row, col) of the brightest (smoothed) point of every frame that holds at
-    least ``rel`` of the brightest frame's energy inside the central disc."""
-    reg = central(cube.shape[-1])
-    energy = (cube * reg).sum((1, 2))
-    frames = np.flatnonzero(energy >= rel * energy.max())
-    smooth = ndi.gaussian_filter(cube[frames] * reg, (0, 2, 2))
-    r, c = np.unravel_index(smooth.reshape(len(frames), -1).argmax(1), cube.shape[1:])
-    return frames, r, c
 
 
 @pytest.fixture(scope="module")
@@ -149,7 +132,9 @@ def test_orientation_candidates(dof_helix):
     neg = tuple(-a for a in g.angles_deg)
     base, x0 = residual(g, y, m)
     vflip, x1 = residual(replace(g, angles_deg=neg, lenslet_angles_deg=neg), y, m)
-    half, x2 = residual(replace(g, shifts=tuple(-s for s in g.shifts)), y.flip(-1), m[:, ::-1].copy())
+    flipped = tuple((g.n_bins - b, g.n_bins - a) for a, b in g.measured_bins)
+    half, x2 = residual(replace(g, shifts=tuple(-s for s in g.shifts), measured_bins=flipped), y.flip(-1),
+                        m[:, ::-1].copy())
     rev = tuple(reversed(g.angles_deg))
     reversed_order, _ = residual(replace(g, angles_deg=rev, lenslet_angles_deg=rev), y, m)
     no_resampling, _ = residual(replace(g, resampling=False), y, m)
@@ -183,48 +168,26 @@ def test_autofocus_on_the_dof_helix(dof_helix):
 @pytest.mark.slow
 def test_helical_fibre_projection_is_one_connected_curve(dof_helix):
     cube = reconstruct(dof_helix, slice(20, 660, 4), FOCUS["dof_helix"])
-    mip = cube.max(0) * central(cube.shape[-1])
-    mip /= np.percentile(mip[mip > 0], 99.9)
-    bright = mip >= 0.2
-    labels, k = ndi.label(bright, structure=np.ones((3, 3)))
-    mass = ndi.sum(mip, labels, np.arange(1, k + 1))
-    main = labels == 1 + int(mass.argmax())
-    from skimage.morphology import skeletonize
-    length, area = int(skeletonize(main).sum()), int(main.sum())
-    share = float(mass.max() / mass.sum())
+    f = helix_figures(cube)
+    share, length, width = f["largest_piece_share"], f["curve_length_px"], f["mean_width_px"]
     print(f"\nhelical fibre MIP: largest component holds {share:.1%} of the bright mass "
-          f"({k} components), curve length {length} px, mean width {area / length:.1f} px")
+          f"({f['pieces']} components), curve length {length} px, mean width {width:.1f} px")
     assert share > 0.9
-    assert length > 200 and area / length < 20          # a long thin curve, not a blob
+    assert length > 200 and width < 20          # a long thin curve, not a blob
 
 
 @pytest.mark.slow
 def test_straight_fibre_is_a_line_and_the_pulse_runs_along_it(linear):
     rows = slice(200, 400, 5)
     cube = reconstruct(linear, rows, FOCUS["linear"])
-    n = cube.shape[-1]
-    reg = central(n)
-    mip = cube.max(0) * reg
-    cols = np.flatnonzero(reg.sum(0) > 0.3 * n)
-    ridge, fwhm = [], []
-    for c in cols:                                        # one profile across the fibre per column
-        p = np.clip(mip[:, c] - np.median(mip[reg[:, c], c]), 0, None)
-        above = p >= p.max() / 2
-        lab, _ = ndi.label(above)
-        peak = lab == lab[p.argmax()]
-        fwhm.append(int(peak.sum()))
-        ridge.append(float((p * peak * np.arange(n)).sum() / (p * peak).sum()))
-    slope, icpt = np.polyfit(cols, ridge, 1)
-    dev = np.asarray(ridge) - (slope * cols + icpt)
-    rms, width = float(np.sqrt((dev ** 2).mean())), float(np.median(fwhm))
+    f = straight_fibre_figures(cube)
     frames, _, c = pulse_track(cube)
-    rho = float(spearmanr(frames, c)[0])
     speed = float(np.polyfit(frames * rows.step, c, 1)[0])
-    print(f"\nstraight fibre: angle {np.degrees(np.arctan(slope)):.1f} deg, straightness RMS {rms:.2f} px "
-          f"(max {np.abs(dev).max():.2f}) over {cols.size} px, FWHM across {width:.0f} px; pulse: "
-          f"{frames.size} frames, Spearman {rho:.4f}, {speed:.2f} px per time row")
-    assert abs(np.degrees(np.arctan(slope))) < 10 and rms < 2.0 and width < 35
-    assert rho < -0.99                                   # right to left, monotonically
+    print(f"\nstraight fibre: angle {f['angle_deg']:.1f} deg, straightness RMS {f['straightness_rms_px']:.2f} px "
+          f"(max {f['straightness_max_px']:.2f}), FWHM across {f['fwhm_px']:.0f} px; pulse: "
+          f"{f['pulse_frames']} frames, Spearman {f['pulse_monotonicity']:.4f}, {speed:.2f} px per time row")
+    assert abs(f["angle_deg"]) < 10 and f["straightness_rms_px"] < 2.0 and f["fwhm_px"] < 35
+    assert f["pulse_monotonicity"] < -0.99                # right to left, monotonically
 
 
 @pytest.mark.slow
@@ -246,26 +209,14 @@ def test_pulse_circles_the_end_on_helix_monotonically(des_helix):
 
 
 def test_spot_pattern_shows_a_3x3_grid(spots):
-    from skimage.feature import peak_local_max
     calib = spots.calibration
     plain = reconstruct(spots, slice(0, 1), FOCUS["spots"], iterations=50)[0]
     sharp = reconstruct(spots, slice(0, 1), FOCUS["spots"], psf=calib.psf, iterations=50)[0]
-    reg = central(sharp.shape[0])
-    counts = {}
-    for name, img in (("FISTA", plain), ("FISTA + Richardson-Lucy", sharp)):
-        peaks = peak_local_max(img * reg, min_distance=8, threshold_rel=0.25)
-        counts[name] = peaks
-    print("\nspot pattern: " + ", ".join(f"{k}: {len(v)} spots" for k, v in counts.items()))
-    peaks = counts["FISTA + Richardson-Lucy"]
-    assert len(peaks) == 9
-    rows, cols = np.sort(peaks[:, 0]), np.sort(peaks[:, 1])
-    for axis in (rows, cols):                            # three lines of three, evenly spaced
-        groups = axis.reshape(3, 3)
-        assert np.ptp(groups, axis=1).max() <= 4
-        gaps = np.diff(groups.mean(1))
-        assert abs(gaps[0] - gaps[1]) < 0.15 * gaps.mean()
-    print(f"grid pitch {np.diff(rows.reshape(3, 3).mean(1)).mean():.1f} x "
-          f"{np.diff(cols.reshape(3, 3).mean(1)).mean():.1f} px")
+    f_plain, f = spot_figures(plain), spot_figures(sharp)
+    print(f"\nspot pattern: FISTA: {f_plain['spots']} spots, FISTA + Richardson-Lucy: {f['spots']} spots; "
+          f"grid spread {f['grid_spread_px']:.0f} px, pitch mismatch {f['grid_pitch_mismatch']:.3f}")
+    assert f["spots"] == 9
+    assert f["grid_spread_px"] <= 4 and f["grid_pitch_mismatch"] < 0.15   # three lines of three, evenly spaced
 
 
 @pytest.mark.slow

@@ -149,8 +149,8 @@ def test_dann_refuses_other_geometries_input():
         model(bad)
     with pytest.raises(ValueError, match="floating-point"):
         model(torch.zeros(2, G32.n_views, G32.n_bins, dtype=torch.int64))
-    with pytest.raises(ValueError, match="not divisible"):
-        DANN(LiftGeometry.preset("lift7_limited", image_size=36), {"depth": 3})
+    padded = DANN(LiftGeometry.preset("lift7_limited", image_size=36), {"depth": 3})   # padded to 40
+    assert padded.padded_size == 40 and padded(torch.zeros(2, 7, padded.geometry.n_bins)).shape == (2, 36, 36)
     with pytest.raises(ValueError, match=r"unknown U-net option\(s\) \['dept'\]"):
         DANN(G32, {"dept": 2})
 

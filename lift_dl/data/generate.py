@@ -83,6 +83,7 @@ class _Blocks(Dataset):
             self._op = LiftOperator(self.geometry)
         rng, gen = block_seeds(self.seed, self.split, b)
         images, labels = self.source.sample(min(self.batch, self.n - b * self.batch), rng)
+        images = self.geometry.visible(images)
         meas = simulate(self._op, images, self.noise, gen, sensor_lines=self.sensor)
         meas = meas if self.sensor else (meas,)
         return (torch.from_numpy(images), meas[0], torch.from_numpy(labels), *meas[1:])

@@ -12,6 +12,7 @@ in [0, 1] and labels int64 (n,), and is built by :func:`make_source`:
 ``shepp_logan``     scikit-image's Shepp-Logan phantom (evaluation image)
 ``cameraman``       scikit-image's cameraman photograph (evaluation image)
 ``captured``        displayed images of a monitor capture (:mod:`lift_dl.data.capture`)
+``transient``       light-in-flight-like frames: fibres, pulses, spots (:mod:`lift_dl.data.transient`)
 ==================  ============================================================
 
 The 28 x 28 sources (digits, garments, MNIST, FashionMNIST) are shown in the N x N
@@ -366,6 +367,7 @@ class MixSource(ImageSource):
 
 def _registry() -> dict[str, tuple[type, dict]]:
     from .capture import CapturedSource   # imported here: capture builds on this module
+    from .transient import TransientSource
     return {
         "mnist_style": (DigitSource, {}),
         "fashion_style": (GarmentSource, {}),
@@ -375,11 +377,12 @@ def _registry() -> dict[str, tuple[type, dict]]:
         "shepp_logan": (StaticSource, {"name": "shepp_logan"}),
         "cameraman": (StaticSource, {"name": "cameraman"}),
         "captured": (CapturedSource, {}),
+        "transient": (TransientSource, {}),
     }
 
 
 SOURCE_NAMES = ("mnist_style", "fashion_style", "mnist", "fashion_mnist", "mix",
-                "shepp_logan", "cameraman", "captured")
+                "shepp_logan", "cameraman", "captured", "transient")
 
 
 def _options(cls: type, fixed: dict) -> set[str]:

@@ -86,6 +86,7 @@ class SyntheticPairs(Dataset):
         idx = np.where(idx < 0, idx + self.length, idx)
         seqs = [np.random.SeedSequence([self.seed, self.epoch, int(i)]) for i in idx]
         images, labels = self.source.sample_each([np.random.default_rng(s.spawn(1)[0]) for s in seqs])
+        images = self.geometry.visible(images)
         x = torch.from_numpy(images)
         with torch.no_grad():
             clean = self.op.A(x)

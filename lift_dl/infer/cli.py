@@ -4,7 +4,8 @@ Two kinds of input:
 
 * a capture ``.mat`` (``image_t``) with its calibration (``--calibration`` or the file's
   own ``Calib_Res``): distortion correction, normalisation, windows, geometry, all from
-  the calibration (:mod:`lift_dl.io.capture`);
+  the calibration (:mod:`lift_dl.io.capture`); with ``--method onnx|torch`` the model's
+  camera must be this calibration's (its shear is the model's);
 * frames ``.npy`` / ``.h5`` / ``.tif``, (T, views, bins) sinograms or (T, sensor_length)
   lines, with ``--geometry`` (YAML or JSON of a :class:`~lift_dl.geometry.LiftGeometry`);
   with ``--method onnx|torch`` the camera comes from ``--model`` (an exported ``.onnx``
@@ -19,14 +20,20 @@ from pathlib import Path
 import numpy as np
 
 from ..geometry import LiftGeometry
-from ..io import CaptureLayout, CubeWriter, load_capture, read_frames
-from .focus import focus_shear
+from ..io import CaptureLayout, CubeWriter, layout_for, load_capture, read_frames
+from .focus import bright_rows, focus_residual, focus_shear
 from .reconstructor import BACKENDS, make_reconstructor
 
 LEARNED = ("onnx", "torch")
 
 #: The authors crop their time-resolved PSF to its centre before Richardson-Lucy.
 TD_PSF_MARGIN = 19
+
+#: Largest view disagreement (relative FISTA-L1 residual on the bright rows, see
+#: :func:`focus_residual`) of a calibration that fits its capture. On the shared captures
+#: the right calibration leaves 0.18-0.24 at the best shear, the other camera's 0.39 or
+#: more (README, "The DANN on the real camera"); 0.3 sits between them.
+FIT_THRESHOLD = 0.3
 
 
 def parse_rows(text: str | None, total: int) -> slice:
@@ -78,13 +85,32 @@ def _capture_frames(args, notes: dict):
     rows = parse_rows(args.rows, capture.n_rows)
     image = image[rows]
     layout = dict(depth=args.depth, resample_windows=args.resample_windows)
-    if args.shear in (None, "auto"):
-        t0 = time.perf_counter()
-        shear, _ = focus_shear(image, calib, **layout)
-        notes["focus_seconds"] = round(time.perf_counter() - t0, 3)
+    model_geometry = _model_geometry(args)
+    if model_geometry is not None:      # the model fixes the camera: its calibration, shear, windows
+        if args.depth is not None or args.resample_windows or args.shear not in (None, "auto"):
+            raise ValueError(f"--shear, --depth and --resample-windows are fixed by --model {args.model} "
+                             f"(camera {model_geometry.name}); leave them out")
+        lay = layout_for(model_geometry, calib, image.shape[1])
+        shear, misfit = lay.shear, None
     else:
-        shear = float(args.shear)
-    lay = CaptureLayout(calib, image.shape[1], shear=shear, **layout)
+        if args.shear in (None, "auto"):
+            t0 = time.perf_counter()
+            shear, table = focus_shear(image, calib, **layout)
+            misfit = min(table.values())
+            notes["focus_seconds"] = round(time.perf_counter() - t0, 3)
+        else:
+            shear, misfit = float(args.shear), None
+        lay = CaptureLayout(calib, image.shape[1], shear=shear, **layout)
+    if not args.no_fit_check:
+        if misfit is None:
+            sample = image[bright_rows(image)]
+            misfit = focus_residual(sample, calib, shear, **layout)
+        notes["calibration_misfit"] = round(float(misfit), 4)
+        if misfit > FIT_THRESHOLD:
+            raise ValueError(f"calibration {calib.source} does not fit capture {args.input}: its views disagree "
+                             f"(relative residual {misfit:.3f} at shear {shear:g}, above {FIT_THRESHOLD} that no "
+                             "shared capture with its own calibration exceeds); give the capture's own calibration, "
+                             "or --no-fit-check to reconstruct anyway")
     psf = None
     if args.deconvolve:
         psf = calib.td_psf if capture.transient and calib.td_psf is not None else calib.psf
@@ -94,8 +120,9 @@ def _capture_frames(args, notes: dict):
             psf = psf[TD_PSF_MARGIN:-TD_PSF_MARGIN, TD_PSF_MARGIN:-TD_PSF_MARGIN]
     notes.update(source=str(args.input), calibration=calib.source, shear=round(shear, 4),
                  depth=args.depth, resample_windows=bool(args.resample_windows))
+    # The camera's disc and measured bins are part of lay.geometry (its operator applies them).
     return dict(frames=lay.sinograms(image), geometry=lay.geometry, psf=psf, rows=rows,
-                iterations=30 if capture.transient else 50, support="disc", measured=lay.measured)
+                iterations=30 if capture.transient else 50, support=None, measured=None)
 
 
 def _model_geometry(args) -> LiftGeometry | None:
@@ -172,6 +199,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resample-windows", action="store_true",
                    help="resample each window to N samples (the authors' way) instead of raw pixels")
     p.add_argument("--no-distortion", action="store_true", help="skip the streak distortion correction")
+    p.add_argument("--no-fit-check", action="store_true",
+                   help="captures: skip the check that the calibration fits the capture (views agree)")
     p.add_argument("--support", choices=["disc", "none"], help="default: disc for captures, none for frames")
     p.add_argument("--key", help="dataset name in an .h5 input")
     p.add_argument("--threads", type=int, default=1,
@@ -205,6 +234,9 @@ def _run(args) -> dict:
     is_capture = Path(args.input).suffix.lower() == ".mat"
     job = (_capture_frames if is_capture else _file_frames)(args, notes)
     frames, geometry, rows = job["frames"], job["geometry"], job["rows"]
+    if is_capture and args.support == "none":
+        raise ValueError("--support none does not apply to a capture: its camera sees the disc of its "
+                         "lenslets only (part of the calibrated geometry)")
     support = job["support"] if args.support is None else (None if args.support == "none" else args.support)
     options = dict(chunk=args.chunk, support=support, measured=job["measured"], psf=job["psf"],
                    rl_iterations=args.rl_iterations, progress=not args.quiet)
@@ -219,7 +251,7 @@ def _run(args) -> dict:
     recon.frame_kind(frames.shape)  # raises for a shape that fits neither sinograms nor lines
     n_frames = frames.shape[0]
     notes.update(method=args.method, rows=[rows.start, rows.stop], deconvolve=bool(args.deconvolve),
-                 support=support or "none")
+                 support=support or ("disc" if geometry.support_disc else "none"))
     n = geometry.image_size
     try:
         with CubeWriter(args.output, (n_frames, n, n), geometry, notes) as writer:

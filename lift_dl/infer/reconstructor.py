@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from ..geometry import LiftGeometry
+from ..geometry import LiftGeometry, disc_support
 from ..operator import LiftOperator
 from ..recon import fbp, fista, richardson_lucy
 
@@ -42,12 +42,6 @@ def make_reconstructor(method: str, geometry: LiftGeometry, **options) -> "Recon
     if method not in BACKENDS:
         raise ValueError(f"unknown reconstruction method {method!r}; known: {sorted(BACKENDS)}")
     return BACKENDS[method](geometry, **options)
-
-
-def disc_support(n: int) -> np.ndarray:
-    """The inscribed disc of an N x N grid (bool, N x N): a lenslet's field of view."""
-    c = np.arange(n) - (n - 1) / 2
-    return c[:, None] ** 2 + c[None, :] ** 2 <= (n / 2) ** 2
 
 
 class SupportOperator(LiftOperator):

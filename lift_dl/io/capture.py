@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -180,6 +180,17 @@ class CameraCalibration:
         u = np.arange(self.n_views) - (self.n_views - 1) / 2
         return centers + float(shear) * u
 
+    def fingerprint(self) -> str:
+        """16 hex digits hashing every number of the calibration (angles, centres, sizes,
+        PSFs, distortion); the same camera read from another file gives the same value."""
+        import hashlib
+        h = hashlib.sha256()
+        for value in (self.angles_deg, self.centers, self.reg_size, self.resample, self.depth_centers,
+                      self.psf, self.td_psf, self.pixel_size, self.streak_tform):
+            arr = np.asarray(np.nan if value is None else value, dtype=np.float64)
+            h.update(str(arr.shape).encode() + np.round(arr, 9).tobytes())
+        return h.hexdigest()[:16]
+
     def check_sensor(self, sensor_length: int) -> None:
         """Raise if the sub-image centres do not lie on a sensor of this many pixels."""
         outside = [float(c) for c in self.centers if not 0 <= c < sensor_length]
@@ -285,6 +296,7 @@ class CaptureLayout:
         self.sensor_length = int(sensor_length)
         self.resample_windows = bool(resample_windows)
         self.centers = calibration.lenslet_centers(depth, shear)
+        self.shear = float(shear)
         n = calibration.image_size
         widths = calibration.window_widths()
         if self.resample_windows:
@@ -315,8 +327,17 @@ class CaptureLayout:
         measured = (own <= widths[:, None] / 2) & (pixels >= -0.5) & (pixels <= self.sensor_length - 0.5)
         if exclusive:
             measured &= own <= distance.min(0)
+        runs = [(int(np.argmax(m)), int(m.size - np.argmax(m[::-1]))) for m in measured]
+        if not all(m.any() and m[a:b].all() for m, (a, b) in zip(measured, runs)):
+            raise ValueError(f"calibration {calibration.source}: a lenslet's measured bins are not one run "
+                             "(sub-image centres out of order?)")
+        # The geometry carries the masks, so one fingerprint covers them and every operator,
+        # dataset and model of this camera applies them (A reads the disc, writes measured bins).
+        self.geometry = replace(self.geometry, support_disc=True, measured_bins=tuple(runs),
+                                calibration_id=calibration.fingerprint(),
+                                name=f"capture:{calibration.source} (shear {float(shear):g})")
         #: bins that record this lenslet's sub-image, (V, B) bool: the others are not data
-        self.measured = measured
+        self.measured = self.geometry.measured_mask()
 
     def sinograms(self, lines: np.ndarray) -> np.ndarray:
         """Cut (T, L) sensor lines into (T, V, B) sinograms (float32)."""
@@ -396,6 +417,47 @@ class Capture:
         return lay.sinograms(image), lay
 
 
+def capture_geometry(calibration, shear: float = 0.0, sensor_length: int = 1344, depth: int | None = None,
+                     resample_windows: bool = False, image_size: int | None = None) -> LiftGeometry:
+    """The camera of a ``Calib_Res`` file as the capture path builds it (``camera=capture``).
+
+    Args:
+        calibration: path of the calibration (or a capture carrying one), or a
+            :class:`CameraCalibration`.
+        shear: refocus shear chosen for the camera (pixels per lenslet step).
+        sensor_length: pixels on the sensor line (1344 for the authors' streak camera).
+        depth, resample_windows: see :class:`CaptureLayout`.
+        image_size: must be the calibration's N (180 / 182) when given: the grid is set by
+            ``Reg_Size``.
+    """
+    calib = calibration if isinstance(calibration, CameraCalibration) else load_calibration(calibration)
+    if image_size is not None and int(image_size) != calib.image_size:
+        raise ValueError(f"camera.image_size={image_size} does not fit calibration {calib.source}: its "
+                         f"Reg_Size {calib.reg_size} sets N = {calib.image_size}")
+    return CaptureLayout(calib, int(sensor_length), depth=depth, shear=float(shear),
+                         resample_windows=resample_windows).geometry
+
+
+def layout_for(geometry: LiftGeometry, calibration: CameraCalibration, sensor_length: int) -> CaptureLayout:
+    """The :class:`CaptureLayout` of ``calibration`` that builds ``geometry`` (a model's camera),
+    its shear recovered from the sub-image centres (raw-pixel windows, ``cntx_depth`` unused);
+    raises, naming both, when they differ."""
+    if geometry.calibration_id != calibration.fingerprint():
+        raise ValueError(f"the model was made for camera {geometry.name} (calibration "
+                         f"{geometry.calibration_id}), the capture is reconstructed with calibration "
+                         f"{calibration.source} ({calibration.fingerprint()}): use the model of this "
+                         "camera or the calibration the model was trained for")
+    u = np.arange(calibration.n_views) - (calibration.n_views - 1) / 2
+    centres = np.asarray(geometry.sensor_centers) + np.asarray(geometry.shifts)
+    shear = float(np.round(np.dot(centres - calibration.centers, u) / np.dot(u, u), 6))
+    lay = CaptureLayout(calibration, sensor_length, shear=shear)
+    if lay.geometry.fingerprint() != geometry.fingerprint():
+        raise ValueError(f"calibration {calibration.source} at shear {shear:g} on a {sensor_length}-pixel "
+                         f"sensor gives camera {lay.geometry.fingerprint()}, the model's is {geometry.name} "
+                         f"({geometry.fingerprint()})")
+    return lay
+
+
 def load_capture(path, calibration=None) -> Capture:
     """Read a capture ``.mat`` (``image_t``) with its calibration.
 
@@ -430,3 +492,47 @@ def load_capture(path, calibration=None) -> Capture:
     extras = {k: float(np.asarray(v).reshape(-1)[0]) for k, v in data.items()
               if isinstance(v, np.ndarray) and v.dtype.kind in "fiu" and v.size == 1}
     return Capture(streak=streak, calibration=calibration, path=str(path), extras=extras)
+
+
+def estimate_noise(capture: Capture, *, max_level: float = 0.2, rel_lit: float = 0.2) -> dict[str, float]:
+    """Photon scale and noise of a capture from its own signal-free and smooth parts.
+
+    Shot noise makes the variance of a pixel grow with its level: in the normalised
+    capture y (max 1), ``var(y) = y / P + r**2`` with P photons per unit of y and r the
+    read / background noise. Neighbouring time rows see nearly the same light, so half
+    the variance of their difference estimates var(y) at their mean level; a line
+    fitted through 8 level bins below ``max_level`` (where the signal changes little
+    between rows) gives 1/P (slope) and r**2 (intercept). The signal changing between
+    rows adds variance, so P is a lower bound (the noise an upper bound).
+
+    Returns:
+        ``photons_per_unit`` (P), ``read_noise`` (r in photons, ``sqrt(intercept) * P``),
+        ``dark_std`` (std of the darkest 5% of rows, photons), and ``photons_lo`` /
+        ``photons_median`` / ``photons_hi``: the mean photons per measured bin of the lit
+        rows (energy >= ``rel_lit`` of the brightest), 10th / 50th / 90th percentile, the
+        ``noise.photons`` range of :class:`lift_dl.data.NoiseModel`.
+    """
+    y = capture.corrected(distortion=False)
+    if y.shape[0] < 20:
+        raise ValueError(f"{capture.path}: {y.shape[0]} time rows are too few to estimate the noise from")
+    d, m = np.diff(y, axis=0).ravel(), 0.5 * (y[1:] + y[:-1]).ravel()
+    keep = (m > 1e-6) & (m < max_level)
+    if keep.sum() < 1000:
+        raise ValueError(f"{capture.path}: too few pixels between levels 0 and {max_level} to estimate the noise")
+    edges = np.quantile(m[keep], np.linspace(0, 1, 9))
+    idx = np.clip(np.searchsorted(edges, m[keep], side="right") - 1, 0, 7)
+    level = np.array([m[keep][idx == k].mean() for k in range(8)])
+    var = np.array([0.5 * d[keep][idx == k].var() for k in range(8)])
+    slope, icpt = np.polyfit(level, var, 1)
+    if not slope > 0:
+        raise ValueError(f"{capture.path}: the noise does not grow with the signal; no photon scale to estimate")
+    P = 1.0 / slope
+    energy = y.sum(1)
+    dark = y[np.argsort(energy)[:max(1, y.shape[0] // 20)]]
+    sino, lay = capture.sinograms(distortion=False)
+    lit = energy >= rel_lit * energy.max()
+    per_bin = sino[lit].sum((1, 2)) / lay.measured.sum() * P
+    lo, med, hi = np.percentile(per_bin, [10, 50, 90])
+    return {"photons_per_unit": float(P), "read_noise": float(np.sqrt(max(icpt, 0.0)) * P),
+            "dark_std": float(dark.std() * P), "photons_lo": float(lo), "photons_median": float(med),
+            "photons_hi": float(hi), "lit_rows": int(lit.sum())}

@@ -54,11 +54,14 @@ class DANN(nn.Module):
         self._unet_cfg = unet_config(unet)
         net = UNet(**self._unet_cfg)
         n = geometry.image_size
-        if n % net.multiple:
-            raise ValueError(f"image_size {n} of geometry {geometry.name} is not divisible by "
-                             f"downscale * 2**depth = {net.multiple}; change model.unet or camera.image_size")
+        # A grid the U-net cannot halve often enough (a calibrated camera's 180 or 182) is
+        # zero-padded to the next multiple and cropped back: padding keeps every pixel of
+        # the field of view (cropping would cut the disc the lenslets see), and the pad
+        # lies outside that disc, where the image is zero anyway.
+        self.padded_size = -(-n // net.multiple) * net.multiple
+        fold = net.downscale if self.padded_size == n else 1
         # adjoint first: the parameter order (and so optimizer state) stays that of earlier versions
-        self.adjoint = AdjointLayer(geometry, learn_view_weights=learn_view_weights, fold=net.downscale)
+        self.adjoint = AdjointLayer(geometry, learn_view_weights=learn_view_weights, fold=fold)
         self.unet = net
         self._learn_view_weights = bool(learn_view_weights)
         self.register_buffer("geometry_record", self._geometry_record())
@@ -95,8 +98,13 @@ class DANN(nn.Module):
 
     def _forward(self, data: torch.Tensor) -> torch.Tensor:
         z, s = self.adjoint(data)                 # pixel-unshuffled when the U-net downscales
-        x = self.unet(z, folded=self.unet.downscale > 1) * s
         n = self.geometry.image_size
+        if self.padded_size != n:
+            lo = (self.padded_size - n) // 2
+            z = nn.functional.pad(z, (lo, self.padded_size - n - lo) * 2)
+            x = self.unet(z)[..., lo:lo + n, lo:lo + n] * s
+        else:
+            x = self.unet(z, folded=self.adjoint.fold > 1) * s
         lead = data.shape[:-2] if tuple(data.shape[-2:]) == (self.geometry.n_views, self.geometry.n_bins) \
             else data.shape[:-1]
         return x.reshape(*lead, n, n)

@@ -1,4 +1,4 @@
-"""``lift report``: error-runtime | ablation."""
+"""``lift report``: error-runtime | ablation | captures."""
 from __future__ import annotations
 
 import argparse
@@ -18,6 +18,12 @@ def main(argv: list[str]) -> int:
     ab = sub.add_parser("ablation", help="one table and plots from a train.py -m sweep folder")
     ab.add_argument("sweep", help="the sweep folder (hydra.sweep.dir)")
     ab.add_argument("--output", required=True, help="folder for ablation.csv/.md/.png")
+    cp = sub.add_parser("captures", help="the authors' captures of one camera: FISTA, FISTA+RL, DANN, DANN+RL")
+    cp.add_argument("--model", required=True, help="the camera's exported DANN (.onnx)")
+    cp.add_argument("--captures", required=True, help="folder of captures (with Calib_Res.mat, or each its own)")
+    cp.add_argument("--output", required=True, help="folder for captures.csv/.md and one PNG per capture")
+    cp.add_argument("--rows", help="time rows a:b of every capture (default all)")
+    cp.add_argument("--threads", type=int, default=2, help="onnxruntime threads")
     args = p.parse_args(argv)
     try:
         if args.what == "error-runtime":
@@ -28,6 +34,11 @@ def main(argv: list[str]) -> int:
                 print(f"{r['method']:<11} {str(r['iterations']):>4}  PSNR {r['psnr']:6.2f} dB  "
                       f"SSIM {r['ssim']:.3f}  {r['ms_per_frame']:9.3f} ms/frame")
             print(f"wrote {args.output}/error_runtime.csv, .md, .png")
+        elif args.what == "captures":
+            from .captures import run as run_captures
+            rows = run_captures(args.model, args.captures, args.output, rows=args.rows, threads=args.threads)
+            print(f"{len({r['capture'] for r in rows})} captures, {len(rows)} figures -> {args.output}/captures.csv, "
+                  "captures.md and one PNG per capture")
         else:
             from .ablation import collect, write_ablation
             rows = collect(args.sweep)

@@ -1,0 +1,36 @@
+# @package _global_
+# The DANN for the authors' depth-sense camera (Supplementary Note 8 on the real instrument):
+#   python train.py experiment=capture_desense hydra.run.dir=RUN
+#   python export/export_onnx.py checkpoint=RUN/checkpoints/best.ckpt output=RUN/desense.onnx
+#   lift reconstruct --input CAPTURE.mat --calibration Calib_Res.mat --method onnx --model RUN/desense.onnx --output cube.h5
+# Pairs are rendered on the fly through the calibrated camera (its masks and sensor
+# sampling) with the noise estimated from its captures. The schedule (30,000 pairs) is
+# sized for about 20 min on a 2-core CPU; on a GPU raise data.n_train and
+# trainer.max_epochs (e.g. data.n_train=50000 trainer.max_epochs=20).
+defaults:
+  - override /camera: capture_desense
+  - override /source: transient_mix
+  - override /noise: capture_desense
+  - override /model: dann_fast
+
+model:
+  unet:
+    base_width: 32
+data:
+  n_train: 5000         # fresh pairs per epoch
+  n_val: 64
+  n_test: 100
+  batch_size: 16
+  on_the_fly: true
+trainer:
+  max_epochs: 6
+  checkpoint_every_n_steps: 100
+optim:
+  optimizer:
+    lr: 2.0e-3
+eval:
+  fista_weights: [0.001, 0.003, 0.01, 0.03]
+  fista_max_iter: 200
+  tune_frames: 16
+  bar_widths: []
+threads: 2

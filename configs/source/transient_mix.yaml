@@ -1,0 +1,12 @@
+# Frames a light-in-flight camera films (lift_dl/data/transient.py: fibres, pulses, spots,
+# blobs, empty frames) mixed with digits and garments. Weights are shares of the samples.
+name: mix
+components:
+  - name: transient
+    weight: 0.7
+    weights: {curved: 0.3, straight: 0.2, spots: 0.12, pulse: 0.2, blobs: 0.1, empty: 0.08}
+    width: [0.8, 4.0]
+  - name: mnist_style
+    weight: 0.15
+  - name: fashion_style
+    weight: 0.15

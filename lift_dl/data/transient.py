@@ -1,0 +1,159 @@
+"""Scenes that look like light in flight, for a camera that films transients.
+
+One frame of a light-in-flight capture holds thin fibres lit along part of their length,
+a short pulse running along one, spots, a few blobs of scattered light, or nothing at
+all. :class:`TransientSource` (``transient``) draws those families with configurable
+weights; ``configs/source/transient_mix.yaml`` mixes it with digits and garments.
+
+Every family is a set of K isotropic Gaussians (x, y, sigma, weight) per sample,
+rendered for the whole batch with one separable batched matmul (no loop over pixels or
+points). A fibre is a densely sampled curve whose Gaussians overlap into a tube with a
+Gaussian cross-section of width sigma and brightness falling along it; its points
+outside the field of view (the inscribed disc, radius ``field`` * N/2) weigh 0.
+
+=============  ==================================================================
+``curved``     Catmull-Rom fibre through 5 random points, brightness exp(-s / L)
+``straight``   a straight fibre at any orientation (uniform angle)
+``spots``      1-9 spots (half of them on a turned, regular 3 x 3 grid)
+``pulse``      a short lit stretch (Gaussian envelope) of a curved or straight fibre
+``blobs``      1-5 broad Gaussian blobs
+``empty``      nothing, or one faint spot
+=============  ==================================================================
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from .render import spline_matrix
+from .sources import ImageSource, _range
+
+FAMILIES = ("curved", "straight", "spots", "pulse", "blobs", "empty")
+DEFAULT_WEIGHTS = {"curved": 0.3, "straight": 0.2, "spots": 0.12, "pulse": 0.2, "blobs": 0.1, "empty": 0.08}
+_PER_SPAN = 100                       # curve samples per spline span (5 points: 4 spans)
+K = 4 * _PER_SPAN + 1                 # Gaussians per sample
+
+
+class TransientSource(ImageSource):
+    """Light-in-flight-like frames (see module doc); labels are the family index.
+
+    Args:
+        image_size: N.
+        weights: ``{family: weight}``, the families' shares (missing ones weigh 0).
+        width: (lo, hi) Gaussian sigma of a fibre's cross-section, pixels (log-uniform).
+        field: radius of the field of view as a fraction of N/2 (scenes stay inside).
+    """
+
+    name = "transient"
+    class_names = FAMILIES
+
+    def __init__(self, image_size: int, weights=None, width=(0.8, 4.0), field: float = 0.9):
+        super().__init__(image_size)
+        w = dict(DEFAULT_WEIGHTS if weights is None else weights)
+        unknown = sorted(set(w) - set(FAMILIES))
+        if unknown:
+            raise ValueError(f"unknown transient famil(ies) {unknown}; known: {list(FAMILIES)}")
+        p = np.array([float(w.get(f, 0.0)) for f in FAMILIES])
+        if not np.all(np.isfinite(p)) or np.any(p < 0) or p.sum() <= 0:
+            raise ValueError(f"transient weights must be finite, >= 0 and not all 0, got {w}")
+        self.p = p / p.sum()
+        self.width = _range(width, "width", lo=0.3)
+        if not (np.isfinite(field) and 0.1 <= field <= 1.0):
+            raise ValueError(f"field must be in [0.1, 1], got {field!r}")
+        self.field = float(field)
+        self.options = {"weights": {f: float(x) for f, x in zip(FAMILIES, self.p)},
+                        "width": list(self.width), "field": self.field}
+
+    # -------------------------------------------------------------- drawing
+    def _disc_points(self, shape, rng, radius: float) -> np.ndarray:
+        r = radius * np.sqrt(rng.uniform(0, 1, shape))
+        a = rng.uniform(0, 2 * np.pi, shape)
+        return np.stack([r * np.cos(a), r * np.sin(a)], -1)
+
+    def _fibres(self, m: int, rng, straight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(m, K, 2) points of curved or straight fibres and their arc length (m, K)."""
+        R = self.field * self.image_size / 2
+        ctrl = self._disc_points((m, 5), rng, R)
+        line_mid = self._disc_points((m,), rng, 0.6 * R)
+        ang = rng.uniform(0, np.pi, m)
+        half = rng.uniform(0.3, 1.0, m) * R
+        t = np.linspace(-1, 1, 5)
+        direction = np.stack([np.cos(ang), np.sin(ang)], -1)
+        lines = line_mid[:, None] + (half[:, None] * t)[..., None] * direction[:, None]
+        ctrl = np.where(straight[:, None, None], lines, ctrl)
+        pts = np.einsum("kc,mcd->mkd", spline_matrix(5, _PER_SPAN), ctrl)
+        step = np.linalg.norm(np.diff(pts, axis=1), axis=-1)
+        return pts, np.concatenate([np.zeros((m, 1)), np.cumsum(step, 1)], 1)
+
+    def draw(self, n, rng):
+        N = self.image_size
+        fam = rng.choice(len(FAMILIES), n, p=self.p)
+        pts = np.zeros((n, K, 2))
+        sigma = np.ones((n, K))
+        weight = np.zeros((n, K))
+        peak = rng.uniform(0.5, 1.0, n)
+        lo, hi = (math.log(v) for v in self.width)
+        for k, name in enumerate(FAMILIES):
+            sel = np.flatnonzero(fam == k)
+            m = sel.size
+            if m == 0:
+                continue
+            if name in ("curved", "straight", "pulse"):
+                straight = np.full(m, name == "straight") if name != "pulse" else rng.uniform(0, 1, m) < 0.5
+                p, s = self._fibres(m, rng, straight)
+                sig = np.exp(rng.uniform(lo, hi, m))[:, None] * np.ones((1, K))
+                if name == "pulse":
+                    centre = rng.uniform(0, 1, m)[:, None] * s[:, -1:]
+                    length = rng.uniform(2.0, 12.0, m)[:, None]
+                    bright = np.exp(-0.5 * ((s - centre) / length) ** 2)
+                else:
+                    decay = rng.uniform(0.3, 3.0, m)[:, None] * s[:, -1:]
+                    forward = rng.uniform(0, 1, m)[:, None] < 0.5
+                    bright = np.exp(-np.where(forward, s, s[:, -1:] - s) / decay)
+                step = np.gradient(s, axis=1)
+                w = bright * step / (sig * math.sqrt(2 * math.pi))
+            else:
+                count = {"spots": rng.integers(1, 10, m), "blobs": rng.integers(1, 6, m),
+                         "empty": (rng.uniform(0, 1, m) < 0.5).astype(int)}[name]
+                R = self.field * N / 2
+                p = np.zeros((m, K, 2))
+                p[:, :9] = self._disc_points((m, 9), rng, 0.85 * R)
+                if name == "spots":           # half of them a turned regular 3 x 3 grid
+                    grid = rng.uniform(0, 1, m) < 0.5
+                    pitch = rng.uniform(0.15, 0.35, m) * R
+                    a = rng.uniform(0, np.pi, m)
+                    g = np.stack(np.meshgrid([-1, 0, 1], [-1, 0, 1]), -1).reshape(9, 2).astype(float)
+                    rot = np.stack([np.stack([np.cos(a), -np.sin(a)], -1), np.stack([np.sin(a), np.cos(a)], -1)], -2)
+                    centre = self._disc_points((m,), rng, 0.3 * R)
+                    on_grid = centre[:, None] + pitch[:, None, None] * np.einsum("mij,kj->mki", rot, g)
+                    p[:, :9] = np.where(grid[:, None, None], on_grid, p[:, :9])
+                    count = np.where(grid, 9, count)
+                    sig = np.exp(rng.uniform(lo, hi, (m, K)))
+                elif name == "blobs":
+                    sig = rng.uniform(3.0, 12.0, (m, K))
+                else:
+                    sig = np.exp(rng.uniform(lo, hi, (m, K)))
+                    peak[sel] = rng.uniform(0.05, 0.2, m)
+                w = (np.arange(K)[None, :] < count[:, None]) * rng.uniform(0.3, 1.0, (m, K))
+            pts[sel], sigma[sel], weight[sel] = p, sig, w
+        return {"points": pts, "sigma": sigma, "weight": weight, "peak": peak, "labels": fam.astype(np.int64)}
+
+    # ------------------------------------------------------------ rendering
+    def render(self, params):
+        N = self.image_size
+        xy = torch.from_numpy(params["points"]).float()             # centred pixel units, y up
+        sig = torch.from_numpy(params["sigma"]).float()
+        w = torch.from_numpy(params["weight"]).float()
+        inside = xy.norm(dim=-1) <= self.field * N / 2
+        w = w * inside
+        c = torch.arange(N, dtype=torch.float32) - (N - 1) / 2
+        s2 = 2 * sig[..., None] ** 2
+        gx = torch.exp((-(c - xy[..., 0:1]) ** 2 / s2).clamp(min=-30))                      # (n, K, W)
+        gy = torch.exp((-(c.flip(0) - xy[..., 1:2]) ** 2 / s2).clamp(min=-30)) * w[..., None]  # rows: y down
+        img = gy.transpose(1, 2) @ gx                                                        # (n, H, W)
+        top = img.flatten(1).amax(1).clamp(min=1e-12)
+        peak = torch.from_numpy(params["peak"]).float() * (top > 1e-9)
+        img = img / top[:, None, None] * peak[:, None, None]
+        return img.clamp_(0, 1).numpy(), params["labels"].astype(np.int64)
