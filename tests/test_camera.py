@@ -251,3 +251,16 @@ def test_a_calibration_that_does_not_fit_its_capture_is_refused(tmp_path, capsys
     assert not (tmp_path / "x.h5").exists()
     assert lift(base + ["--calibration", str(DOF / "Calib_Res.mat"), "--shear", "4.4",
                         "--output", str(tmp_path / "ok.h5")]) == 0
+
+
+def test_view_gains_scale_whole_views_within_their_range():
+    from lift_dl.data import NoiseModel
+    clean = torch.rand(64, 7, 40, dtype=torch.float64) + 0.5
+    noisy = NoiseModel(photons=1e12, view_gain=0.2).apply(clean, torch.Generator().manual_seed(0))
+    gain = noisy / clean
+    torch.testing.assert_close(gain, gain[..., :1].expand_as(gain), atol=1e-4, rtol=0)   # one gain per view
+    assert 0.8 <= float(gain.min()) and float(gain.max()) <= 1.2 and float(gain[..., 0].std()) > 0.05
+    with pytest.raises(ValueError, match="view_gain needs sinograms"):
+        NoiseModel(photons=10, view_gain=0.2).apply(torch.ones(2, 50), torch.Generator())
+    with pytest.raises(ValueError, match="view_gain=0.2 needs a photon level"):
+        NoiseModel(view_gain=0.2)

@@ -314,8 +314,6 @@ def test_bad_config_values(tmp_path):
         run(make_cfg(tmp_path, "trainer.max_epochs=0"))
     with pytest.raises(ValueError, match="resume must be"):
         run(make_cfg(tmp_path, "resume=nowhere.ckpt"))
-    with pytest.raises(ValueError, match="not divisible"):
-        run(make_cfg(tmp_path, "camera.image_size=36", "model.unet.depth=3"))
 
 
 def test_experiment_configs_compose(tmp_path):

@@ -15,7 +15,7 @@ defaults:
 
 model:
   unet:
-    base_width: 32
+    base_width: 16       # 32 ran 1.8x slower per frame in onnxruntime (27 vs 15 ms under load 17)
 data:
   n_train: 5000         # fresh pairs per epoch
   n_val: 64

@@ -4,3 +4,4 @@
 photons: [50, 130]
 read_noise: 20.0
 background: 0.0
+view_gain: 0.25     # lenslet throughputs: the views' light differs by up to 25 % in the captures

@@ -6,3 +6,4 @@
 photons: [20, 120]
 read_noise: 1.5
 background: 0.0
+view_gain: 0.25     # lenslet throughputs: the views' light differs by up to 25 % in the captures

@@ -8,7 +8,9 @@ the returned measurement is ``(c - b) * mean(y) / K``: back in the clean units, 
 noisy and clean data are comparable and the background's mean is removed (as a
 recorded dark frame would) while its shot noise stays. ``photons=None`` is
 noiseless. With a range ``(lo, hi)`` each sample draws its own K log-uniformly
-(every octave equally likely).
+(every octave equally likely). ``view_gain`` g > 0 first multiplies every view of every
+sample (sinograms (n, V, B)) by its own gain, uniform in [1 - g, 1 + g]: the unequal
+lenslet throughputs of a real camera (the shared captures' views differ by up to 25 %).
 """
 from __future__ import annotations
 
@@ -36,7 +38,7 @@ class NoiseModel:
     """
 
     def __init__(self, photons: float | tuple[float, float] | None = None, read_noise: float = 0.0,
-                 background: float = 0.0):
+                 background: float = 0.0, view_gain: float = 0.0):
         if photons is not None:
             lo, hi = (photons, photons) if np.isscalar(photons) else tuple(photons)
             lo, hi = float(lo), float(hi)
@@ -44,25 +46,30 @@ class NoiseModel:
                 raise ValueError(f"photons must be None, a number > 0 or a range (lo, hi) with "
                                  f"0 < lo <= hi, got {photons!r}")
             photons = lo if lo == hi else (lo, hi)
-        for k, v in (("read_noise", read_noise), ("background", background)):
+        for k, v in (("read_noise", read_noise), ("background", background), ("view_gain", view_gain)):
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{k} must be a finite number >= 0, got {v!r}")
             if photons is None and v > 0:
                 raise ValueError(f"{k}={v} needs a photon level (photons is None: noiseless)")
+        if not (math.isfinite(view_gain) and 0 <= view_gain < 1):
+            raise ValueError(f"view_gain must be in [0, 1), got {view_gain!r}")
         self.photons, self.read_noise, self.background = photons, float(read_noise), float(background)
+        self.view_gain = float(view_gain)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "NoiseModel":
         """From ``{photons, read_noise, background}`` (a Hydra noise config); None = noiseless."""
         d = dict(d or {})
-        unknown = set(d) - {"photons", "read_noise", "background"}
+        unknown = set(d) - {"photons", "read_noise", "background", "view_gain"}
         if unknown:
-            raise ValueError(f"unknown noise option(s) {sorted(unknown)}; known: photons, read_noise, background")
+            raise ValueError(f"unknown noise option(s) {sorted(unknown)}; known: photons, read_noise, background, "
+                             "view_gain")
         return cls(**d)
 
     def to_dict(self) -> dict[str, Any]:
         p = list(self.photons) if isinstance(self.photons, tuple) else self.photons
-        return {"photons": p, "read_noise": self.read_noise, "background": self.background}
+        out = {"photons": p, "read_noise": self.read_noise, "background": self.background}
+        return {**out, "view_gain": self.view_gain} if self.view_gain else out
 
     @property
     def noiseless(self) -> bool:
@@ -82,9 +89,14 @@ class NoiseModel:
             raise ValueError("clean measurements must be a floating torch tensor (n, ...) with a sample axis")
         if not all_finite(clean):
             raise ValueError("clean measurements contain NaN or Inf")
+        n = clean.shape[0]
+        if self.view_gain:
+            if clean.dim() != 3:
+                raise ValueError(f"view_gain needs sinograms (n, views, bins), got shape {tuple(clean.shape)}")
+            u = torch.rand(n, clean.shape[1], 1, generator=generator, dtype=torch.float64)
+            clean = clean * (1 + self.view_gain * (2 * u - 1)).to(clean.dtype)
         if self.noiseless:
             return clean.clone()
-        n = clean.shape[0]
         dims = tuple(range(1, clean.dim()))
         mean = clean.double().mean(dims).clamp(min=1e-12)
         shape = (n,) + (1,) * (clean.dim() - 1)
@@ -99,7 +111,7 @@ class NoiseModel:
 
     def __repr__(self) -> str:
         return (f"NoiseModel(photons={self.photons!r}, read_noise={self.read_noise}, "
-                f"background={self.background})")
+                f"background={self.background}, view_gain={self.view_gain})")
 
 
 def simulate(op: LiftOperator, images, noise: NoiseModel | None, generator: torch.Generator,
