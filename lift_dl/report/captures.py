@@ -252,7 +252,7 @@ def find_captures(folder: Path) -> list[Path]:
     return files
 
 
-def run(model: str, captures: str, output: str, *, rows: str | None = None, threads: int = 2,
+def run(model: str, captures: str, output: str, *, rows: str | None = None, every: int = 1, threads: int = 2,
         progress: bool = True) -> list[dict]:
     """Write captures.csv / .md / PNGs for every capture under ``captures``; returns the rows."""
     from tqdm.auto import tqdm
@@ -266,7 +266,10 @@ def run(model: str, captures: str, output: str, *, rows: str | None = None, thre
     table, infos = [], {}
     for path in tqdm(find_captures(folder), desc="captures", unit="capture", disable=not progress):
         n_rows = load_capture(path, calibration).n_rows
-        sel = parse_rows(rows, n_rows) if rows else None
+        if isinstance(every, bool) or int(every) != every or every < 1:
+            raise ValueError(f"--every must be a positive integer, got {every}")
+        sel = parse_rows(rows, n_rows) if rows else slice(0, n_rows)
+        sel = slice(sel.start, sel.stop, int(every))
         cubes, figures, info = reconstruct_capture(path, calibration, model, rows=sel, threads=threads)
         infos[path.stem] = info
         save_capture_png(cubes, out / f"{path.stem}.png",
@@ -284,7 +287,12 @@ def run(model: str, captures: str, output: str, *, rows: str | None = None, thre
 
 def markdown(table: list[dict], infos: dict, model: str) -> str:
     """One table per capture: metrics as rows, methods as columns."""
-    lines = [f"# Captures reconstructed with {model}", ""]
+    lines = [f"# Captures reconstructed with {model}", "",
+             "Methods: FISTA-L1 (weight 1e-3, 30 iterations for a volume, 50 for a line), FISTA + "
+             "Richardson-Lucy (10 iterations, calibrated PSF), the DANN (onnxruntime) and DANN + RL. The data "
+             "residual of the + RL columns compares the deconvolved image's projection with the blurred data "
+             "(RL removes the PSF on purpose): it is not a fit figure. ms per frame and seconds are for the "
+             "rows reconstructed (+ RL includes the reconstruction before it).", ""]
     for cap, info in infos.items():
         lines += [f"## {cap}", "", f"{info['rows']} time rows, shear {info['shear']:g}, calibration "
                   f"{info['calibration']}; preprocessing {info['preprocess_s']:.2f} s", "",

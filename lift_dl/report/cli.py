@@ -23,6 +23,7 @@ def main(argv: list[str]) -> int:
     cp.add_argument("--captures", required=True, help="folder of captures (with Calib_Res.mat, or each its own)")
     cp.add_argument("--output", required=True, help="folder for captures.csv/.md and one PNG per capture")
     cp.add_argument("--rows", help="time rows a:b of every capture (default all)")
+    cp.add_argument("--every", type=int, default=1, help="reconstruct every k-th of those rows (default 1: all)")
     cp.add_argument("--threads", type=int, default=2, help="onnxruntime threads")
     args = p.parse_args(argv)
     try:
@@ -36,7 +37,8 @@ def main(argv: list[str]) -> int:
             print(f"wrote {args.output}/error_runtime.csv, .md, .png")
         elif args.what == "captures":
             from .captures import run as run_captures
-            rows = run_captures(args.model, args.captures, args.output, rows=args.rows, threads=args.threads)
+            rows = run_captures(args.model, args.captures, args.output, rows=args.rows, every=args.every,
+                                threads=args.threads)
             print(f"{len({r['capture'] for r in rows})} captures, {len(rows)} figures -> {args.output}/captures.csv, "
                   "captures.md and one PNG per capture")
         else:
