@@ -23,7 +23,7 @@ from lift_dl.models import DANN
 from lift_dl.operator import LiftOperator, TiledAdjoint
 from lift_dl.report.captures import helix_figures, spot_figures, straight_fibre_figures
 from lift_dl.train.checkpoints import save_checkpoint
-from test_io import SENSOR, blob_images, calib_struct, save_mat, synth_lines
+from test_io import SENSOR, calib_struct, save_mat, synth_lines
 
 DATA = Path(os.environ.get("LIFT_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "lift-data"))
 DOF, DES = DATA / "LIF" / "DOF_Ver", DATA / "LIF" / "DeSense_Ver"

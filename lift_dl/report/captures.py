@@ -32,13 +32,13 @@ import numpy as np
 import torch
 from scipy import ndimage as ndi
 
-from ..files import atomic_savefig, atomic_write_text
+from ..files import atomic_write_text
 from ..io import layout_for, load_calibration, load_capture
 from ..infer import make_reconstructor
 from ..infer.cli import TD_PSF_MARGIN
 from ..operator import LiftOperator
 from ..recon import richardson_lucy
-from .montage import pick_frames, summarize
+from .montage import finish_figure, pick_frames, summarize
 
 METHODS = ("fista", "fista_rl", "dann", "dann_rl")
 LABELS = {"fista": "FISTA-L1", "fista_rl": "FISTA + RL", "dann": "DANN", "dann_rl": "DANN + RL"}
@@ -236,12 +236,7 @@ def save_capture_png(cubes: dict[str, np.ndarray], path: Path, title: str, n_fra
                 ax.set_title(name, fontsize=9)
             if j == 0:
                 ax.set_ylabel(LABELS[m], fontsize=9)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    try:
-        return atomic_savefig(fig, path, dpi=90)
-    finally:
-        plt.close(fig)
+    return finish_figure(fig, path, title, dpi=90)
 
 
 def find_captures(folder: Path) -> list[Path]:

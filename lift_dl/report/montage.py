@@ -89,10 +89,16 @@ def save_montage(cube, path, frames=None, n: int = 8, title: str | None = None,
     im = ax.imshow(shown, cmap="viridis")
     ax.set_title("time row of peak", fontsize=9)
     fig.colorbar(im, ax=ax, fraction=0.046, pad=0.02)
+    return finish_figure(fig, path, title, dpi=110)
+
+
+def finish_figure(fig, path, title: str | None = None, dpi: int = 110) -> Path:
+    """Title, tight layout, atomic PNG write, and the figure closed whatever happens."""
+    import matplotlib.pyplot as plt
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     try:
-        return atomic_savefig(fig, path, dpi=110)
+        return atomic_savefig(fig, path, dpi=dpi)
     finally:
         plt.close(fig)
