@@ -264,3 +264,18 @@ def test_view_gains_scale_whole_views_within_their_range():
         NoiseModel(photons=10, view_gain=0.2).apply(torch.ones(2, 50), torch.Generator())
     with pytest.raises(ValueError, match="view_gain=0.2 needs a photon level"):
         NoiseModel(view_gain=0.2)
+
+
+def test_a_dataset_of_another_calibration_is_refused(tmp_path):
+    from lift_dl.data import LiftDataset, generate_splits
+    path = save_mat(tmp_path / "Calib_Res.mat", Calib_Res=calib_struct())
+    other = save_mat(tmp_path / "Other.mat", Calib_Res=calib_struct(Reg_Size=np.uint8(29)))
+    camera = {"calibration": str(path), "shear": 1.0, "sensor_length": SENSOR}
+    out = generate_splits({"source": {"name": "transient"}, "camera": camera, "noise": {"photons": 50},
+                           "output": str(tmp_path / "data"), "splits": ["test"], "n_test": 6, "workers": 0,
+                           "progress": False})
+    ds = LiftDataset(out["test"], geometry=LiftGeometry.from_dict(camera))
+    assert len(ds) == 6
+    ds.close()
+    with pytest.raises(ValueError, match=r"capture:.*Calib_Res.mat.*capture:.*Other.mat|capture:.*Other.mat.*capture:.*Calib_Res.mat"):
+        LiftDataset(out["test"], geometry=LiftGeometry.from_dict({**camera, "calibration": str(other)}))
