@@ -396,3 +396,66 @@ def _operator_norm(g: LiftGeometry, max_iter: int, tol: float) -> float:
             break
         lam = new
     return lam
+
+
+
+def tiled_forward_table(g: LiftGeometry, rows: int = _TILE) -> tuple[np.ndarray, np.ndarray]:
+    """A of ``g`` cut into sinogram tiles of ``rows`` consecutive bins of one view.
+
+    Returns ``(index, weight)``: ``index`` (tiles, K) int64 holds, per tile, the flat
+    pixels its bins touch (the strip those bins see), padded with pixel 0 at zero
+    weight; ``weight`` (tiles, rows, K) float64 the matching block of A. Tiles run
+    view by view, each view padded to a multiple of ``rows`` bins (zero rows).
+    """
+    A = _cached_matrix(g).tocsr()
+    V, B = g.n_views, g.n_bins
+    per_view = -(-B // rows)
+    starts = [(v * B + k * rows, v * B + min(B, (k + 1) * rows)) for v in range(V) for k in range(per_view)]
+    pixels = [np.unique(A.indices[A.indptr[lo]:A.indptr[hi]]) for lo, hi in starts]
+    width = max(max(len(p) for p in pixels), 1)
+    index = np.zeros((len(starts), width), np.int64)
+    weight = np.zeros((len(starts), rows, width))
+    for t, ((lo, hi), cols) in enumerate(zip(starts, pixels)):
+        index[t, :len(cols)] = cols
+        weight[t, :hi - lo, :len(cols)] = A[lo:hi][:, cols].toarray()
+    return index, weight
+
+
+class TiledForward(nn.Module):
+    """Exact ``A`` as one gather of pixel strips and one batched matmul per sinogram tile.
+
+    Every tile of ``rows`` consecutive bins of a view sees a strip of the image (see
+    :func:`tiled_forward_table`); the strip is gathered and multiplied by the tile's
+    block of A. Gather, matmul and reshapes only (no scatter, no sparse op), so it
+    exports to ONNX like :class:`TiledAdjoint`, and runs as fast there as in torch.
+
+    Args:
+        geometry: the camera.
+        rows: bins per sinogram tile.
+        dtype: dtype of the stored blocks.
+        fold: the input is the pixel-unshuffled image (the output of :class:`TiledAdjoint`
+            with the same ``fold``); only the gather indices differ, so it costs nothing.
+
+    Shape:
+        (..., N, N) -> (..., V, B); with ``fold=f > 1``: (M, f*f, N/f, N/f) -> (M, V, B).
+    """
+
+    def __init__(self, geometry: LiftGeometry, rows: int = _TILE, dtype=torch.float32, fold: int = 1):
+        super().__init__()
+        n, f = geometry.image_size, int(fold)
+        if f < 1 or n % f:
+            raise ValueError(f"fold must be a positive divisor of the image size {n}, got {fold}")
+        index, weight = tiled_forward_table(geometry, int(rows))
+        r, c, k = index // n, index % n, n // f        # pixel (r, c) sits at ((r%f)*f + c%f, r//f, c//f)
+        index = ((r % f) * f + c % f) * k * k + (r // f) * k + c // f
+        self.geometry, self.rows, self.fold = geometry, int(rows), f
+        self.register_buffer("index", torch.from_numpy(index), persistent=False)
+        self.register_buffer("weight", torch.from_numpy(weight).to(dtype), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        g, n = self.geometry, self.geometry.image_size
+        lead = x.shape[:-2] if self.fold == 1 else x.shape[:-3]
+        columns = x.reshape(-1, n * n).t()                                          # (N * N, M)
+        blocks = torch.matmul(self.weight.to(x.dtype), columns[self.index])        # (tiles, rows, M)
+        sino = blocks.reshape(g.n_views, -1, blocks.shape[-1])[:, :g.n_bins]       # (V, B, M)
+        return sino.permute(2, 0, 1).reshape(*lead, g.n_views, g.n_bins)

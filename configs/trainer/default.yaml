@@ -5,3 +5,11 @@ gradient_clip_val: 0.0          # max gradient norm; 0: no clipping
 deterministic: true             # torch deterministic algorithms (warn-only)
 progress: true                  # tqdm bars
 tensorboard: true               # write TensorBoard events when the package is importable
+loss: supervised                # supervised (MSE to the images) | measurement_only (lift_dl/train/losses.py)
+init_from: null                 # a checkpoint whose weights start a fresh run (fine-tuning); null: random
+measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus equivariance to rotations/shifts
+  mc_weight: 1.0                # |g (A f(y) - y)|^2, g = 1 / mean(A 1)
+  ei_weight: 1.0                # |f(A T f(y)) - T f(y)|^2, T a random rotation and shift
+  poisson_weight: 0.0           # Poisson negative log-likelihood of the photon counts (needs noise.photons)
+  max_shift: 8                  # largest shift of T, pixels
+  ei_noise: true                # the measurement of T f(y) gets a fresh draw of the run's noise

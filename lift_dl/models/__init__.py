@@ -1,6 +1,22 @@
-"""Learned reconstruction: the deep adjoint neural network (DANN) and its parts."""
+"""Learned reconstruction: the deep adjoint neural network (DANN), the learned primal-dual
+network (LPD) and their parts."""
+from typing import Any, Mapping
+
 from .adjoint import AdjointLayer
+from .base import LiftModel
 from .dann import DANN
+from .lpd import LPD
 from .unet import UNet
 
-__all__ = ["AdjointLayer", "DANN", "UNet"]
+MODELS = {"dann": DANN, "lpd": LPD}
+
+
+def model_from_config(cfg: Mapping[str, Any]) -> LiftModel:
+    """The model a ``model.config()`` dict describes (``name`` picks the class; none: DANN)."""
+    name = cfg.get("name", "dann")
+    if name not in MODELS:
+        raise ValueError(f"unknown model {name!r}; known: {sorted(MODELS)}")
+    return MODELS[name].from_config(cfg)
+
+
+__all__ = ["AdjointLayer", "DANN", "LPD", "LiftModel", "MODELS", "UNet", "model_from_config"]

@@ -2,8 +2,6 @@
 from __future__ import annotations
 
 import inspect
-import json
-import warnings
 from typing import Any, Mapping
 
 import torch
@@ -11,6 +9,7 @@ from torch import nn
 
 from ..geometry import LiftGeometry
 from .adjoint import AdjointLayer
+from .base import LiftModel
 from .unet import UNet
 
 
@@ -27,12 +26,7 @@ def unet_config(unet: Mapping[str, Any] | None) -> dict[str, Any]:
     return {k: unet.get(k, defaults[k].default) for k in UNET_OPTIONS}
 
 
-def _tracing() -> bool:
-    """True while the graph is traced or exported (data-dependent checks are skipped)."""
-    return torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling()
-
-
-class DANN(nn.Module):
+class DANN(LiftModel):
     """LIFT data -> :class:`AdjointLayer` -> :class:`UNet` -> image.
 
     The model stores its geometry: the state dict's ``geometry_record`` holds the
@@ -48,6 +42,8 @@ class DANN(nn.Module):
         sinogram ``(..., V, B)`` or sensor line ``(..., sensor_length)`` -> ``(..., N, N)``.
     """
 
+    kind = "dann"
+
     def __init__(self, geometry: LiftGeometry, unet: Mapping[str, Any] | None = None,
                  learn_view_weights: bool = False):
         super().__init__()
@@ -61,11 +57,7 @@ class DANN(nn.Module):
         self.adjoint = AdjointLayer(geometry, learn_view_weights=learn_view_weights, fold=net.downscale)
         self.unet = net
         self._learn_view_weights = bool(learn_view_weights)
-        self.register_buffer("geometry_record", self._geometry_record())
-
-    @property
-    def geometry(self) -> LiftGeometry:
-        return self.adjoint.geometry
+        self._keep_geometry()
 
     def config(self) -> dict[str, Any]:
         """Everything needed to rebuild the model: ``DANN.from_config(model.config())``."""
@@ -77,60 +69,6 @@ class DANN(nn.Module):
         return cls(LiftGeometry.from_dict(cfg["geometry"]), unet=cfg.get("unet"),
                    learn_view_weights=bool(cfg.get("learn_view_weights", False)))
 
-    @classmethod
-    def from_checkpoint(cls, path, map_location="cpu") -> "DANN":
-        """The model (eval mode) from a training checkpoint (see :mod:`lift_dl.train.checkpoints`)."""
-        from ..train.checkpoints import load_model
-        return load_model(path, map_location=map_location)
-
-    def forward(self, data: torch.Tensor) -> torch.Tensor:
-        if _tracing():
-            # The branches below depend only on the static trailing dims.
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", torch.jit.TracerWarning)
-                return self._forward(data)
-        if isinstance(data, torch.Tensor) and data.is_floating_point() and not bool(torch.isfinite(data).all()):
-            raise ValueError(f"DANN input contains NaN or Inf ({self.adjoint.describe_input()})")
-        return self._forward(data)
-
     def _forward(self, data: torch.Tensor) -> torch.Tensor:
         z, s = self.adjoint(data)                 # pixel-unshuffled when the U-net downscales
-        x = self.unet(z, folded=self.unet.downscale > 1) * s
-        n = self.geometry.image_size
-        lead = data.shape[:-2] if tuple(data.shape[-2:]) == (self.geometry.n_views, self.geometry.n_bins) \
-            else data.shape[:-1]
-        return x.reshape(*lead, n, n)
-
-    # The geometry travels with the weights as a uint8 buffer holding its JSON (a
-    # tensor, so tracing exporters accept the state dict) and is checked on loading.
-    def _geometry_record(self) -> torch.Tensor:
-        text = json.dumps({"geometry": self.geometry.to_dict(), "fingerprint": self.geometry.fingerprint()},
-                          sort_keys=True)
-        return torch.tensor(list(text.encode()), dtype=torch.uint8)
-
-    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, *args):
-        key = prefix + "geometry_record"
-        if key in state_dict:
-            check_geometry_record(state_dict[key], self.geometry)
-            state_dict[key] = self.geometry_record  # same camera: keep this model's own record
-        elif strict:
-            raise ValueError("these weights carry no DANN geometry record; they were not saved by a LIFT-DL DANN")
-        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, *args)
-
-
-def read_geometry_record(record: torch.Tensor) -> dict[str, Any]:
-    """``{"geometry": dict, "fingerprint": str}`` from a DANN's ``geometry_record`` buffer."""
-    try:
-        return json.loads(bytes(record.to(torch.uint8).tolist()).decode())
-    except (ValueError, UnicodeDecodeError) as err:
-        raise ValueError(f"the DANN geometry record is unreadable ({err}); the weights are corrupt "
-                         "or were not saved by LIFT-DL") from None
-
-
-def check_geometry_record(record: torch.Tensor, geometry: LiftGeometry) -> None:
-    """Raise ValueError unless the record describes ``geometry``."""
-    got = read_geometry_record(record)
-    if got.get("fingerprint") != geometry.fingerprint():
-        other = got.get("geometry", {}).get("name", "?")
-        raise ValueError(f"these DANN weights were trained for geometry {other} ({got.get('fingerprint')}), "
-                         f"this model is for {geometry.name} ({geometry.fingerprint()})")
+        return self.unet(z, folded=self.unet.downscale > 1) * s

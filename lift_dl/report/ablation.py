@@ -24,6 +24,7 @@ from ..geometry import LiftGeometry
 from ..files import atomic_savefig, atomic_write_text
 
 METHODS = ("dann", "fista", "fbp")
+LEARNED = ("dann", "lpd")   # a job reports the one learned model it trained (metrics.json key)
 FIELDS = ("job", "n_views", "angular_range", "photons", "image_size", "compression", "method",
           "psnr", "ssim", "ms_per_frame", "status")
 
@@ -92,7 +93,8 @@ def collect(sweep: str | Path) -> list[dict]:
             metrics = json.loads((job / "metrics.json").read_text())
         except (OSError, ValueError):
             metrics = {}
-        for m in METHODS:
+        learned = next((m for m in LEARNED if m in metrics), "dann")
+        for m in (learned, *METHODS[1:]):
             r = metrics.get(m) if isinstance(metrics.get(m), dict) else None
             ok = r is not None and all(k in r for k in ("psnr", "ssim"))
             rows.append(dict(base, method=m, psnr=r.get("psnr") if ok else None,
@@ -151,8 +153,8 @@ def write_ablation(rows: list[dict], output: str | Path) -> dict[str, Path]:
 
     done = [r for r in rows if r["status"] == "complete" and r["n_views"]]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
-    styles = {"dann": "o-", "fista": "s--", "fbp": "^:"}
-    colours = {"dann": "C0", "fista": "C1", "fbp": "C2"}            # one colour per method,
+    styles = {"dann": "o-", "lpd": "D-", "fista": "s--", "fbp": "^:"}
+    colours = {"dann": "C0", "lpd": "C3", "fista": "C1", "fbp": "C2"}            # one colour per method,
     dashes = {"full": "-", "limited": "--", "dove": ":", "rot3": "-."}  # one line style per range
     for (method, label), group in itertools.groupby(
             sorted(done, key=lambda r: (r["method"], r["angular_range"], r["photons"] or 0, r["n_views"])),
@@ -185,7 +187,7 @@ def write_ablation(rows: list[dict], output: str | Path) -> dict[str, Path]:
     swept = sorted({r["photons"] for r in done if r["photons"] is not None})
     if len(swept) > 1:
         fig, ax = plt.subplots(figsize=(5.5, 4))
-        for method in METHODS:
+        for method in (*LEARNED, *METHODS[1:]):
             pts = sorted(((r["photons"], r["psnr"]) for r in done if r["method"] == method and r["photons"]),
                          key=lambda p: p[0])
             if pts:

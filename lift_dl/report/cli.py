@@ -1,4 +1,4 @@
-"""``lift report``: error-runtime | ablation."""
+"""``lift report``: error-runtime | ablation | generalisation."""
 from __future__ import annotations
 
 import argparse
@@ -18,6 +18,15 @@ def main(argv: list[str]) -> int:
     ab = sub.add_parser("ablation", help="one table and plots from a train.py -m sweep folder")
     ab.add_argument("sweep", help="the sweep folder (hydra.sweep.dir)")
     ab.add_argument("--output", required=True, help="folder for ablation.csv/.md/.png")
+    ge = sub.add_parser("generalisation", help="learned models and tuned FISTA-TV on scenes no model trains on")
+    ge.add_argument("--model", action="append", required=True, help="a training checkpoint (repeat for more)")
+    ge.add_argument("--output", required=True, help="folder for generalisation.csv/.md/.png")
+    ge.add_argument("--frames", type=int, default=16, help="test frames per set")
+    ge.add_argument("--tune-frames", type=int, default=8, help="frames per set that tune FISTA-TV's weight")
+    ge.add_argument("--photons", type=float, default=100.0, help="photons per measurement pixel (0: noiseless)")
+    ge.add_argument("--fista-iter", type=int, default=300)
+    ge.add_argument("--sets", nargs="+", help="default: all (natural shepp_logan ellipses digits_small_dim "
+                    "garments_large_dim)")
     args = p.parse_args(argv)
     try:
         if args.what == "error-runtime":
@@ -28,6 +37,14 @@ def main(argv: list[str]) -> int:
                 print(f"{r['method']:<11} {str(r['iterations']):>4}  PSNR {r['psnr']:6.2f} dB  "
                       f"SSIM {r['ssim']:.3f}  {r['ms_per_frame']:9.3f} ms/frame")
             print(f"wrote {args.output}/error_runtime.csv, .md, .png")
+        elif args.what == "generalisation":
+            from .generalisation import SETS, run as generalise
+            rows = generalise(args.model, args.output, args.frames, args.tune_frames, args.photons or None,
+                              fista_iter=args.fista_iter, sets=args.sets or SETS)
+            for r in rows:
+                print(f"{r['set']:<20} {r['method']:<14} PSNR {r['psnr']:6.2f} dB  SSIM {r['ssim']:.3f}  "
+                      f"{r['ms_per_frame']:9.3f} ms/frame")
+            print(f"wrote {args.output}/generalisation.csv, .md, .png")
         else:
             from .ablation import collect, write_ablation
             rows = collect(args.sweep)

@@ -68,11 +68,11 @@ def error_runtime(model, measurements: torch.Tensor, images: torch.Tensor, onnx_
     model = model.eval()
     with torch.no_grad():
         model(measurements[:chunk])                       # warm-up at the timed batch size
-        score("dann_torch", "", *_timed(lambda: _chunks(model, measurements, chunk), T, repeat))
+        score(f"{model.kind}_torch", "", *_timed(lambda: _chunks(model, measurements, chunk), T, repeat))
     if onnx_path is not None:
         om = OnnxModel(onnx_path)
         om(measurements[:chunk].numpy())
-        score("dann_onnx", "", *_timed(lambda: _chunks(lambda d: om(d.numpy()), measurements, chunk), T, repeat))
+        score(f"{model.kind}_onnx", "", *_timed(lambda: _chunks(lambda d: om(d.numpy()), measurements, chunk), T, repeat))
     return rows
 
 
@@ -103,7 +103,7 @@ def write_report(rows: list[dict], output: Path, title: str) -> dict[str, Path]:
                         textcoords="offset points", xytext=(3, 3))
         for r in rows:
             if r["method"] != "fista_tv":
-                ax.plot(r["ms_per_frame"], r[key], "s" if "dann" in r["method"] else "^",
+                ax.plot(r["ms_per_frame"], r[key], "s" if "torch" in r["method"] else "^",
                         markersize=9, label=r["method"])
         ax.set_xscale("log")
         ax.set_xlabel("ms per frame (log)")
@@ -137,7 +137,7 @@ def run(checkpoint: str, data: str, output: str, onnx: str | None = None, frames
     measurements, images = (t.float() for t in ds.batch(range(n)))
     out.mkdir(parents=True, exist_ok=True)
     if onnx is None:
-        onnx = str(out / "dann.onnx")
+        onnx = str(out / f"{model.kind}.onnx")
         export_onnx(model, onnx, verify_frames=measurements[:16])
     weight = fista_weight if fista_weight is not None else fista_weight_of_run(ckpt)
     rows = error_runtime(model, measurements, images, onnx, weight, repeat=repeat)

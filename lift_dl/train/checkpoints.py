@@ -50,11 +50,12 @@ def load_checkpoint(path: Path, map_location="cpu") -> dict[str, Any]:
 
 
 def load_model(path: Path, map_location="cpu"):
-    """The trained :class:`~lift_dl.models.DANN` of a checkpoint, in eval mode."""
-    from ..models import DANN
+    """The trained model (:class:`~lift_dl.models.DANN` or :class:`~lift_dl.models.LPD`) of a
+    checkpoint, in eval mode."""
+    from ..models import model_from_config
     state = load_checkpoint(path, map_location)
     try:
-        model = DANN.from_config(state["model_config"])
+        model = model_from_config(state["model_config"])
         model.load_state_dict(state["model"])
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
         raise CheckpointError(f"checkpoint {path} holds an unusable model: {err}") from None

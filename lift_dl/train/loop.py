@@ -1,4 +1,4 @@
-"""DANN training driven by the Hydra config of ``train.py`` (see ``configs/train.yaml``).
+"""Training of a learned model (``model=dann`` or ``model=lpd``) driven by the Hydra config of ``train.py`` (see ``configs/train.yaml``).
 
 One call of :func:`run` trains (or continues) the run in ``cfg.run_dir``:
 
@@ -8,7 +8,13 @@ One call of :func:`run` trains (or continues) the run in ``cfg.run_dir``:
   ends with the same weights as an uninterrupted run (the data order is a function of
   seed and epoch, and the position inside the epoch is saved with the RNG states);
 * ``metrics.csv`` (one row per epoch; TensorBoard events too if it is installed);
-* ``metrics.json``: DANN, tuned FISTA-TV and FBP on the test split.
+* ``metrics.json``: the model (under its kind, ``dann`` or ``lpd``), tuned FISTA-TV and
+  FBP on the test split.
+
+``trainer.loss=measurement_only`` trains from the measurements alone (see
+:mod:`lift_dl.train.losses`; the images of the data are then used only to report PSNR,
+and ``best.ckpt`` is the last epoch); ``trainer.init_from=PATH`` starts a fresh run from
+the weights of another run's checkpoint (fine-tuning).
 """
 from __future__ import annotations
 
@@ -33,11 +39,14 @@ from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
 from ..geometry import LiftGeometry
-from ..models.dann import DANN, unet_config
+from ..data.noise import NoiseModel
+from ..models import LiftModel, model_from_config
+from ..models.dann import unet_config
 from ..operator import LiftOperator
 from . import distributed as D
 from .checkpoints import CheckpointError, atomic_write, capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from .data import build_splits
+from .losses import LOSSES, MeasurementOnlyLoss
 from ..recon import fbp, fista
 from .evaluation import (bar_resolution, evaluate_fbp, evaluate_fista, evaluate_model, missing_wedge, score,
                          timed_batches, tune_fista)
@@ -101,6 +110,11 @@ def check_config(cfg: DictConfig) -> None:
         raise ValueError(f"resume must be null, 'auto' or an existing checkpoint file, got {cfg.resume!r}")
     if cfg.get("threads") is not None:
         positive_int(cfg.threads, "threads")
+    if cfg.trainer.get("loss", "supervised") not in LOSSES:
+        raise ValueError(f"trainer.loss must be one of {LOSSES}, got {cfg.trainer.loss!r}")
+    init = cfg.trainer.get("init_from")
+    if init is not None and not Path(str(init)).is_file():
+        raise ValueError(f"trainer.init_from must be null or an existing checkpoint file, got {init!r}")
 
 
 def _checkpoint_to_resume(cfg: DictConfig, ckpt_dir: Path) -> Path | None:
@@ -115,17 +129,23 @@ def _checkpoint_to_resume(cfg: DictConfig, ckpt_dir: Path) -> Path | None:
     return Path(str(cfg.resume))
 
 
-def _check_compatible(state: dict[str, Any], model: DANN, path: Path) -> None:
+def build_model(cfg: DictConfig, geometry: LiftGeometry) -> LiftModel:
+    """The model ``cfg.model`` describes (``name``: dann (default) or lpd) for ``geometry``."""
+    return model_from_config({**OmegaConf.to_container(cfg.model, resolve=True), "geometry": geometry.to_dict()})
+
+
+def _check_compatible(state: dict[str, Any], model: LiftModel, path: Path) -> None:
     theirs, ours = dict(state["model_config"]), model.config()
-    theirs["unet"] = unet_config(theirs.get("unet"))      # options added later take their defaults
+    if theirs.get("name", "dann") == "dann":
+        theirs["unet"] = unet_config(theirs.get("unet"))      # options added later take their defaults
     fp = LiftGeometry.from_dict(theirs["geometry"]).fingerprint()
     if fp != model.geometry.fingerprint():
         raise CheckpointError(f"checkpoint {path} was trained for geometry {theirs['geometry'].get('name')} ({fp}); "
                               f"this run's camera is {model.geometry.name} ({model.geometry.fingerprint()})")
     if {k: v for k, v in theirs.items() if k != "geometry"} != {k: v for k, v in ours.items() if k != "geometry"}:
-        raise CheckpointError(f"checkpoint {path} holds a different model ({theirs['unet']}, view weights "
-                              f"{theirs['learn_view_weights']}) than this run's ({ours['unet']}, "
-                              f"{ours['learn_view_weights']})")
+        show = lambda c: {k: v for k, v in c.items() if k != "geometry"}  # noqa: E731
+        raise CheckpointError(f"checkpoint {path} holds a different model ({show(theirs)}) than this run's "
+                              f"({show(ours)})")
 
 
 class _Writers:
@@ -162,7 +182,7 @@ class _Writers:
             self.tb.close()
 
 
-def validate(model: DANN, y: torch.Tensor, x: torch.Tensor, batch_size: int,
+def validate(model: LiftModel, y: torch.Tensor, x: torch.Tensor, batch_size: int,
              device: torch.device) -> dict[str, float]:
     """Validation loss (MSE), PSNR and SSIM of ``model`` (left in train mode)."""
     model.eval()
@@ -198,12 +218,18 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
     seed_everything(int(cfg.seed))
 
     geometry = LiftGeometry.from_dict(OmegaConf.to_container(cfg.camera, resolve=True))
-    model = DANN(geometry, OmegaConf.to_container(cfg.model.unet, resolve=True),
-                 bool(cfg.model.learn_view_weights)).to(ctx.device)
+    model = build_model(cfg, geometry).to(ctx.device)
     optimizer = instantiate(cfg.optim.optimizer)(model.parameters())
     progress, history = Progress(), []
 
     resume_from = _checkpoint_to_resume(cfg, ckpt_dir)
+    init = cfg.trainer.get("init_from")
+    if resume_from is None and init is not None:
+        start = load_checkpoint(Path(str(init)), map_location=ctx.device)
+        _check_compatible(start, model, Path(str(init)))
+        model.load_state_dict(start["model"])
+        if ctx.is_main:
+            log.info("initialised the weights from %s", init)
     if resume_from is not None:
         state = load_checkpoint(resume_from, map_location=ctx.device)
         _check_compatible(state, model, resume_from)
@@ -233,6 +259,11 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
     clip = float(cfg.trainer.gradient_clip_val or 0.0)
     eval_bs = int(cfg.eval.batch_size)
     show = ctx.is_main and bool(cfg.trainer.progress)
+    measurement_only = cfg.trainer.get("loss", "supervised") == "measurement_only"
+    if measurement_only:
+        mo_loss = MeasurementOnlyLoss(LiftOperator(geometry), NoiseModel.from_dict(
+            OmegaConf.to_container(cfg.noise, resolve=True)), OmegaConf.to_container(
+            cfg.trainer.get("measurement") or {}, resolve=True))
 
     def checkpoint(path: Path) -> None:
         save_checkpoint(path, {"model_config": model.config(), "model": model.state_dict(),
@@ -261,7 +292,9 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
             lr = learning_rate(cfg.optim, progress.global_step, total_steps)
             for group in optimizer.param_groups:
                 group["lr"] = lr
-            loss = torch.nn.functional.mse_loss(net(y), x)
+            if measurement_only:        # transforms and noise draws: a function of seed and step (resume)
+                mo_loss.generator.manual_seed(int(cfg.seed) * 1_000_003 + progress.global_step)
+            loss = mo_loss(net, y)[0] if measurement_only else torch.nn.functional.mse_loss(net(y), x)
             if not D.all_finite(loss, ctx):
                 raise diverged("the training loss")
             optimizer.zero_grad(set_to_none=True)
@@ -296,7 +329,7 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
                      history[-1]["train_loss"], val["val_psnr"], val["val_ssim"])
         progress.epoch, progress.batch, progress.loss_sum = progress.epoch + 1, 0, 0.0
         if ctx.is_main:
-            if val["val_psnr"] > progress.best_psnr:
+            if measurement_only or val["val_psnr"] > progress.best_psnr:   # no truth to choose by
                 progress.best_psnr = val["val_psnr"]
                 checkpoint(ckpt_dir / "best.ckpt")
             checkpoint(ckpt_dir / "last.ckpt")
@@ -315,7 +348,7 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
 
 
 def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits, device: torch.device) -> dict:
-    """DANN (best checkpoint), FISTA-TV (weight tuned on validation) and FBP on the test split,
+    """The model (best checkpoint), FISTA-TV (weight tuned on validation) and FBP on the test split,
     with the missing-wedge error where the views leave a wedge, plus the bar-target
     resolution of each (see :mod:`lift_dl.train.evaluation`)."""
     from .checkpoints import load_model
@@ -325,7 +358,8 @@ def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits
     model = load_model(best, map_location=device)
     wedge = missing_wedge(geometry)
     op = LiftOperator(geometry)
-    out: dict[str, Any] = {"dann": evaluate_model(model, y_test, x_test, int(ev.batch_size), device, show, wedge)}
+    out: dict[str, Any] = {model.kind: evaluate_model(model, y_test, x_test, int(ev.batch_size), device, show,
+                                                      wedge)}
     if ev.baselines:
         k = min(int(ev.tune_frames), y_val.shape[0])
         weight, table = tune_fista(op, y_val[:k], x_val[:k], list(ev.fista_weights), int(ev.fista_max_iter),
@@ -335,7 +369,7 @@ def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits
         out["fbp"] = evaluate_fbp(op, y_test, x_test, int(ev.batch_size), show, wedge)
     widths = [int(w) for w in ev.bar_widths if int(w) <= geometry.image_size // 10]
     if widths:
-        recons = {"dann": lambda y: model(y.to(device))}
+        recons = {model.kind: lambda y: model(y.to(device))}
         if ev.baselines:
             recons["fista"] = lambda y: fista(op, y, reg="tv", weight=out["fista"]["weight"],
                                               max_iter=int(ev.fista_max_iter), tol=float(ev.fista_tol))[0]

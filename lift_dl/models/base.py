@@ -1,0 +1,91 @@
+"""What every learned LIFT reconstruction shares: its geometry travels with the weights,
+its input is checked (not while exporting), and its output takes the input's leading dims."""
+from __future__ import annotations
+
+import json
+import warnings
+from typing import Any
+
+import torch
+from torch import nn
+
+from ..geometry import LiftGeometry
+
+
+def _tracing() -> bool:
+    """True while the graph is traced or exported (data-dependent checks are skipped)."""
+    return torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling()
+
+
+class LiftModel(nn.Module):
+    """Base of the learned models (:class:`~lift_dl.models.DANN`, :class:`~lift_dl.models.LPD`).
+
+    A subclass sets ``self.adjoint`` (an :class:`~lift_dl.models.AdjointLayer`, which
+    reads both input forms), implements ``_forward`` ((M, V, B) or (M, L) data ->
+    (M, ..., N, N)), ``config`` and ``from_config``, and calls :meth:`_keep_geometry`
+    at the end of ``__init__``. The state dict's ``geometry_record`` holds the geometry
+    dict and fingerprint; loading weights made for another camera raises.
+    """
+
+    kind = "model"
+
+    @property
+    def geometry(self) -> LiftGeometry:
+        return self.adjoint.geometry
+
+    @classmethod
+    def from_checkpoint(cls, path, map_location="cpu") -> "LiftModel":
+        """The model (eval mode) from a training checkpoint (see :mod:`lift_dl.train.checkpoints`)."""
+        from ..train.checkpoints import load_model
+        return load_model(path, map_location=map_location)
+
+    def forward(self, data: torch.Tensor) -> torch.Tensor:
+        if _tracing():
+            # The branches depend only on the static trailing dims.
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                return self._shaped(data)
+        if isinstance(data, torch.Tensor) and data.is_floating_point() and not bool(torch.isfinite(data).all()):
+            raise ValueError(f"{self.kind.upper()} input contains NaN or Inf ({self.adjoint.describe_input()})")
+        return self._shaped(data)
+
+    def _shaped(self, data: torch.Tensor) -> torch.Tensor:
+        x = self._forward(data)
+        g = self.geometry
+        lead = data.shape[:-2] if tuple(data.shape[-2:]) == (g.n_views, g.n_bins) else data.shape[:-1]
+        return x.reshape(*lead, g.image_size, g.image_size)
+
+    # The geometry travels with the weights as a uint8 buffer holding its JSON (a
+    # tensor, so tracing exporters accept the state dict) and is checked on loading.
+    def _keep_geometry(self) -> None:
+        text = json.dumps({"geometry": self.geometry.to_dict(), "fingerprint": self.geometry.fingerprint()},
+                          sort_keys=True)
+        self.register_buffer("geometry_record", torch.tensor(list(text.encode()), dtype=torch.uint8))
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, *args):
+        key = prefix + "geometry_record"
+        if key in state_dict:
+            check_geometry_record(state_dict[key], self.geometry)
+            state_dict[key] = self.geometry_record  # same camera: keep this model's own record
+        elif strict:
+            raise ValueError(f"these weights carry no {self.kind.upper()} geometry record; they were not saved by "
+                             f"a LIFT-DL {self.kind.upper()}")
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, *args)
+
+
+def read_geometry_record(record: torch.Tensor) -> dict[str, Any]:
+    """``{"geometry": dict, "fingerprint": str}`` from a model's ``geometry_record`` buffer."""
+    try:
+        return json.loads(bytes(record.to(torch.uint8).tolist()).decode())
+    except (ValueError, UnicodeDecodeError) as err:
+        raise ValueError(f"the DANN geometry record is unreadable ({err}); the weights are corrupt "
+                         "or were not saved by LIFT-DL") from None
+
+
+def check_geometry_record(record: torch.Tensor, geometry: LiftGeometry) -> None:
+    """Raise ValueError unless the record describes ``geometry``."""
+    got = read_geometry_record(record)
+    if got.get("fingerprint") != geometry.fingerprint():
+        other = got.get("geometry", {}).get("name", "?")
+        raise ValueError(f"these DANN weights were trained for geometry {other} ({got.get('fingerprint')}), "
+                         f"this model is for {geometry.name} ({geometry.fingerprint()})")

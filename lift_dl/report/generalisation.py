@@ -1,0 +1,191 @@
+"""Generalisation report: learned models and tuned FISTA-TV on scenes no model trains on.
+
+Test sets (N x N, values in [0, 1], measured through the models' camera with Poisson
+noise at ``photons``):
+
+* ``natural``: random crops of scikit-image's bundled photographs (camera, astronaut,
+  coins, brick, grass, gravel, moon, clock, coffee, chelsea), each crop resized to N;
+* ``shepp_logan``: the Shepp-Logan phantom at random scales, rotations and shifts;
+* ``ellipses``: random ellipse phantoms;
+* ``digits_small_dim``: synthetic digits at 0.35-0.55 of the training display size
+  and 30-70 % of its contrast;
+* ``garments_large_dim``: synthetic garments 1.0-1.25 times as large, 40-80 % contrast.
+
+FISTA-TV's weight is tuned per set on separate frames of that set (an oracle choice
+that favours FISTA). Writes ``generalisation.csv`` (set, method, psnr, ssim,
+ms_per_frame), ``generalisation.md`` (with every model's lead over FISTA-TV) and
+``generalisation.png`` (one row per set: truth, FISTA-TV, each model).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from ..data.noise import NoiseModel, simulate
+from ..data.sources import make_source
+from ..files import atomic_savefig, atomic_write_text
+from ..geometry import LiftGeometry
+from ..operator import LiftOperator
+from ..phantoms import random_ellipses, rasterize_ellipses, shepp_logan_ellipses
+from ..recon import fista
+from ..train.evaluation import score, timed_batches, tune_fista
+
+SETS = ("natural", "shepp_logan", "ellipses", "digits_small_dim", "garments_large_dim")
+NATURAL = ("camera", "astronaut", "coins", "brick", "grass", "gravel", "moon", "clock", "coffee", "chelsea")
+FIELDS = ("set", "method", "psnr", "ssim", "ms_per_frame")
+
+
+def _natural(n: int, count: int, rng: np.random.Generator) -> np.ndarray:
+    from skimage import data
+    from skimage.color import rgb2gray
+
+    photos = []
+    for name in NATURAL:
+        img = getattr(data, name)()
+        photos.append(torch.from_numpy(np.asarray(rgb2gray(img) if img.ndim == 3 else img / 255.0, np.float32)))
+    out = []
+    for k in range(count):
+        img = photos[k % len(photos)]
+        side = int(rng.integers(min(n, *img.shape), min(img.shape) + 1))
+        r, c = (int(rng.integers(0, s - side + 1)) for s in img.shape)
+        crop = img[r:r + side, c:c + side][None, None]
+        out.append(torch.nn.functional.interpolate(crop, size=(n, n), mode="area")[0, 0])
+    return torch.stack(out).clamp(0, 1).numpy()
+
+
+def _shepp_logan(n: int, count: int, rng: np.random.Generator) -> np.ndarray:
+    out = []
+    for _ in range(count):
+        e = shepp_logan_ellipses(n, radius_fraction=rng.uniform(0.55, 0.95))
+        angle = rng.uniform(0, 360)
+        c, s = math.cos(math.radians(angle)), math.sin(math.radians(angle))
+        x0, y0 = e[:, 3].copy(), e[:, 4].copy()
+        shift = rng.uniform(-0.08, 0.08, 2) * n
+        e[:, 3], e[:, 4] = c * x0 - s * y0 + shift[0], s * x0 + c * y0 + shift[1]
+        e[:, 5] += angle
+        out.append(rasterize_ellipses(e, n))
+    return np.clip(np.stack(out), 0, 1).astype(np.float32)
+
+
+def _ellipses(n: int, count: int, rng: np.random.Generator) -> np.ndarray:
+    seeds = rng.integers(0, 2**31, count)
+    imgs = [rasterize_ellipses(random_ellipses(n, n=int(rng.integers(3, 9)), seed=int(s)), n) for s in seeds]
+    return np.clip(np.stack(imgs), 0, 1).astype(np.float32)
+
+
+def _canvas(name: str, scale: tuple[float, float], contrast: tuple[float, float]):
+    def make(n: int, count: int, rng: np.random.Generator) -> np.ndarray:
+        images, _ = make_source(name, n, display_scale=list(scale), display_shift=0.08).sample(count, rng)
+        return (images * rng.uniform(*contrast, count)[:, None, None]).astype(np.float32)
+    return make
+
+
+MAKERS = {"natural": _natural, "shepp_logan": _shepp_logan, "ellipses": _ellipses,
+          "digits_small_dim": _canvas("mnist_style", (0.35, 0.55), (0.3, 0.7)),
+          "garments_large_dim": _canvas("fashion_style", (1.0, 1.25), (0.4, 0.8))}
+
+
+def make_set(name: str, image_size: int, count: int, seed: int) -> np.ndarray:
+    """``count`` images (count, N, N) float32 in [0, 1] of test set ``name``."""
+    if name not in MAKERS:
+        raise ValueError(f"unknown generalisation set {name!r}; known: {list(SETS)}")
+    return MAKERS[name](image_size, int(count), np.random.default_rng([int(seed), SETS.index(name)]))
+
+
+def _method_names(models: Sequence[torch.nn.Module], paths: Sequence[str]) -> list[str]:
+    kinds = [m.kind for m in models]
+    return [k if kinds.count(k) == 1 else f"{k}:{Path(p).resolve().parent.parent.name}"
+            for k, p in zip(kinds, paths)]
+
+
+def run(models: Sequence[str], output: str | Path, frames: int = 16, tune_frames: int = 8,
+        photons: float | None = 100.0, weights: Sequence[float] = (0.001, 0.003, 0.01, 0.03),
+        fista_iter: int = 300, sets: Sequence[str] = SETS, seed: int = 0, batch_size: int = 16,
+        progress: bool = True) -> list[dict]:
+    """Score every checkpoint in ``models`` and tuned FISTA-TV on each set; write the report."""
+    from ..train.checkpoints import load_model
+
+    if not models:
+        raise ValueError("give at least one --model checkpoint")
+    for k, v in (("frames", frames), ("tune_frames", tune_frames), ("fista_iter", fista_iter)):
+        if isinstance(v, bool) or int(v) != v or v < 1:
+            raise ValueError(f"{k} must be a positive integer, got {v!r}")
+    unknown = [s for s in sets if s not in MAKERS]
+    if unknown:
+        raise ValueError(f"unknown generalisation set(s) {unknown}; known: {list(SETS)}")
+    nets = [load_model(Path(p)) for p in models]
+    g: LiftGeometry = nets[0].geometry
+    for p, m in zip(models, nets):
+        if m.geometry.fingerprint() != g.fingerprint():
+            raise ValueError(f"{p} is for camera {m.geometry.name} ({m.geometry.fingerprint()}), {models[0]} for "
+                             f"{g.name} ({g.fingerprint()}); all models must share one camera")
+    names = _method_names(nets, models)
+    op, noise = LiftOperator(g), NoiseModel(photons)
+    rows, shown = [], {}
+    cpu = torch.device("cpu")
+    for k, name in enumerate(tqdm(list(sets), desc="sets", disable=not progress)):
+        images = torch.from_numpy(make_set(name, g.image_size, frames + tune_frames, seed))
+        y = simulate(op, images, noise, torch.Generator().manual_seed(seed * 1000 + k))
+        y_tune, x_tune, y_test, x_test = y[:tune_frames], images[:tune_frames], y[tune_frames:], images[tune_frames:]
+        weight, _ = tune_fista(op, y_tune, x_tune, weights, fista_iter)
+        recon, ms = timed_batches(lambda b: fista(op, b, reg="tv", weight=weight, max_iter=fista_iter)[0],
+                                  y_test, batch_size, cpu, warmup=1)
+        shown[name] = {"truth": x_test[0], "fista": recon[0]}
+        rows.append({"set": name, "method": "fista", **_scores(recon, x_test), "ms_per_frame": ms,
+                     "weight": weight})
+        for method, net in zip(names, nets):
+            recon, ms = timed_batches(net, y_test, batch_size, cpu)
+            shown[name][method] = recon[0]
+            rows.append({"set": name, "method": method, **_scores(recon, x_test), "ms_per_frame": ms})
+    write(rows, shown, output, g, photons)
+    return rows
+
+
+def _scores(pred: torch.Tensor, truth: torch.Tensor) -> dict[str, float]:
+    s = score(pred, truth)
+    return {"psnr": s["psnr"], "ssim": s["ssim"]}
+
+
+def write(rows: list[dict], shown: dict, output: str | Path, geometry: LiftGeometry, photons) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(output)
+    out.mkdir(parents=True, exist_ok=True)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=FIELDS, extrasaction="ignore")
+    w.writeheader()
+    w.writerows({k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()} for r in rows)
+    atomic_write_text(out / "generalisation.csv", buf.getvalue())
+    fista_psnr = {r["set"]: r["psnr"] for r in rows if r["method"] == "fista"}
+    md = [f"Camera {geometry.name}, N = {geometry.image_size}, "
+          f"{'noiseless' if photons is None else f'{photons:g} photons'}; FISTA-TV weight tuned per set.", "",
+          "| set | method | PSNR (dB) | lead over FISTA-TV (dB) | SSIM | ms/frame |", "|---|---|---|---|---|---|"]
+    md += [f"| {r['set']} | {r['method']} | {r['psnr']:.2f} | {r['psnr'] - fista_psnr[r['set']]:+.2f} | "
+           f"{r['ssim']:.3f} | {r['ms_per_frame']:.2f} |" for r in rows]
+    atomic_write_text(out / "generalisation.md", "\n".join(md) + "\n")
+    columns = list(next(iter(shown.values())))
+    fig, axes = plt.subplots(len(shown), len(columns), figsize=(2.1 * len(columns), 2.1 * len(shown)),
+                             squeeze=False)
+    by = {(r["set"], r["method"]): r for r in rows}
+    for i, (name, images) in enumerate(shown.items()):
+        for j, col in enumerate(columns):
+            ax = axes[i, j]
+            ax.imshow(images[col].clamp(0, 1).numpy(), cmap="gray", vmin=0, vmax=1)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            r = by.get((name, col))
+            ax.set_title(col if r is None else f"{col}\n{r['psnr']:.1f} dB", fontsize=8)
+            if j == 0:
+                ax.set_ylabel(name, fontsize=8)
+    fig.tight_layout()
+    atomic_savefig(fig, out / "generalisation.png")
+    plt.close(fig)

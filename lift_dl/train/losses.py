@@ -1,0 +1,90 @@
+"""Training losses: supervised MSE, and measurement-only (no ground truth) training.
+
+The measurement-only loss (Equivariant Imaging, Chen, Tachella & Davies, ICCV 2021;
+its noise-robust form, CVPR 2022) is, for a reconstruction ``x1 = f(y)``,
+
+    mc_weight * |g (A x1 - y)|^2  +  ei_weight * |f(A T x1) - T x1|^2  [+ poisson_weight * NLL]
+
+with ``g`` the model's fixed data scale (``A 1`` has mean ``1/g``) and ``T`` a random
+rotation (any angle) and shift of each frame. The measurements alone cannot see the
+missing wedge; the second term asks the model to reconstruct rotated copies of its
+own output, whose wedge lies elsewhere. With ``ei_noise`` the measurement of ``T x1``
+gets a fresh draw of the run's noise (a detached additive realisation), as real data
+would. The optional Poisson term is the negative log-likelihood of the photon counts
+``K y / mean(y)`` given ``K A x1 / mean(y)``, per photon.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import torch
+from torch import nn
+
+from ..data.noise import NoiseModel
+from ..operator import LiftOperator
+
+LOSSES = ("supervised", "measurement_only")
+OPTIONS = {"mc_weight": 1.0, "ei_weight": 1.0, "poisson_weight": 0.0, "max_shift": 8, "ei_noise": True}
+
+
+def random_transform(x: torch.Tensor, generator: torch.Generator, max_shift: float) -> torch.Tensor:
+    """Each frame of ``x`` (M, N, N) rotated by a uniform angle and shifted by up to
+    ``max_shift`` pixels in x and y (bilinear, zeros outside). Differentiable in ``x``."""
+    m, n = x.shape[0], x.shape[-1]
+    angle = torch.rand(m, generator=generator, dtype=torch.float64) * (2 * math.pi)
+    shift = (torch.rand(m, 2, generator=generator, dtype=torch.float64) * 2 - 1) * (2 * max_shift / n)
+    cos, sin = torch.cos(angle), torch.sin(angle)
+    theta = torch.stack([torch.stack([cos, -sin, shift[:, 0]], -1), torch.stack([sin, cos, shift[:, 1]], -1)], 1)
+    grid = nn.functional.affine_grid(theta.to(x.dtype).to(x.device), (m, 1, n, n), align_corners=False)
+    return nn.functional.grid_sample(x[:, None], grid, mode="bilinear", padding_mode="zeros",
+                                     align_corners=False)[:, 0]
+
+
+class MeasurementOnlyLoss:
+    """``loss(net, y) -> (loss, parts)`` from measurements ``y`` (M, V, B) only (see module doc).
+
+    Args:
+        op: the camera's operator (exact sparse A, differentiable).
+        data_scale: ``g``, e.g. ``LPD.data_scale``, or ``1 / mean(A 1)``.
+        noise: the noise model used for ``ei_noise`` and the photon level of the Poisson term.
+        options: any of :data:`OPTIONS`.
+        seed: seed of the transforms and noise draws.
+    """
+
+    def __init__(self, op: LiftOperator, noise: NoiseModel, options: Mapping[str, Any] | None = None,
+                 seed: int = 0):
+        opts = {**OPTIONS, **dict(options or {})}
+        unknown = sorted(set(opts) - set(OPTIONS))
+        if unknown:
+            raise ValueError(f"unknown measurement-only option(s) {unknown}; known: {list(OPTIONS)}")
+        for k in ("mc_weight", "ei_weight", "poisson_weight", "max_shift"):
+            if not (isinstance(opts[k], (int, float)) and not isinstance(opts[k], bool)
+                    and math.isfinite(opts[k]) and opts[k] >= 0):
+                raise ValueError(f"trainer.measurement.{k} must be a finite number >= 0, got {opts[k]!r}")
+        if opts["poisson_weight"] > 0 and noise.noiseless:
+            raise ValueError("trainer.measurement.poisson_weight > 0 needs a photon level (noise is noiseless)")
+        self.op, self.noise, self.opts = op, noise, opts
+        ones = torch.ones(op.geometry.image_size, op.geometry.image_size, dtype=torch.float64)
+        self.data_scale = float(1.0 / op.A(ones).mean())
+        self.generator = torch.Generator().manual_seed(int(seed))
+
+    def __call__(self, net: nn.Module, y: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        o, g = self.opts, self.data_scale
+        x1 = net(y)
+        ax1 = self.op.A(x1)
+        parts = {"mc": nn.functional.mse_loss(ax1 * g, y * g)}
+        if o["ei_weight"] > 0:
+            x2 = random_transform(x1, self.generator, float(o["max_shift"]))
+            y2 = self.op.A(x2)
+            if o["ei_noise"] and not self.noise.noiseless:
+                y2 = y2 + (self.noise.apply(y2.detach().cpu().double(), self.generator).to(y2) - y2.detach())
+            parts["ei"] = nn.functional.mse_loss(net(y2), x2)
+        if o["poisson_weight"] > 0:
+            k = self.noise.photon_levels(y.shape[0], self.generator).to(y)[:, None, None]
+            unit = k / y.mean(dim=(-2, -1), keepdim=True).clamp_min(1e-12)
+            rate = (ax1 * unit).clamp_min(1e-6)
+            counts = (y * unit).clamp_min(0)
+            parts["poisson"] = (rate - counts * torch.log(rate)).mean() / k.mean()
+        total = sum(o[f"{k}_weight"] * v for k, v in parts.items())
+        return total, {k: float(v.detach()) for k, v in parts.items()}

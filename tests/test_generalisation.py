@@ -1,0 +1,57 @@
+"""`lift report generalisation`: the test sets and the report files."""
+import csv
+
+import numpy as np
+import pytest
+import torch
+
+from lift_dl.geometry import LiftGeometry
+from lift_dl.models import DANN, LPD
+from lift_dl.report.generalisation import SETS, make_set, run
+from lift_dl.train.checkpoints import save_checkpoint
+
+G32 = LiftGeometry.preset("lift7_limited", image_size=32)
+
+
+def _checkpoint(model, path):
+    path.parent.mkdir(parents=True)
+    save_checkpoint(path, {"model_config": model.config(), "model": model.state_dict(), "progress": {}})
+    return str(path)
+
+
+@pytest.mark.parametrize("name", SETS)
+def test_sets_are_images_in_range_seeded_and_distinct(name):
+    a = make_set(name, 32, 4, seed=0)
+    assert a.shape == (4, 32, 32) and a.dtype == np.float32
+    assert a.min() >= 0 and a.max() <= 1 and a.max() > 0.1
+    np.testing.assert_array_equal(a, make_set(name, 32, 4, seed=0))
+    assert not np.array_equal(a, make_set(name, 32, 4, seed=1))
+    assert not np.allclose(a[0], a[1])                     # frames differ
+
+
+def test_small_scale_and_low_contrast_digits():
+    small = make_set("digits_small_dim", 64, 8, seed=0)
+    assert small.max() <= 0.7 + 1e-6                       # dimmer than the training digits
+    assert ((small > 0.05).mean((1, 2)) < 0.12).all()       # and smaller
+
+
+def test_report_files_and_errors(tmp_path):
+    torch.manual_seed(0)
+    models = [_checkpoint(LPD(G32, stages=1, width=4, dual_channels=1, fold=2), tmp_path / "a" / "c" / "best.ckpt"),
+              _checkpoint(DANN(G32, {"depth": 1, "base_width": 4}), tmp_path / "b" / "c" / "best.ckpt")]
+    rows = run(models, tmp_path / "out", frames=2, tune_frames=2, fista_iter=5, sets=("shepp_logan", "natural"),
+               weights=(0.01, 0.1), progress=False)
+    with open(tmp_path / "out" / "generalisation.csv") as f:
+        table = list(csv.DictReader(f))
+    assert list(table[0]) == ["set", "method", "psnr", "ssim", "ms_per_frame"]
+    assert [(r["set"], r["method"]) for r in table] == [(s, m) for s in ("shepp_logan", "natural")
+                                                       for m in ("fista", "lpd", "dann")]
+    assert all(0 < float(r["psnr"]) < 60 and float(r["ms_per_frame"]) > 0 for r in table)
+    assert len(rows) == 6 and "lead over FISTA-TV" in (tmp_path / "out" / "generalisation.md").read_text()
+    assert (tmp_path / "out" / "generalisation.png").stat().st_size > 5000
+    other = _checkpoint(DANN(LiftGeometry.preset("lift7_full", image_size=32), {"depth": 1, "base_width": 4}),
+                        tmp_path / "c" / "c" / "best.ckpt")
+    with pytest.raises(ValueError, match="all models must share one camera"):
+        run([models[0], other], tmp_path / "bad", progress=False)
+    with pytest.raises(ValueError, match="unknown generalisation set"):
+        run(models, tmp_path / "bad", sets=("mars",), progress=False)
