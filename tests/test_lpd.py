@@ -209,3 +209,26 @@ def test_bad_loss_and_init_from(tmp_path):
         run(make_cfg(tmp_path, "trainer.loss=ssim"))
     with pytest.raises(ValueError, match="trainer.init_from must be null or an existing"):
         run(make_cfg(tmp_path, f"trainer.init_from={tmp_path / 'none.ckpt'}"))
+
+
+# ------------------------------------------------------------------ reports
+def test_ablation_and_error_runtime_show_the_lpd(tmp_path):
+    from lift_dl.report.ablation import collect
+    from lift_dl.report.error_runtime import error_runtime
+    from test_report_ablation import fake_job
+
+    cam = {"preset": "lift7_limited", "image_size": 32}
+    fake_job(tmp_path / "sweep", "0", cam, 100, {m: {"psnr": 20.0 + k, "ssim": 0.5, "ms_per_frame": 1.0}
+                                                 for k, m in enumerate(("lpd", "fista", "fbp"))})
+    rows = collect(tmp_path / "sweep")
+    assert [(r["method"], r["psnr"], r["status"]) for r in rows] == [("lpd", 20.0, "complete"),
+                                                                      ("fista", 21.0, "complete"),
+                                                                      ("fbp", 22.0, "complete")]
+    m = LPD(G32, **SMALL).eval()
+    path = tmp_path / "lpd.onnx"
+    x = torch.rand(4, 32, 32)
+    y = LiftOperator(G32).A(x)
+    export_onnx(m, path, verify_frames=y)
+    out = error_runtime(m, y, x, str(path), 0.01, iterations=(2,), chunk=2, repeat=1)
+    assert [r["method"] for r in out] == ["fbp", "fista_tv", "lpd_torch", "lpd_onnx"]
+    assert abs(out[2]["psnr"] - out[3]["psnr"]) < 1e-3

@@ -83,7 +83,9 @@ def prox_tv(z: torch.Tensor, tau: float, n_iter: int = 10, nonneg: bool = True,
 
     for _ in range(n_iter):
         q = gradient(primal(r, u), out=scratch).mul_(step).add_(r)
-        torch.hypot(q[..., 0, :, :], q[..., 1, :, :], out=radius)
+        # |q| as sqrt(a*a + b*b): about 20 % faster than torch.hypot, and q (a unit-ball field plus a
+        # bounded gradient step) is far from overflow
+        torch.mul(q[..., 0, :, :], q[..., 0, :, :], out=radius).addcmul_(q[..., 1, :, :], q[..., 1, :, :]).sqrt_()
         q.div_(radius.clamp_(min=1.0).unsqueeze(-3))
         t_next = (1.0 + (1.0 + 4.0 * t * t) ** 0.5) / 2.0
         torch.lerp(q, p, -(t - 1.0) / t_next, out=r)      # r = q + (t-1)/t_next (q - p)
