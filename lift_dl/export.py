@@ -92,6 +92,7 @@ def export_onnx(model: torch.nn.Module, path: str | os.PathLike, layout: str = "
                               dynamic_axes={"data": {0: "frames"}, "image": {0: "frames"}},
                               opset_version=opset, dynamo=False)
         proto = onnx.load(tmp)
+        _share_constants(proto)
         for k, v in metadata.items():
             entry = proto.metadata_props.add()
             entry.key, entry.value = k, v
@@ -106,6 +107,33 @@ def export_onnx(model: torch.nn.Module, path: str | os.PathLike, layout: str = "
         if os.path.exists(tmp):
             os.unlink(tmp)
     return {"path": str(path), "max_abs_diff": diff, "frames": int(verify_frames.shape[0]), **metadata}
+
+
+def _share_constants(proto) -> None:
+    """Keep one of every set of identical Constant nodes (the tracer writes a buffer used K
+    times, such as the LPD's operator blocks, as K constants) and point their users at it."""
+    import hashlib
+
+    first: dict[tuple, str] = {}
+    rename: dict[str, str] = {}
+    keep = []
+    for node in proto.graph.node:
+        for i, name in enumerate(node.input):
+            if name in rename:
+                node.input[i] = rename[name]
+        if node.op_type == "Constant" and len(node.attribute) == 1 and node.attribute[0].name == "value":
+            t = node.attribute[0].t
+            key = (t.data_type, tuple(t.dims), hashlib.sha256(t.SerializeToString()).hexdigest())
+            if key in first:
+                rename[node.output[0]] = first[key]
+                continue
+            first[key] = node.output[0]
+        keep.append(node)
+    for out in proto.graph.output:
+        if out.name in rename:
+            raise RuntimeError(f"ONNX export: graph output {out.name} is a shared constant")
+    del proto.graph.node[:]
+    proto.graph.node.extend(keep)
 
 
 def _max_abs_diff(path: str, model: torch.nn.Module, frames: torch.Tensor) -> float:

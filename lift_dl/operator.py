@@ -323,6 +323,12 @@ def tiled_adjoint_table(g: LiftGeometry, tile: int = _TILE) -> tuple[np.ndarray,
     return index.reshape(per_side * per_side, V * window), weight, window
 
 
+def _as(weight: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """``weight`` in ``x``'s dtype, the tensor itself when it already is: an exported graph
+    that uses it K times then holds one initializer, not K cast copies."""
+    return weight if weight.dtype == x.dtype else weight.to(x.dtype)
+
+
 class TiledAdjoint(nn.Module):
     """Exact ``A^T`` as a gather of bin windows and one batched matmul per image tile.
 
@@ -364,7 +370,7 @@ class TiledAdjoint(nn.Module):
         g, t, n, bf = self.geometry, self.tile, self.geometry.image_size, self.block_fold
         lead = y.shape[:-2]
         columns = y.reshape(-1, g.n_views * g.n_bins).t()                          # (V * B, M)
-        blocks = torch.matmul(self.weight.to(y.dtype), columns[self.index])       # (tiles, t * t, M)
+        blocks = torch.matmul(_as(self.weight, y), columns[self.index])            # (tiles, t * t, M)
         frames = blocks.reshape(-1, blocks.shape[-1]).t()                          # (M, tiles * t * t)
         side, k = -(-n // t), t // bf
         cells = frames.reshape(-1, side, side, bf, bf, k, k).permute(0, 3, 4, 1, 5, 2, 6)
@@ -456,6 +462,6 @@ class TiledForward(nn.Module):
         g, n = self.geometry, self.geometry.image_size
         lead = x.shape[:-2] if self.fold == 1 else x.shape[:-3]
         columns = x.reshape(-1, n * n).t()                                          # (N * N, M)
-        blocks = torch.matmul(self.weight.to(x.dtype), columns[self.index])        # (tiles, rows, M)
+        blocks = torch.matmul(_as(self.weight, x), columns[self.index])             # (tiles, rows, M)
         sino = blocks.reshape(g.n_views, -1, blocks.shape[-1])[:, :g.n_bins]       # (V, B, M)
         return sino.permute(2, 0, 1).reshape(*lead, g.n_views, g.n_bins)

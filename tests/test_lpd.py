@@ -105,8 +105,11 @@ def test_lpd_exports_with_dense_ops_only_and_matches_torch(tmp_path):
     frames = LiftOperator(G32).A(x)
     record = export_onnx(m, path, verify_frames=frames)
     assert record["max_abs_diff"] <= 1e-4
-    ops = {n.op_type for n in onnx.load(str(path)).graph.node}
+    graph = onnx.load(str(path)).graph
+    ops = {n.op_type for n in graph.node}
     assert ops <= DENSE_OPS, ops - DENSE_OPS
+    consts = [n.attribute[0].t.SerializeToString() for n in graph.node if n.op_type == "Constant"]
+    assert len(consts) == len(set(consts))            # A's blocks stored once, not once per stage
     om = OnnxModel(str(path))
     more = LiftOperator(G32).A(torch.rand(5, 32, 32)) * 2.0
     with torch.no_grad():
