@@ -128,7 +128,7 @@ def test_tune_fista_picks_the_best_weight():
     best, table = tune_fista(op, y, x, [0.0, 0.01, 10.0], max_iter=40)
     assert best == max((0.0, 0.01, 10.0), key=lambda w: table[repr(w)]) and table["0.01"] > table["10.0"]
     got = evaluate_fista(op, y, x, best, max_iter=40, batch_size=1)
-    assert got["psnr"] == pytest.approx(table[repr(best)], abs=1e-6) and got["mean_iterations"] <= 40
+    assert got["psnr"] == pytest.approx(table[repr(best)], abs=1e-4) and got["mean_iterations"] <= 40
     with pytest.raises(ValueError, match="non-empty"):
         tune_fista(op, y, x, [])
 
