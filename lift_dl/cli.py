@@ -14,6 +14,9 @@ COMMANDS = {
     "check-stability": ("lift_dl.stability:main", "stiff and extreme cases, as a table"),
     "report": ("lift_dl.report.cli:main", "reports: error-runtime | ablation"),
     "reconstruct": ("lift_dl.infer.cli:main", "captures or frame files -> datacube (FISTA, FBP, ONNX, torch)"),
+    "lenslets": ("lift_dl.lightfield.cli:lenslets_main", "lenslet arrangement: m1, m2, DOF or depth-sense, search"),
+    "simulate": ("lift_dl.lightfield.simulate:main", "synthetic data with ground truth: light-field"),
+    "depth": ("lift_dl.lightfield.cli:depth_main", "focal stack -> depth, confidence, all-in-focus (3D/4D .h5)"),
 }
 
 

@@ -1,0 +1,172 @@
+"""Focal stack to 3D / 4D: per time bin a depth map, its confidence and an all-in-focus
+image (Supplementary Fig. 3c), streamed into an ``.h5`` file with pictures.
+
+Pipeline per chunk of frames: focal stack (t, D, N, N) -> co-registration (none, the
+shift Eq. 8 predicts, or phase correlation against the middle plane) -> denoising
+(none, Gaussian, BM3D) -> focus measure -> depth from focus -> all-in-focus fusion
+(argmax, graph cut, or ``layered``: a reconstruction with the depth map).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..files import StagedWriter
+from ..geometry import LiftGeometry
+from . import focus as fm
+from .refocus import Plane, focal_stack, layered_reconstruction, lenslet_offsets
+
+FUSIONS = ("argmax", "graphcut", "layered")
+COREGISTRATIONS = ("none", "predicted", "measured")
+
+
+@dataclass
+class DepthOptions:
+    """How a focal stack becomes depth (see module doc)."""
+
+    measure: str = "sml"
+    window: int = 5
+    denoise: str = "none"
+    sigma: float | None = None
+    coregister: str = "none"
+    fusion: str = "graphcut"
+    smoothness: float = 0.5
+    min_confidence: float = 0.05
+
+    def __post_init__(self):
+        for name, allowed in (("measure", fm.MEASURES), ("denoise", fm.DENOISERS),
+                              ("coregister", COREGISTRATIONS), ("fusion", FUSIONS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"unknown {name} {getattr(self, name)!r}; known: {', '.join(allowed)}")
+
+
+def plane_shifts(stack: np.ndarray, planes: list[Plane], how: str, geometry: LiftGeometry | None,
+                 dof: bool = False) -> np.ndarray:
+    """Shift (dy_rows, dx_cols) of every slice against the unsheared image: (t, D, 2)."""
+    t, d = stack.shape[:2]
+    if how == "none":
+        return np.zeros((t, d, 2))
+    if how == "predicted":
+        if geometry is None:
+            raise ValueError("predicted co-registration needs the camera geometry")
+        xy = np.array([fm.predicted_shift(geometry, lenslet_offsets(geometry, p.shear, dof)) for p in planes])
+        rows_cols = np.stack([-xy[:, 1], xy[:, 0]], 1)          # Y up is a row up
+        return np.broadcast_to(rows_cols, (t, d, 2)).copy()
+    ref = stack[:, d // 2]
+    return fm.phase_correlation(stack, ref[:, None])
+
+
+def depth_block(stack: np.ndarray, planes: list[Plane], options: DepthOptions, *, geometry=None,
+                frames=None, dof: bool = False) -> dict:
+    """One chunk: stack (t, D, N, N) -> depth, confidence, index (t, N, N), all_in_focus,
+    the co-registered stack and the slice shifts."""
+    shears = np.array([p.shear for p in planes])
+    shifts = plane_shifts(stack, planes, options.coregister, geometry, dof)
+    if options.coregister != "none":
+        stack = fm.coregister(stack, shifts)
+    clean = fm.denoise(stack, options.denoise, options.sigma)
+    f = fm.focus_measure(clean, options.measure, options.window)
+    depth, conf, index = fm.depth_from_focus(f, shears, min_confidence=options.min_confidence)
+    if options.fusion == "argmax":
+        aif = fm.all_in_focus_argmax(stack, index)
+    else:
+        labels = fm.graphcut_labels(f, options.smoothness)
+        if options.fusion == "graphcut":
+            aif = fm.all_in_focus_argmax(stack, labels)
+        else:
+            if frames is None or geometry is None or options.coregister != "none":
+                raise ValueError("layered fusion needs sinogram frames of one camera and no co-registration")
+            aif = np.stack([layered_reconstruction(geometry, y, lab, shears, dof=dof)
+                            for y, lab in zip(np.asarray(frames), labels)])
+    return {"depth": depth, "confidence": conf, "index": index.astype(np.int16),
+            "all_in_focus": np.asarray(aif, dtype=np.float32), "stack": np.asarray(stack, dtype=np.float32),
+            "shifts": shifts.astype(np.float32)}
+
+
+class DepthWriter(StagedWriter):
+    """Stream depth results of T frames into an ``.h5`` (temp file, renamed on close).
+
+    Datasets: depth, confidence, all_in_focus (T, N, N); stack (T, D, N, N) unless
+    ``stack=False``; shifts (T, D, 2); points (K, 5) = (x, y, z, t, value) of the
+    confident bright pixels (thin scenes). Attrs: depth_unit, shears, planes, options."""
+
+    KEYS = ("depth", "confidence", "all_in_focus", "shifts")
+
+    def __init__(self, path, n_frames: int, n: int, planes: np.ndarray, *, stack: bool = True,
+                 attrs: dict | None = None, point_threshold: float = 0.3):
+        import h5py
+        import uuid
+        self.path = Path(path)
+        if self.path.suffix.lower() not in (".h5", ".hdf5"):
+            raise ValueError(f"depth output {self.path} must be an .h5 file")
+        if not self.path.parent.is_dir():
+            raise ValueError(f"output folder {self.path.parent} does not exist")
+        self._tmp = self.path.with_name(f".{self.path.name}.{uuid.uuid4().hex}.tmp")
+        self.fh = h5py.File(self._tmp, "w")
+        d = len(planes)
+        shapes = {"depth": (n, n), "confidence": (n, n), "all_in_focus": (n, n), "shifts": (d, 2)}
+        for k, s in shapes.items():
+            self.fh.create_dataset(k, shape=(n_frames, *s), dtype=np.float32, chunks=(1, *s))
+        if stack:
+            self.fh.create_dataset("stack", shape=(n_frames, d, n, n), dtype=np.float32, chunks=(1, 1, n, n))
+        for k, v in (attrs or {}).items():
+            self.fh.attrs[k] = v if isinstance(v, (str, int, float)) else json.dumps(v)
+        self.written, self.n_frames, self.point_threshold = 0, n_frames, point_threshold
+        self.points: list[np.ndarray] = []
+        self.peak = 0.0
+
+    def write(self, block: dict) -> None:
+        t = block["depth"].shape[0]
+        sl = slice(self.written, self.written + t)
+        for k in self.KEYS + (("stack",) if "stack" in self.fh else ()):
+            self.fh[k][sl] = block[k]
+        aif = block["all_in_focus"]
+        self.peak = max(self.peak, float(aif.max()))
+        tt, r, c = np.nonzero(np.isfinite(block["depth"]) & (aif >= self.point_threshold * self.peak))
+        n = aif.shape[-1]
+        self.points.append(np.stack([c - (n - 1) / 2, (n - 1) / 2 - r, block["depth"][tt, r, c],
+                                     tt + self.written, aif[tt, r, c]], 1).astype(np.float32))
+        self.written += t
+
+    def close(self) -> Path:
+        import os
+        pts = np.concatenate(self.points) if self.points else np.zeros((0, 5), np.float32)
+        pts = pts[pts[:, 4] >= self.point_threshold * self.peak]
+        self.fh.create_dataset("points", data=pts.reshape(-1, 5))
+        self.fh["points"].attrs["columns"] = "x, y, z, t, value"
+        self.fh.close()
+        if self.written != self.n_frames:
+            self.abort()
+            raise ValueError(f"only {self.written} of {self.n_frames} frames were written; {self.path} unchanged")
+        os.replace(self._tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        try:
+            self.fh.close()
+        except Exception:  # already closed
+            pass
+        self._tmp.unlink(missing_ok=True)
+
+
+def run_depth(planes: list[Plane], frames, options: DepthOptions, output, *, geometry=None,
+              dof: bool = False, keep_stack: bool = True, chunk: int = 16, attrs=None,
+              progress: bool = True) -> dict:
+    """Stack -> depth for all frames, streamed into ``output``; returns a summary."""
+    n = planes[0].reconstructor.geometry.image_size
+    shears = np.array([p.shear for p in planes])
+    meta = {"depth_unit": "shear", "shears": shears.tolist(), "planes": shears.tolist(),
+            "options": asdict(options), **(attrs or {})}
+    confident, total = 0, 0
+    with DepthWriter(output, len(frames), n, shears, stack=keep_stack, attrs=meta) as writer:
+        for k, stack in enumerate(focal_stack(planes, frames, chunk, progress)):
+            block = frames[k * chunk:(k + 1) * chunk] if options.fusion == "layered" else None
+            out = depth_block(stack, planes, options, geometry=geometry, frames=block, dof=dof)
+            writer.write(out)
+            confident += int(np.isfinite(out["depth"]).sum())
+            total += out["depth"].size
+    return {"frames": len(frames), "planes": shears.tolist(), "confident_fraction": confident / max(total, 1),
+            "output": str(output)}

@@ -1,0 +1,243 @@
+"""Focal stack (..., D, N, N) -> focus measure -> depth with confidence, all-in-focus image.
+
+Also the stack's co-registration (the image shift a shear causes, Supplementary Eq. 8,
+predicted or measured by phase correlation) and optional denoising (BM3D, the closest to
+the authors' VBM3D, or a light Gaussian filter) before the focus measure.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..geometry import LiftGeometry
+
+MEASURES = ("sml", "tenengrad", "variance")
+DENOISERS = ("none", "gaussian", "bm3d")
+
+
+def _stack(x, name: str = "stack") -> torch.Tensor:
+    t = torch.as_tensor(np.asarray(x, dtype=np.float32) if not torch.is_tensor(x) else x)
+    if t.ndim < 3:
+        raise ValueError(f"{name} must be (..., D, N, N), got shape {tuple(t.shape)}")
+    if t.shape[-3] < 2:
+        raise ValueError(f"{name} has {t.shape[-3]} plane: depth from focus needs at least 2 planes")
+    if not bool(torch.isfinite(t).all()):
+        raise ValueError(f"{name} contains NaN or Inf")
+    return t
+
+
+def _box(x: torch.Tensor, window: int) -> torch.Tensor:
+    """Sum over a window x window neighbourhood (zero padding), (..., N, N) -> same."""
+    if window == 1:
+        return x
+    flat = x.reshape(-1, 1, *x.shape[-2:])
+    k = torch.ones(1, 1, window, window, dtype=x.dtype)
+    return F.conv2d(flat, k, padding=window // 2).reshape(x.shape)
+
+
+def focus_measure(stack, measure: str = "sml", window: int = 9, step: int = 1,
+                  threshold: float = 0.0) -> torch.Tensor:
+    """Per-pixel sharpness of every slice, windowed.
+
+    Args:
+        stack: (..., D, N, N).
+        measure: ``"sml"`` (Nayar's sum of modified Laplacian, the paper's:
+            ``|2I - I(x-k) - I(x+k)| + |2I - I(y-k) - I(y+k)|`` summed over the window
+            where it is at least ``threshold``), ``"tenengrad"`` (squared Sobel gradient
+            magnitude summed over the window) or ``"variance"`` (local grey-level variance).
+        window: odd window side (pixels).
+        step: the Laplacian's spacing k (SML).
+    Returns:
+        (..., D, N, N) float32, nonnegative.
+    """
+    x = _stack(stack)
+    if measure not in MEASURES:
+        raise ValueError(f"unknown focus measure {measure!r}; known: {', '.join(MEASURES)}")
+    if isinstance(window, bool) or int(window) != window or window < 1 or window % 2 == 0:
+        raise ValueError(f"window must be a positive odd integer, got {window}")
+    window = int(window)
+    flat = x.reshape(-1, 1, *x.shape[-2:])
+    if measure == "sml":
+        k = int(step)
+        p = F.pad(flat, (k, k, k, k), mode="replicate")
+        c = p[..., k:-k, k:-k]
+        ml = ((2 * c - p[..., k:-k, :-2 * k] - p[..., k:-k, 2 * k:]).abs()
+              + (2 * c - p[..., :-2 * k, k:-k] - p[..., 2 * k:, k:-k]).abs())
+        ml = torch.where(ml >= threshold, ml, torch.zeros_like(ml))
+        return _box(ml.reshape(x.shape), window)
+    if measure == "tenengrad":
+        sx = torch.tensor([[-1, 0, 1], [-2, 0, 2], [-1, 0, 1]], dtype=x.dtype)
+        kern = torch.stack([sx, sx.T])[:, None]
+        g = F.conv2d(F.pad(flat, (1, 1, 1, 1), mode="replicate"), kern)
+        return _box((g * g).sum(1).reshape(x.shape), window)
+    n = float(window * window)
+    mean = _box(x, window) / n
+    return (_box(x * x, window) / n - mean * mean).clamp_min(0)
+
+
+def depth_from_focus(focus, planes=None, *, min_confidence: float = 0.05):
+    """Depth of every pixel: the plane of largest focus, refined by a parabola through it
+    and its neighbours, with a confidence.
+
+    Args:
+        focus: (..., D, N, N) focus measure (:func:`focus_measure`).
+        planes: (D,) the planes' shears or depths (increasing or decreasing), default 0..D-1.
+        min_confidence: below it a pixel gets depth NaN (too little texture to focus).
+
+    Returns:
+        ``(depth, confidence, index)``: depth (..., N, N) in the unit of ``planes`` (NaN
+        where unconfident), confidence in [0, 1] (..., N, N), and the integer argmax plane
+        (..., N, N). Confidence = (peak - mean over planes) / peak, times the peak's
+        share of the frame's strongest focus (its 99th percentile), so flat regions, whose
+        focus measure is near zero at every plane, score near 0.
+    """
+    f = _stack(focus, "focus measure").to(torch.float64)
+    d = f.shape[-3]
+    planes = np.arange(d, dtype=np.float64) if planes is None else np.asarray(planes, dtype=np.float64)
+    if planes.shape != (d,):
+        raise ValueError(f"planes must have one value per slice ({d}), got shape {planes.shape}")
+    peak, idx = f.max(-3)
+    k = idx.clamp(1, d - 2)
+    fm, f0, fp = (f.gather(-3, (k + o).unsqueeze(-3)).squeeze(-3) for o in (-1, 0, 1))
+    denom = fm - 2 * f0 + fp
+    frac = torch.where(denom < 0, 0.5 * (fm - fp) / denom, torch.zeros_like(denom)).clamp(-0.5, 0.5)
+    frac = torch.where(idx == k, frac, torch.zeros_like(frac))        # no refinement at the ends
+    pos = (idx.to(torch.float64) + frac).numpy()
+    depth = np.interp(pos, np.arange(d), planes)
+    ref = torch.quantile(peak.reshape(-1, peak.shape[-2] * peak.shape[-1]), 0.99, dim=1)
+    ref = ref.reshape(peak.shape[:-2] + (1, 1))
+    prominence = (peak - f.mean(-3)) / peak.clamp_min(1e-30)
+    share = torch.where(ref > 0, peak / ref.clamp_min(1e-30), torch.zeros_like(peak)).clamp(max=1.0)
+    conf = (prominence * share).clamp(0, 1).to(torch.float32).numpy()
+    depth = np.where(conf >= min_confidence, depth, np.nan).astype(np.float32)
+    return depth, conf, idx.numpy()
+
+
+def all_in_focus_argmax(stack, index) -> np.ndarray:
+    """Each pixel from its sharpest slice: (..., D, N, N), (..., N, N) -> (..., N, N)."""
+    s = _stack(stack)
+    i = torch.as_tensor(np.asarray(index), dtype=torch.long)
+    return s.gather(-3, i.unsqueeze(-3)).squeeze(-3).numpy()
+
+
+def graphcut_labels(focus, smoothness: float = 0.5) -> np.ndarray:
+    """The paper's graph-cut fusion (PyMaxflow alpha-expansion): labels minimising
+    ``sum_p (1 - F_p(l_p) / max_l F_p) + smoothness * sum_pq |l_p - l_q|`` (truncated at 2),
+    one frame at a time. (..., D, N, N) -> (..., N, N) int."""
+    import maxflow.fastmin
+    f = _stack(focus, "focus measure").to(torch.float64).numpy()
+    lead = f.shape[:-3]
+    f = f.reshape(-1, *f.shape[-3:])
+    d = f.shape[1]
+    lab = np.arange(d)
+    pair = smoothness * np.minimum(np.abs(lab[:, None] - lab[None, :]), 2).astype(np.float64)
+    out = np.empty((f.shape[0],) + f.shape[-2:], dtype=np.int64)
+    for t, frame in enumerate(f):   # one graph per frame; the solver is C++
+        cost = 1 - frame / np.maximum(frame.max(0, keepdims=True), 1e-30)
+        init = np.argmin(cost, 0).astype(np.int32)
+        out[t] = maxflow.fastmin.aexpansion_grid(np.ascontiguousarray(cost.transpose(1, 2, 0)), pair,
+                                                 max_cycles=3, labels=init)
+    return out.reshape(lead + f.shape[-2:])
+
+
+def denoise(stack, method: str = "gaussian", sigma: float | None = None) -> np.ndarray:
+    """Denoise every slice before the focus measure.
+
+    ``"gaussian"``: a Gaussian filter of ``sigma`` pixels (default 1), batched;
+    ``"bm3d"``: BM3D (PyPI ``bm3d``) per slice with noise level ``sigma`` relative to the
+    slice's value range (default: estimated from the slice's finest wavelet detail by the
+    median absolute deviation); ``"none"``: unchanged. (..., D, N, N) -> same, float32."""
+    s = _stack(stack).to(torch.float32)
+    if method not in DENOISERS:
+        raise ValueError(f"unknown denoiser {method!r}; known: {', '.join(DENOISERS)}")
+    if method == "none":
+        return s.numpy()
+    if method == "gaussian":
+        from kornia.filters import gaussian_blur2d
+        sig = 1.0 if sigma is None else float(sigma)
+        k = 2 * int(math.ceil(3 * sig)) + 1
+        flat = s.reshape(-1, 1, *s.shape[-2:])
+        return gaussian_blur2d(flat, (k, k), (sig, sig), border_type="replicate").reshape(s.shape).numpy()
+    import bm3d
+    flat = s.reshape(-1, *s.shape[-2:]).numpy().astype(np.float64)
+    out = np.empty_like(flat)
+    for i, img in enumerate(flat):
+        lo, hi = float(img.min()), float(img.max())
+        if hi <= lo:
+            out[i] = img
+            continue
+        z = (img - lo) / (hi - lo)
+        sd = sigma if sigma is not None else _mad_sigma(z)
+        out[i] = bm3d.bm3d(z, max(sd, 1e-4)) * (hi - lo) + lo
+    return out.reshape(s.shape).astype(np.float32)
+
+
+def _mad_sigma(img: np.ndarray) -> float:
+    """Noise level from the median absolute deviation of the diagonal detail."""
+    d = (img[1:, 1:] - img[:-1, 1:] - img[1:, :-1] + img[:-1, :-1]) / 2
+    return float(np.median(np.abs(d)) / 0.6745)
+
+
+# -------------------------------------------------------------- co-registration
+def predicted_shift(geometry: LiftGeometry, offsets) -> tuple[float, float]:
+    """The image translation (dx right, dy up, pixels) that best explains per-view bin
+    offsets (V,) in least squares (Eq. 8): translating the image by (dx, dy) moves view
+    i's data by ``(dx cos theta_i + dy sin theta_i) / dt_i`` bins. Where the offsets are
+    a pure translation (the DOF version) refocusing only shifts the image by this much."""
+    th = geometry.view_angles()
+    dt = geometry.bin_spacing()
+    basis = np.stack([np.cos(th) / dt, np.sin(th) / dt], 1)
+    sol = np.linalg.lstsq(basis, np.asarray(offsets, dtype=np.float64), rcond=None)[0]
+    return float(sol[0]), float(sol[1])
+
+
+def phase_correlation(image, reference) -> np.ndarray:
+    """Shift (dy_rows, dx_cols) that moves ``reference`` onto ``image`` (integer peak +
+    parabolic sub-pixel), batched: (..., N, N), (N, N) or (..., N, N) -> (..., 2)."""
+    a = torch.as_tensor(np.asarray(image, dtype=np.float64))
+    b = torch.as_tensor(np.asarray(reference, dtype=np.float64))
+    cross = torch.fft.fft2(a) * torch.fft.fft2(b).conj()
+    r = torch.fft.ifft2(cross / cross.abs().clamp_min(1e-12)).real
+    n0, n1 = r.shape[-2:]
+    flat = r.reshape(*r.shape[:-2], -1).argmax(-1)
+    i0, i1 = flat // n1, flat % n1
+
+    def refine(axis_len, i, get):
+        fm, f0, fp = get(-1), get(0), get(1)
+        den = fm - 2 * f0 + fp
+        sub = torch.where(den < 0, 0.5 * (fm - fp) / den, torch.zeros_like(den)).clamp(-0.5, 0.5)
+        pos = i.to(torch.float64) + sub
+        return torch.where(pos > axis_len / 2, pos - axis_len, pos)
+    val = lambda di, dj: r.reshape(*r.shape[:-2], -1).gather(   # noqa: E731
+        -1, (((i0 + di) % n0) * n1 + (i1 + dj) % n1).unsqueeze(-1)).squeeze(-1)
+    dy = refine(n0, i0, lambda o: val(o, 0))
+    dx = refine(n1, i1, lambda o: val(0, o))
+    return torch.stack([dy, dx], -1).numpy()
+
+
+def translate(images, shifts) -> np.ndarray:
+    """Move images by (dy_rows, dx_cols) each (Fourier shift, periodic): (..., N, N), (..., 2)."""
+    x = torch.as_tensor(np.asarray(images, dtype=np.float64))
+    s = torch.as_tensor(np.asarray(shifts, dtype=np.float64))
+    n0, n1 = x.shape[-2:]
+    k0 = torch.fft.fftfreq(n0, dtype=torch.float64)[:, None]
+    k1 = torch.fft.fftfreq(n1, dtype=torch.float64)[None, :]
+    phase = torch.exp(-2j * math.pi * (k0 * s[..., 0, None, None] + k1 * s[..., 1, None, None]))
+    return torch.fft.ifft2(torch.fft.fft2(x) * phase).real.to(torch.float32).numpy()
+
+
+def coregister(stack, shifts) -> np.ndarray:
+    """Undo each slice's shift (dy_rows, dx_cols): stack (..., D, N, N), shifts (..., D, 2)."""
+    return translate(stack, -np.asarray(shifts, dtype=np.float64))
+
+
+def ncc(a, b) -> np.ndarray:
+    """Normalised cross-correlation of image pairs (..., N, N) -> (...)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    a = a - a.mean((-2, -1), keepdims=True)
+    b = b - b.mean((-2, -1), keepdims=True)
+    return (a * b).sum((-2, -1)) / np.maximum(np.sqrt((a * a).sum((-2, -1)) * (b * b).sum((-2, -1))), 1e-30)

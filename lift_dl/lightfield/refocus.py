@@ -1,0 +1,212 @@
+"""Refocus by shear-and-reconstruct (Supplementary Eq. 7) for every reconstructor.
+
+A shear s moves view i's data by ``o_i = s * u_i`` bins; the DOF-version option
+(Note 3.3) uses the lenslet-specific ``o_i = s * tan(theta_i)`` instead. Two ways:
+
+* ``"operator"`` (FISTA, FBP, any operator-based backend): reconstruct with the sheared
+  camera, whose operator integrates each pixel's exact footprint at the shifted bin
+  positions (:meth:`LiftGeometry.bin_offsets`). Exact by construction, any fractional s.
+* ``"shift"`` (the DANN through torch or ONNX, trained at shear 0; works for every
+  backend): move the data instead, ``y'[v, b] = y[v, b + o_v]`` (linear interpolation,
+  zeros past the ends). Since ``A_s x [v, b] = A_0 x [v, b - o_v]`` this is exact where
+  every ``o_v`` is an integer (integer s with integer u_i); for fractional offsets it
+  is a two-tap interpolation whose error is bounded in tests/test_lightfield.py.
+
+Captures (sensor lines) are refocused by moving each lenslet's window
+(:class:`lift_dl.io.capture.CaptureLayout` with ``shear``): integer window starts, the
+fraction in the geometry's shifts, so also exact.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import numpy as np
+import torch
+
+from ..geometry import LiftGeometry
+from ..infer.reconstructor import Reconstructor, make_reconstructor
+from ..operator import LiftOperator
+
+LEARNED = ("onnx", "torch")
+
+
+def lenslet_offsets(geometry: LiftGeometry, shear: float, dof: bool = False) -> np.ndarray:
+    """Bin offset of every view for shear s: ``s * u_i``, or ``s * tan(theta_i)`` (DOF option), (V,)."""
+    if not math.isfinite(shear):
+        raise ValueError(f"shear must be finite, got {shear}")
+    pos = np.tan(geometry.view_angles()) if dof else np.asarray(geometry.lenslet_positions)
+    return float(shear) * pos
+
+
+def sheared_geometry(geometry: LiftGeometry, shear: float, dof: bool = False) -> LiftGeometry:
+    """The camera refocused at shear s (its bin offsets gain :func:`lenslet_offsets`)."""
+    if dof:
+        geometry = replace(geometry, lenslet_positions=tuple(np.tan(geometry.view_angles()).tolist()))
+    return geometry.with_shear(geometry.shear + float(shear))
+
+
+def check_shear(geometry: LiftGeometry, shear: float, dof: bool = False) -> None:
+    """Raise if shear s moves a lenslet's image (the inscribed disc) off its bins."""
+    g = sheared_geometry(geometry, shear, dof)
+    reach = (geometry.image_size / 2) / np.abs(g.bin_spacing())        # disc radius in bins
+    centre = (g.n_bins - 1) / 2 + g.bin_offsets()
+    lo, hi = centre - reach, centre + reach
+    for i in np.flatnonzero((lo < -0.5 - 1e-9) | (hi > g.n_bins - 0.5 + 1e-9)):
+        raise ValueError(f"shear {shear:g} moves lenslet {i} (theta {g.angles_deg[i]:g} deg) off its "
+                         f"{g.n_bins} bins: its image would span bins {lo[i]:.1f}..{hi[i]:.1f}")
+
+
+def shift_sinogram(y: torch.Tensor, offsets) -> torch.Tensor:
+    """``y'[..., v, b] = y[..., v, b + o_v]`` by linear interpolation, zeros outside.
+
+    Shape: (..., V, B) -> (..., V, B); offsets (V,)."""
+    o = torch.as_tensor(np.asarray(offsets, dtype=np.float64), dtype=y.dtype, device=y.device)
+    if o.shape != (y.shape[-2],):
+        raise ValueError(f"offsets must be one per view ({y.shape[-2]}), got shape {tuple(o.shape)}")
+    n = y.shape[-1]
+    pos = torch.arange(n, dtype=y.dtype, device=y.device)[None, :] + o[:, None]     # (V, B)
+    lo = torch.floor(pos).long()
+    frac = pos - lo.to(y.dtype)
+    padded = torch.nn.functional.pad(y, (1, 1))              # padded[k] = y[k - 1], zero at -1 and n
+    shape = y.shape[:-2] + pos.shape
+
+    def tap(i):                                               # y[i] for bin indices i, 0 off the ends
+        j = i + 1
+        inside = ((j >= 0) & (j <= n + 1)).to(y.dtype)
+        return padded.gather(-1, j.clamp(0, n + 1).expand(shape)) * inside
+    return (1 - frac) * tap(lo) + frac * tap(lo + 1)
+
+
+@dataclass
+class Plane:
+    """One focal plane: its shear, the reconstructor and how frames become its sinograms."""
+
+    shear: float
+    reconstructor: Reconstructor
+    cut: Callable[[np.ndarray], np.ndarray]
+
+
+def sinogram_planes(method: str, geometry: LiftGeometry, shears, *, mode: str | None = None,
+                    dof: bool = False, **options) -> list[Plane]:
+    """Planes for frames that are sinograms (T, V, B) of ``geometry``.
+
+    Args:
+        method: a :func:`make_reconstructor` backend (fista, fbp, onnx, torch).
+        shears: (D,) shears, bins per lenslet step.
+        mode: ``"operator"`` or ``"shift"`` (see module doc); default operator for
+            operator-based backends, shift for the learned ones.
+        dof: the DOF-version lenslet-specific shear ``s * tan(theta_i)``.
+        **options: the backend's options (model=..., iterations=..., support=...).
+    """
+    shears = check_shears(shears)
+    mode = mode or ("shift" if method in LEARNED else "operator")
+    if mode not in ("operator", "shift"):
+        raise ValueError(f"refocus mode must be 'operator' or 'shift', got {mode!r}")
+    if mode == "operator" and method in LEARNED:
+        raise ValueError(f"a {method} model is fixed to its camera's shear: refocus it with mode='shift'")
+    options.setdefault("progress", False)
+    for s in shears:
+        check_shear(geometry, s, dof)
+    if mode == "operator":
+        return [Plane(s, make_reconstructor(method, sheared_geometry(geometry, s, dof), **options),
+                      lambda f: f) for s in shears]
+    rec = make_reconstructor(method, geometry, **options)
+    geometry = rec.geometry
+
+    def cutter(s):
+        off = lenslet_offsets(geometry, s, dof)
+        return lambda f: shift_sinogram(torch.from_numpy(np.asarray(f, dtype=np.float32)), off).numpy()
+    return [Plane(s, rec, cutter(s)) for s in shears]
+
+
+def capture_planes(method: str, calibration, sensor_length: int, shears, *, depth: int | None = None,
+                   resample_windows: bool = False, **options) -> list[Plane]:
+    """Planes for capture sensor lines (T, L): each shear moves the lenslet windows
+    (:class:`CaptureLayout`), and the reconstruction leaves unmeasured bins out."""
+    from ..io.capture import CaptureLayout
+    shears = check_shears(shears)
+    options.setdefault("progress", False)
+    widths = calibration.window_widths()
+    planes = []
+    for s in shears:
+        centres = calibration.lenslet_centers(depth, s)
+        lo, hi = centres - widths / 2, centres + widths / 2
+        for i in np.flatnonzero((lo < -0.5) | (hi > sensor_length - 0.5)):
+            raise ValueError(f"shear {s:g} moves lenslet {i} (Angle {calibration.angles_deg[i]:g} deg) off the "
+                             f"{sensor_length}-pixel sensor: its window would span pixels {lo[i]:.0f}..{hi[i]:.0f}")
+        lay = CaptureLayout(calibration, sensor_length, depth=depth, shear=s, resample_windows=resample_windows)
+        rec = make_reconstructor(method, lay.geometry, measured=lay.measured, **options)
+        planes.append(Plane(s, rec, lay.sinograms))
+    return planes
+
+
+def check_shears(shears) -> np.ndarray:
+    """A focal stack's shears: 1D, finite, distinct, at least two planes."""
+    s = np.asarray(shears, dtype=np.float64)
+    if s.ndim != 1 or not np.all(np.isfinite(s)):
+        raise ValueError(f"shears must be a 1D list of finite numbers, got {np.asarray(shears).tolist()}")
+    if s.size < 2:
+        raise ValueError(f"a focal stack needs at least 2 planes to focus between, got {s.size} "
+                         f"(shears {s.tolist()})")
+    if np.unique(s).size != s.size:
+        raise ValueError(f"shears must be distinct, got {s.tolist()}")
+    return s
+
+
+def focal_stack(planes: list[Plane], frames, chunk: int = 16, progress: bool = True):
+    """Reconstruct every plane for chunks of frames; yields (t, D, N, N) float32 blocks.
+
+    Memory stays bounded by ``chunk`` frames whatever T is."""
+    from tqdm.auto import tqdm
+    n = len(frames)
+    with tqdm(total=n, unit="frame", desc=f"focal stack ({len(planes)} planes)",
+              disable=not progress, leave=False) as bar:
+        for start in range(0, n, chunk):
+            block = np.asarray(frames[start:start + chunk])
+            yield np.stack([p.reconstructor(p.cut(block)) for p in planes], 1)
+            bar.update(len(block))
+
+
+class LayeredOperator(LiftOperator):
+    """The light-field forward model with a depth map: pixel j is seen through the camera
+    sheared by its own plane's shear, ``A_L x = sum_z A_z (M_z x)`` with M_z the pixels
+    labelled z. Assembled column by column from the sheared operators (exact transpose).
+
+    Args:
+        geometry: the camera; labels (N, N) int plane index per pixel; shears (D,).
+    """
+
+    def __init__(self, geometry: LiftGeometry, labels, shears, dof: bool = False):
+        import scipy.sparse as sp
+        from ..operator import _cached_matrix
+        super().__init__(geometry)
+        labels = np.asarray(labels)
+        shears = check_shears(shears)
+        if labels.shape != (geometry.image_size,) * 2:
+            raise ValueError(f"labels must be ({geometry.image_size}, {geometry.image_size}), got {labels.shape}")
+        if labels.min() < 0 or labels.max() >= shears.size:
+            raise ValueError(f"labels must index the {shears.size} planes, got {labels.min()}..{labels.max()}")
+        flat = labels.reshape(-1)
+        self.matrix = sum(_cached_matrix(sheared_geometry(geometry, s, dof)) @ sp.diags((flat == k).astype(float))
+                          for k, s in enumerate(shears) if np.any(flat == k)).tocsr()
+        self._norm: float | None = None
+
+    def norm(self, max_iter: int = 200, tol: float = 1e-7) -> float:
+        if self._norm is None:
+            import scipy.sparse.linalg as sla
+            self._norm = float(sla.svds(self.matrix, k=1, return_singular_vectors=False, tol=tol)[0] ** 2)
+        return self._norm
+
+
+def layered_reconstruction(geometry: LiftGeometry, y, labels, shears, *, dof: bool = False,
+                           reg: str = "l1", weight: float = 1e-3, iterations: int = 30) -> np.ndarray:
+    """All-in-focus image by reconstructing once more with the depth map (FISTA on
+    :class:`LayeredOperator`): every pixel in focus, no ghosts of the other planes.
+    y (V, B) or (1, V, B); labels (N, N) -> (N, N)."""
+    from ..recon import fista
+    op = LayeredOperator(geometry, labels, shears, dof)
+    y = torch.as_tensor(np.asarray(y, dtype=np.float32)).reshape(op.data_shape)
+    x, _ = fista(op, y, reg=reg, weight=weight, max_iter=iterations, tol=0)
+    return x.numpy()
