@@ -50,10 +50,9 @@ def plane_shifts(stack: np.ndarray, planes: list[Plane], how: str, geometry: Lif
     if how == "none":
         return np.zeros((t, d, 2))
     if how == "predicted":
-        if geometry is None:
-            raise ValueError("predicted co-registration needs the camera geometry")
+        geometry = geometry or planes[0].reconstructor.geometry   # angles and bin spacing: any plane's
         xy = np.array([fm.predicted_shift(geometry, lenslet_offsets(geometry, p.shear, dof)) for p in planes])
-        rows_cols = np.stack([-xy[:, 1], xy[:, 0]], 1)          # Y up is a row up
+        rows_cols = np.stack([xy[:, 1], -xy[:, 0]], 1)          # the slice moves by -(dx, dy): Y up, rows down
         return np.broadcast_to(rows_cols, (t, d, 2)).copy()
     ref = stack[:, d // 2]
     return fm.phase_correlation(stack, ref[:, None])

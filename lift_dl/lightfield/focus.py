@@ -19,7 +19,7 @@ DENOISERS = ("none", "gaussian", "bm3d")
 
 
 def _stack(x, name: str = "stack") -> torch.Tensor:
-    t = torch.as_tensor(np.asarray(x, dtype=np.float32) if not torch.is_tensor(x) else x)
+    t = x if torch.is_tensor(x) else torch.from_numpy(np.array(x, dtype=np.float32))
     if t.ndim < 3:
         raise ValueError(f"{name} must be (..., D, N, N), got shape {tuple(t.shape)}")
     if t.shape[-3] < 2:
@@ -185,8 +185,10 @@ def _mad_sigma(img: np.ndarray) -> float:
 def predicted_shift(geometry: LiftGeometry, offsets) -> tuple[float, float]:
     """The image translation (dx right, dy up, pixels) that best explains per-view bin
     offsets (V,) in least squares (Eq. 8): translating the image by (dx, dy) moves view
-    i's data by ``(dx cos theta_i + dy sin theta_i) / dt_i`` bins. Where the offsets are
-    a pure translation (the DOF version) refocusing only shifts the image by this much."""
+    i's data by ``(dx cos theta_i + dy sin theta_i) / dt_i`` bins. Refocusing by these
+    offsets moves the image by ``-(dx, dy)``, i.e. ``(dy, -dx)`` in (rows, cols); exactly
+    where the offsets are a pure translation (the DOF option's ``s * tan(theta_i)`` with
+    resampling), nearly in the DOF version."""
     th = geometry.view_angles()
     dt = geometry.bin_spacing()
     basis = np.stack([np.cos(th) / dt, np.sin(th) / dt], 1)
@@ -196,7 +198,7 @@ def predicted_shift(geometry: LiftGeometry, offsets) -> tuple[float, float]:
 
 def phase_correlation(image, reference) -> np.ndarray:
     """Shift (dy_rows, dx_cols) that moves ``reference`` onto ``image`` (integer peak +
-    parabolic sub-pixel), batched: (..., N, N), (N, N) or (..., N, N) -> (..., 2)."""
+    sub-pixel from its larger neighbour), batched: (..., N, N), (N, N) or (..., N, N) -> (..., 2)."""
     a = torch.as_tensor(np.asarray(image, dtype=np.float64))
     b = torch.as_tensor(np.asarray(reference, dtype=np.float64))
     cross = torch.fft.fft2(a) * torch.fft.fft2(b).conj()
@@ -205,10 +207,11 @@ def phase_correlation(image, reference) -> np.ndarray:
     flat = r.reshape(*r.shape[:-2], -1).argmax(-1)
     i0, i1 = flat // n1, flat % n1
 
-    def refine(axis_len, i, get):
+    def refine(axis_len, i, get):      # the peak is a sinc: r(1) / (r(1) + r(0)) is its offset (Foroosh)
         fm, f0, fp = get(-1), get(0), get(1)
-        den = fm - 2 * f0 + fp
-        sub = torch.where(den < 0, 0.5 * (fm - fp) / den, torch.zeros_like(den)).clamp(-0.5, 0.5)
+        side = torch.where(fp >= fm, torch.ones_like(f0), -torch.ones_like(f0))
+        f1 = torch.where(fp >= fm, fp, fm).clamp_min(0)
+        sub = side * f1 / (f1 + f0).clamp_min(1e-30)
         pos = i.to(torch.float64) + sub
         return torch.where(pos > axis_len / 2, pos - axis_len, pos)
     val = lambda di, dj: r.reshape(*r.shape[:-2], -1).gather(   # noqa: E731

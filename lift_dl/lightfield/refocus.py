@@ -30,6 +30,9 @@ from ..infer.reconstructor import Reconstructor, make_reconstructor
 from ..operator import LiftOperator
 
 LEARNED = ("onnx", "torch")
+#: a capture window may hang this fraction of its width off the sensor (the outer
+#: lenslets' windows already reach the sensor ends at shear 0)
+OFF_SENSOR = 0.1
 
 
 def lenslet_offsets(geometry: LiftGeometry, shear: float, dof: bool = False) -> np.ndarray:
@@ -133,9 +136,11 @@ def capture_planes(method: str, calibration, sensor_length: int, shears, *, dept
     for s in shears:
         centres = calibration.lenslet_centers(depth, s)
         lo, hi = centres - widths / 2, centres + widths / 2
-        for i in np.flatnonzero((lo < -0.5) | (hi > sensor_length - 0.5)):
+        off = np.maximum(-0.5 - lo, 0) + np.maximum(hi - (sensor_length - 0.5), 0)
+        for i in np.flatnonzero(off > OFF_SENSOR * widths):
             raise ValueError(f"shear {s:g} moves lenslet {i} (Angle {calibration.angles_deg[i]:g} deg) off the "
-                             f"{sensor_length}-pixel sensor: its window would span pixels {lo[i]:.0f}..{hi[i]:.0f}")
+                             f"{sensor_length}-pixel sensor: its window would span pixels {lo[i]:.0f}..{hi[i]:.0f}, "
+                             f"{100 * off[i] / widths[i]:.0f}% of it off the sensor")
         lay = CaptureLayout(calibration, sensor_length, depth=depth, shear=s, resample_windows=resample_windows)
         rec = make_reconstructor(method, lay.geometry, measured=lay.measured, **options)
         planes.append(Plane(s, rec, lay.sinograms))
