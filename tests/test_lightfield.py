@@ -146,8 +146,9 @@ def test_graph_cut_removes_an_isolated_wrong_label():
 
 
 def test_phase_correlation_and_translate_round_trip():
-    rng = np.random.default_rng(0)
-    img = rng.random((2, 32, 32))
+    c = np.arange(32) - 15.5
+    blob = lambda y, x, w: np.exp(-((c[:, None] - y) ** 2 + (c[None, :] - x) ** 2) / (2 * w * w))  # noqa: E731
+    img = np.stack([blob(3, -4, 2.0) + blob(-5, 2, 1.5), blob(0, 5, 1.5) + blob(-4, -6, 2.5)])
     moved = fm.translate(img, [[2.5, -3.0], [0.0, 1.25]])
     assert fm.phase_correlation(moved, img) == pytest.approx(np.array([[2.5, -3.0], [0.0, 1.25]]), abs=0.1)
 

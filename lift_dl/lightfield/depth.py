@@ -169,3 +169,55 @@ def run_depth(planes: list[Plane], frames, options: DepthOptions, output, *, geo
             total += out["depth"].size
     return {"frames": len(frames), "planes": shears.tolist(), "confident_fraction": confident / max(total, 1),
             "output": str(output)}
+
+
+def find_spots(image, n_spots: int, *, sigma: float = 2.0, spacing: int = 21) -> np.ndarray:
+    """The ``n_spots`` brightest local maxima of a Gaussian-smoothed image at least
+    ``spacing // 2`` pixels apart: (K, 2) (row, col), brightest first."""
+    from scipy import ndimage
+    sm = ndimage.gaussian_filter(np.asarray(image, dtype=np.float64), sigma)
+    peaks = (sm == ndimage.maximum_filter(sm, size=spacing)) & (sm > 0)
+    r, c = np.nonzero(peaks)
+    order = np.argsort(-sm[r, c])[:n_spots]
+    if order.size < n_spots:
+        raise ValueError(f"found {order.size} spots, expected {n_spots}")
+    return np.stack([r[order], c[order]], 1)
+
+
+def spot_depths(stack, planes, n_spots: int, *, measure: str = "variance", window: int = 9,
+                sigma: float = 2.0, spacing: int = 21) -> tuple[np.ndarray, np.ndarray]:
+    """Depths of the ``n_spots`` bright spots of a co-registered stack (D, N, N): spots
+    from the stack's mean (:func:`find_spots`), each one's depth from its focus curve
+    (argmax plus parabola, :func:`depth_from_focus`). Returns (spots (K, 2), depths (K,))."""
+    stack = np.asarray(stack, dtype=np.float32)
+    spots = find_spots(stack.mean(0), n_spots, sigma=sigma, spacing=spacing)
+    f = fm.focus_measure(stack, measure, window)[:, spots[:, 0], spots[:, 1]]      # (D, K)
+    depth, _, _ = fm.depth_from_focus(f[:, None, :], planes, min_confidence=0.0)
+    return spots, depth[0]
+
+
+def fit_plane(spots, depths, n: int, *, keep: int | None = None) -> dict:
+    """Least-squares plane ``z = c0 + cx X + cy Y`` through spot depths (X right, Y up,
+    pixels from the centre). With ``keep`` < K: least trimmed squares, the best plane
+    through any ``keep`` of the spots (the others reported as outliers).
+
+    Returns coef, rms residual, its fraction of the depth range, the tilt across the
+    spots (|grad z| times their extent) and the outlier indices."""
+    import itertools
+    spots = np.asarray(spots, dtype=np.float64)
+    z = np.asarray(depths, dtype=np.float64)
+    X, Y = spots[:, 1] - (n - 1) / 2, (n - 1) / 2 - spots[:, 0]
+    A = np.stack([np.ones_like(X), X, Y], 1)
+    keep = len(z) if keep is None else int(keep)
+    best = None
+    for subset in itertools.combinations(range(len(z)), keep):
+        s = list(subset)
+        coef = np.linalg.lstsq(A[s], z[s], rcond=None)[0]
+        rms = float(np.sqrt(np.mean((z[s] - A[s] @ coef) ** 2)))
+        if best is None or rms < best[0]:
+            best = (rms, coef, s)
+    rms, coef, s = best
+    extent = float(max(np.ptp(X[s]), np.ptp(Y[s])))
+    return {"coef": coef.tolist(), "rms": rms, "rms_fraction": rms / max(float(np.ptp(z[s])), 1e-12),
+            "tilt": float(np.hypot(coef[1], coef[2]) * extent), "depth_range": float(np.ptp(z[s])),
+            "outliers": sorted(set(range(len(z))) - set(s))}

@@ -196,22 +196,39 @@ def predicted_shift(geometry: LiftGeometry, offsets) -> tuple[float, float]:
     return float(sol[0]), float(sol[1])
 
 
-def phase_correlation(image, reference) -> np.ndarray:
-    """Shift (dy_rows, dx_cols) that moves ``reference`` onto ``image`` (integer peak +
-    sub-pixel from its larger neighbour), batched: (..., N, N), (N, N) or (..., N, N) -> (..., 2)."""
+def disc_taper(n: int) -> np.ndarray:
+    """1 inside 0.35 N of the centre, falling linearly to 0 at 0.45 N: keeps the edge of a
+    lenslet's field of view (the same in every slice) out of a correlation. (N, N)."""
+    c = np.arange(n) - (n - 1) / 2
+    r = np.sqrt(c[:, None] ** 2 + c[None, :] ** 2)
+    return np.clip((0.45 * n - r) / (0.1 * n), 0, 1)
+
+
+def phase_correlation(image, reference, whiten: float = 0.5, taper: bool = True) -> np.ndarray:
+    """Shift (dy_rows, dx_cols) that moves ``reference`` onto ``image``, batched:
+    (..., N, N) against (N, N) or (..., N, N) -> (..., 2).
+
+    The cross-power spectrum is divided by its magnitude to the power ``whiten`` (1: pure
+    phase correlation, 0: plain cross-correlation; 0.5 resists both the fixed pattern of
+    sparse-view artefacts and low-contrast drift); ``taper`` applies :func:`disc_taper`
+    first. Integer peak plus a parabola through it and its neighbours."""
     a = torch.as_tensor(np.asarray(image, dtype=np.float64))
     b = torch.as_tensor(np.asarray(reference, dtype=np.float64))
+    if taper:
+        w = torch.from_numpy(disc_taper(a.shape[-1]))
+        a, b = a * w, b * w
+    a = a - a.mean((-2, -1), keepdim=True)
+    b = b - b.mean((-2, -1), keepdim=True)
     cross = torch.fft.fft2(a) * torch.fft.fft2(b).conj()
-    r = torch.fft.ifft2(cross / cross.abs().clamp_min(1e-12)).real
+    r = torch.fft.ifft2(cross / cross.abs().clamp_min(1e-12) ** float(whiten)).real
     n0, n1 = r.shape[-2:]
     flat = r.reshape(*r.shape[:-2], -1).argmax(-1)
     i0, i1 = flat // n1, flat % n1
 
-    def refine(axis_len, i, get):      # the peak is a sinc: r(1) / (r(1) + r(0)) is its offset (Foroosh)
+    def refine(axis_len, i, get):
         fm, f0, fp = get(-1), get(0), get(1)
-        side = torch.where(fp >= fm, torch.ones_like(f0), -torch.ones_like(f0))
-        f1 = torch.where(fp >= fm, fp, fm).clamp_min(0)
-        sub = side * f1 / (f1 + f0).clamp_min(1e-30)
+        den = fm - 2 * f0 + fp
+        sub = torch.where(den < 0, 0.5 * (fm - fp) / den, torch.zeros_like(den)).clamp(-0.5, 0.5)
         pos = i.to(torch.float64) + sub
         return torch.where(pos > axis_len / 2, pos - axis_len, pos)
     val = lambda di, dj: r.reshape(*r.shape[:-2], -1).gather(   # noqa: E731
@@ -237,10 +254,14 @@ def coregister(stack, shifts) -> np.ndarray:
     return translate(stack, -np.asarray(shifts, dtype=np.float64))
 
 
-def ncc(a, b) -> np.ndarray:
-    """Normalised cross-correlation of image pairs (..., N, N) -> (...)."""
+def ncc(a, b, mask=None) -> np.ndarray:
+    """Normalised cross-correlation of image pairs (..., N, N) -> (...), over ``mask``
+    (N, N) bool where given (e.g. ``disc_taper(N) == 1``, away from what a shift wraps)."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    a = a - a.mean((-2, -1), keepdims=True)
-    b = b - b.mean((-2, -1), keepdims=True)
-    return (a * b).sum((-2, -1)) / np.maximum(np.sqrt((a * a).sum((-2, -1)) * (b * b).sum((-2, -1))), 1e-30)
+    a, b = np.broadcast_arrays(a, b)
+    m = np.ones(a.shape[-2:], bool) if mask is None else np.asarray(mask, bool)
+    a, b = a[..., m], b[..., m]
+    a = a - a.mean(-1, keepdims=True)
+    b = b - b.mean(-1, keepdims=True)
+    return (a * b).sum(-1) / np.maximum(np.sqrt((a * a).sum(-1) * (b * b).sum(-1)), 1e-30)

@@ -1,0 +1,44 @@
+"""The light field on the authors' captures (../shared/lift-data; skipped when absent)."""
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lift_dl.io import load_capture
+from lift_dl.lightfield import focus as fm
+from lift_dl.lightfield.calibration import calibration_shears
+from lift_dl.lightfield.refocus import capture_planes, focal_stack
+
+DATA = Path(os.environ.get("LIFT_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "lift-data"))
+if not (DATA / "LIF").is_dir():
+    pytest.skip(f"the LIFT captures are not at {DATA} (set LIFT_DATA to their folder)", allow_module_level=True)
+LIF = DATA / "LIF"
+
+
+@pytest.mark.slow
+def test_dof_helical_fibre_refocus_only_shifts_the_image():
+    """Supplementary Fig. 4: across the calibrated depth range the DOF camera's refocused
+    helix (time-integrated) is the same image, shifted along y."""
+    cap = load_capture(LIF / "DOF_Ver" / "HelicalFiber" / "HelicalFiber.mat", LIF / "DOF_Ver" / "Calib_Res.mat")
+    line = cap.corrected().sum(0, keepdims=True)
+    cal = calibration_shears(cap.calibration)
+    shears = np.linspace(cal.min(), cal.max(), 3)
+    planes = capture_planes("fista", cap.calibration, line.shape[1], shears, support="disc", iterations=20)
+    stack = next(focal_stack(planes, line, progress=False))[0]
+    shifts = fm.phase_correlation(stack, stack[1])
+    assert abs(shifts[0, 0] - shifts[2, 0]) > 8                        # it does move (rows)
+    assert np.all(np.abs(shifts[:, 1]) < 2)                            # along y only
+    inner = fm.disc_taper(stack.shape[-1]) == 1
+    assert np.all(fm.ncc(stack, stack[1], inner)[[0, 2]] < 0.95)       # unregistered: different
+    assert np.all(fm.ncc(fm.coregister(stack, shifts), stack[1], inner) >= 0.9)
+
+
+def test_calibrated_shears_and_range_of_the_depth_sense_camera():
+    from lift_dl.io.capture import load_calibration
+    from lift_dl.lightfield.calibration import check_in_range
+    calib = load_calibration(LIF / "DeSense_Ver" / "Calib_Res.mat")
+    s = calibration_shears(calib)
+    assert s.shape == (6,) and np.all(np.diff(s) < 0) and abs(s[2]) < 0.1   # column 2 is sub_img_cnt's depth
+    with pytest.raises(ValueError, match="outside the depth range"):
+        check_in_range([s.min() - 2], calib)
