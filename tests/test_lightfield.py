@@ -261,3 +261,22 @@ def test_depth_cli_errors(tmp_path, capsys, argv, msg):
     args = ["depth", "--input", str(src), "--output", str(tmp_path / "d.h5"), *argv]
     assert lift(args) == 2
     assert msg in capsys.readouterr().err and not (tmp_path / "d.h5").exists()
+
+
+def test_dann_refocuses_through_onnx_by_shifting_the_data(tmp_path):
+    """No retraining: the exported model sees the data moved by s * u_i."""
+    from lift_dl.export import export_onnx
+    from lift_dl.models import DANN
+    g = LiftGeometry.preset("lift7_depth", 32)
+    model = DANN(g, {"depth": 2, "base_width": 8}).eval()
+    export_onnx(model, tmp_path / "m.onnx")
+    src = tmp_path / "s.h5"
+    sim = simulate("point", g, depth=1.0)
+    write_simulation(src, sim)
+    out = tmp_path / "d.h5"
+    assert lift(["depth", "--input", str(src), "--method", "onnx", "--model", str(tmp_path / "m.onnx"),
+                 "--shears", "0,1,2", "--output", str(out)]) == 0
+    with h5py.File(out, "r") as fh, torch.no_grad():
+        want = model(shift_sinogram(torch.from_numpy(sim["frames"]), lenslet_offsets(g, 1.0)))
+        assert np.allclose(fh["stack"][0, 1], want[0].numpy(), atol=1e-4)
+        assert fh["depth"].shape == (1, 32, 32)

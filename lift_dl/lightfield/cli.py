@@ -37,6 +37,12 @@ def parse_shears(text: str) -> np.ndarray:
         raise ValueError(f"--shears must be a:b:step (step > 0) or a list of numbers, got {text!r}") from None
 
 
+def _stride(every: int) -> int:
+    if every < 1:
+        raise ValueError(f"--every must be a positive integer, got {every}")
+    return every
+
+
 def lenslets_main(argv: list[str]) -> int:
     """``lift lenslets --angles "..." [--positions "..."] [--search] [--json]``."""
     p = argparse.ArgumentParser(prog="lift lenslets", description="lenslet arrangement analysis (Eqs. 9-10)")
@@ -77,6 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dof", action="store_true", help="DOF-version shear s*tan(theta_i) instead of s*u_i")
     p.add_argument("--mode", choices=("operator", "shift"), help="refocus by sheared operator or shifted data")
     p.add_argument("--rows", help="time rows a:b of a transient input (default all)")
+    p.add_argument("--every", type=int, default=1, help="keep every k-th of those rows (default 1)")
     p.add_argument("--iterations", type=int, help="FISTA iterations (default 30)")
     p.add_argument("--measure", default="sml", choices=fm.MEASURES)
     p.add_argument("--window", type=int, default=5)
@@ -109,14 +116,16 @@ def _inputs(args):
         capture = load_capture(path, args.calibration)
         calib = capture.calibration
         image = capture.corrected()
-        image = image[parse_rows(args.rows, capture.n_rows)]
+        rows = parse_rows(args.rows, capture.n_rows)
+        image = image[rows][::_stride(args.every)]
         cal = calibration_shears(calib)
         shears = (np.linspace(cal.min(), cal.max(), 7) if args.shears is None else parse_shears(args.shears))
         check_in_range(shears, calib)
         opts.setdefault("iterations", 30 if capture.transient else 50)
         planes = capture_planes(args.method, calib, image.shape[1], shears, support="disc", **opts)
         return planes, image, None, {"source": str(path), "calibration": calib.source,
-                                     "calibration_shears": cal.tolist()}
+                                     "calibration_shears": cal.tolist(), "rows": [rows.start, rows.stop],
+                                     "every": args.every}
     from ..io import read_frames
     frames = read_frames(path)
     geometry = None
@@ -130,9 +139,9 @@ def _inputs(args):
         attrs["scene"] = str(frames.file.attrs.get("scene", ""))
     if geometry is None and args.method not in ("onnx", "torch"):
         raise ValueError(f"{path} carries no geometry: give --geometry")
-    if args.rows:
+    if args.rows or args.every != 1:
         from ..infer.cli import parse_rows
-        frames = frames[parse_rows(args.rows, frames.shape[0])]
+        frames = frames[parse_rows(args.rows, frames.shape[0])][::_stride(args.every)]
     frames = np.asarray(frames, dtype=np.float32)
     shears = parse_shears(args.shears or "-3:3:1")
     planes = sinogram_planes(args.method, geometry, shears, mode=args.mode, dof=args.dof, **opts)

@@ -16,6 +16,7 @@ from ..geometry import LiftGeometry
 
 MEASURES = ("sml", "tenengrad", "variance")
 DENOISERS = ("none", "gaussian", "bm3d")
+BM3D_MIN_SIGMA = 0.05  # relative to a slice's range
 
 
 def _stack(x, name: str = "stack") -> torch.Tensor:
@@ -148,8 +149,10 @@ def denoise(stack, method: str = "gaussian", sigma: float | None = None) -> np.n
 
     ``"gaussian"``: a Gaussian filter of ``sigma`` pixels (default 1), batched;
     ``"bm3d"``: BM3D (PyPI ``bm3d``) per slice with noise level ``sigma`` relative to the
-    slice's value range (default: estimated from the slice's finest wavelet detail by the
-    median absolute deviation); ``"none"``: unchanged. (..., D, N, N) -> same, float32."""
+    slice's value range (default: the median absolute deviation of the slice's finest
+    diagonal detail, at least :data:`BM3D_MIN_SIGMA`: refocusing artefacts, not only
+    noise, are what it is there to attenuate, and a sparse FISTA slice has a MAD near 0);
+    ``"none"``: unchanged. (..., D, N, N) -> same, float32."""
     s = _stack(stack).to(torch.float32)
     if method not in DENOISERS:
         raise ValueError(f"unknown denoiser {method!r}; known: {', '.join(DENOISERS)}")
@@ -171,7 +174,7 @@ def denoise(stack, method: str = "gaussian", sigma: float | None = None) -> np.n
             continue
         z = (img - lo) / (hi - lo)
         sd = sigma if sigma is not None else _mad_sigma(z)
-        out[i] = bm3d.bm3d(z, max(sd, 1e-4)) * (hi - lo) + lo
+        out[i] = bm3d.bm3d(z, max(sd, BM3D_MIN_SIGMA)) * (hi - lo) + lo
     return out.reshape(s.shape).astype(np.float32)
 
 

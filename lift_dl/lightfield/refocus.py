@@ -127,12 +127,23 @@ def sinogram_planes(method: str, geometry: LiftGeometry, shears, *, mode: str | 
 def capture_planes(method: str, calibration, sensor_length: int, shears, *, depth: int | None = None,
                    resample_windows: bool = False, **options) -> list[Plane]:
     """Planes for capture sensor lines (T, L): each shear moves the lenslet windows
-    (:class:`CaptureLayout`), and the reconstruction leaves unmeasured bins out."""
+    (:class:`CaptureLayout`), and the reconstruction leaves unmeasured bins out. A learned
+    backend (fixed to the shear-0 camera) gets the shear-0 windows' sinograms shifted by
+    ``s * u_i`` instead (:func:`shift_sinogram`)."""
     from ..io.capture import CaptureLayout
     shears = check_shears(shears)
     options.setdefault("progress", False)
     widths = calibration.window_widths()
     planes = []
+    if method in LEARNED:
+        lay = CaptureLayout(calibration, sensor_length, depth=depth, resample_windows=resample_windows)
+        options.pop("support", None)
+        rec = make_reconstructor(method, lay.geometry, **options)
+
+        def cutter(s):
+            off = lenslet_offsets(lay.geometry, s)
+            return lambda f: shift_sinogram(torch.from_numpy(lay.sinograms(f)), off).numpy()
+        return [Plane(s, rec, cutter(s)) for s in shears]
     for s in shears:
         centres = calibration.lenslet_centers(depth, s)
         lo, hi = centres - widths / 2, centres + widths / 2
