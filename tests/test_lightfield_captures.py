@@ -32,6 +32,12 @@ def test_dof_helical_fibre_refocus_only_shifts_the_image():
     inner = fm.disc_taper(stack.shape[-1]) == 1
     assert np.all(fm.ncc(stack, stack[1], inner)[[0, 2]] < 0.95)       # unregistered: different
     assert np.all(fm.ncc(fm.coregister(stack, shifts), stack[1], inner) >= 0.9)
+    # the shift Eq. 8 predicts for the DOF lenslets (least squares over the views)
+    from lift_dl.io.capture import CaptureLayout
+    from lift_dl.lightfield.refocus import lenslet_offsets
+    g = CaptureLayout(cap.calibration, line.shape[1]).geometry
+    predicted = [fm.predicted_shift(g, lenslet_offsets(g, s - shears[1]))[1] for s in shears]
+    assert shifts[:, 0] == pytest.approx(predicted, abs=1.5)
 
 
 def test_calibrated_shears_and_range_of_the_depth_sense_camera():
