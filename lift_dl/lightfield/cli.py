@@ -113,6 +113,9 @@ def _inputs(args):
         from ..infer.cli import parse_rows
         from ..io import load_capture
         from .calibration import calibration_shears, check_in_range
+        if args.dof or args.mode:
+            raise ValueError("--dof and --mode apply to sinogram frames; a capture is refocused by moving "
+                             "its lenslet windows (s * u_i), learned backends by shifting the data")
         capture = load_capture(path, args.calibration)
         calib = capture.calibration
         image = capture.corrected()

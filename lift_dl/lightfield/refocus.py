@@ -174,14 +174,21 @@ def check_shears(shears) -> np.ndarray:
 def focal_stack(planes: list[Plane], frames, chunk: int = 16, progress: bool = True):
     """Reconstruct every plane for chunks of frames; yields (t, D, N, N) float32 blocks.
 
-    Memory stays bounded by ``chunk`` frames whatever T is."""
+    Memory stays bounded by ``chunk`` frames whatever T is. Planes that share one
+    reconstructor (shift mode) go through it in one batch of t * D sinograms."""
     from tqdm.auto import tqdm
     n = len(frames)
     with tqdm(total=n, unit="frame", desc=f"focal stack ({len(planes)} planes)",
               disable=not progress, leave=False) as bar:
         for start in range(0, n, chunk):
             block = np.asarray(frames[start:start + chunk])
-            yield np.stack([p.reconstructor(p.cut(block)) for p in planes], 1)
+            rec = planes[0].reconstructor
+            if all(p.reconstructor is rec for p in planes):
+                sino = np.stack([p.cut(block) for p in planes], 1)             # (t, D, V, B)
+                n = rec.geometry.image_size
+                yield rec(sino.reshape(-1, *sino.shape[2:])).reshape(*sino.shape[:2], n, n)
+            else:
+                yield np.stack([p.reconstructor(p.cut(block)) for p in planes], 1)
             bar.update(len(block))
 
 
