@@ -48,3 +48,13 @@ def test_calibrated_shears_and_range_of_the_depth_sense_camera():
     assert s.shape == (6,) and np.all(np.diff(s) < 0) and abs(s[2]) < 0.1   # column 2 is sub_img_cnt's depth
     with pytest.raises(ValueError, match="outside the depth range"):
         check_in_range([s.min() - 2], calib)
+
+
+def test_b_opt_cross_check():
+    from lift_dl.io.capture import load_calibration
+    from lift_dl.lightfield.calibration import b_opt_report, read_b_opt
+    path = LIF / "DeSense_Ver" / "Calib_Res.mat"
+    rep = b_opt_report(read_b_opt(path), load_calibration(path))
+    assert rep["b_opt"][2] == pytest.approx(rep["paper_accuracy_mm"], rel=0.05)   # ~2 mm, Note 3.4
+    d = np.array(rep["depth_if_D_a"])
+    assert np.all(np.diff(d) > 0) and 100 < d.min() < d.max() < 115       # the README's 103..113 mm

@@ -95,8 +95,20 @@ def check_in_range(shears, calibration, margin: float = 0.5) -> None:
                          f"from its cntx_depth planes, +-{margin})")
 
 
+def read_b_opt(path) -> np.ndarray:
+    """The authors' ``b_opt`` (3,) from a ``Calib_Res`` file."""
+    from pathlib import Path
+    from ..io.capture import _field, _load_mat
+    struct = _load_mat(Path(path)).get("Calib_Res")
+    if struct is None or "b_opt" not in (struct.dtype.names or ()):
+        raise ValueError(f"{path} holds no Calib_Res.b_opt")
+    return np.asarray(_field(struct.reshape(-1)[0], "b_opt"), dtype=np.float64).reshape(-1)
+
+
 def b_opt_report(b_opt, calibration) -> dict:
-    """The authors' ``b_opt`` beside what the calibration itself says (see README)."""
+    """The authors' ``b_opt`` beside what the calibration itself says: the ``cntx_depth``
+    planes' shears and outer spacings L (mm), the depths b_opt gives them when read as
+    (D, a) of Eq. 11, and the paper's accuracy estimate m^2 f / N_x (m 18, f 8 mm, N_x 1200)."""
     b = np.asarray(b_opt, dtype=np.float64).reshape(-1)
     L = outer_spacing(calibration) * (calibration.pixel_size or 1.0)
     fit = DepthFit(float(b[0]), float(b[1]))

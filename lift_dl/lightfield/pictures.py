@@ -4,6 +4,7 @@ intensity projection over time, a depth-coded MIP and the depth of the brightest
 against time (z against t)."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -25,8 +26,7 @@ def save_depth_montage(depth_file, path) -> Path:
         aif, depth, conf = fh["all_in_focus"], fh["depth"], fh["confidence"]
         energy, mip, peak = summarize(aif)
         k = int(np.argmax(energy))
-        planes = np.asarray(fh.attrs["planes"] if not isinstance(fh.attrs["planes"], str)
-                            else __import__("json").loads(fh.attrs["planes"]))
+        planes = np.asarray(json.loads(fh.attrs["planes"]), dtype=np.float64)   # lists are stored as JSON
         unit = fh.attrs.get("depth_unit", "shear")
         stack = np.asarray(fh["stack"][k]) if "stack" in fh else None
         a, d, c = np.asarray(aif[k]), np.asarray(depth[k]), np.asarray(conf[k])
