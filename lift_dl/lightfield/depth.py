@@ -45,7 +45,8 @@ class DepthOptions:
 
 def plane_shifts(stack: np.ndarray, planes: list[Plane], how: str, geometry: LiftGeometry | None,
                  dof: bool = False) -> np.ndarray:
-    """Shift (dy_rows, dx_cols) of every slice against the unsheared image: (t, D, 2)."""
+    """Shift (dy_rows, dx_cols) of every slice, (t, D, 2): predicted (Eq. 8) against shear 0, or
+    measured by correlation against the middle plane."""
     t, d = stack.shape[:2]
     if how == "none":
         return np.zeros((t, d, 2))
