@@ -14,6 +14,7 @@ COMMANDS = {
     "check-stability": ("lift_dl.stability:main", "stiff and extreme cases, as a table"),
     "report": ("lift_dl.report.cli:main", "reports: error-runtime | ablation"),
     "reconstruct": ("lift_dl.infer.cli:main", "captures or frame files -> datacube (FISTA, FBP, ONNX, torch)"),
+    "nlos": ("lift_dl.nlos.cli:main", "non-line-of-sight: simulate | reconstruct | sweep"),
 }
 
 
