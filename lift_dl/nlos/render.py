@@ -80,7 +80,7 @@ def make_scene(name: str, depth: float, size: float = 0.4, samples: int = 48,
         offset: (x, y) of the scene centre, metres.
     """
     if not (math.isfinite(depth) and depth > 0):
-        raise ValueError(f"the scene depth must be > 0 m (in front of the wall), got {depth}")
+        raise ValueError(f"the scene lies behind the wall: depth must be > 0 m (in front of it), got {depth}")
     if not (size > 0 and int(samples) == samples and samples >= 2):
         raise ValueError(f"size must be > 0 and samples an integer >= 2, got {size}, {samples}")
     ox, oy = (float(v) for v in offset)
