@@ -168,7 +168,7 @@ def bench_inference(image_size: int = 128, frames: int = 1000, fista_frames: int
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="lift bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=["operator", "fista", "inference", "data"])
+    p.add_argument("what", choices=["operator", "fista", "inference", "data", "nlos"])
     p.add_argument("--checkpoint", nargs="*", help="inference: trained DANN checkpoints, one camera "
                    "(default: untrained model=dann and model=dann_fast, same speed as trained)")
     p.add_argument("--memory-frames", type=int, nargs="*", default=[1000, 10000])
@@ -177,6 +177,8 @@ def main(argv: list[str]) -> int:
     args, rest = p.parse_known_args(argv)
     if args.what == "data":
         return importlib.import_module("lift_dl.data.bench").main(rest)
+    if args.what == "nlos":
+        return importlib.import_module("lift_dl.nlos.bench").main(rest)
     if args.what == "operator":
         print(f"LIFT operator, N={args.image_size}, 7 views over [-45, 45] deg, "
               f"{torch.get_num_threads()} threads (per-frame times, microseconds;")

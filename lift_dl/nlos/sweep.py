@@ -1,0 +1,128 @@
+"""Projections x photons against point scanning (Supplementary Figs. 10-12).
+
+For one rendered scene: point scanning (PS) is the wall cube itself with Poisson noise at
+the maximum count; LIFT-n measures the wall with n projections, Poisson noise at the same
+maximum count in the measurements, and reconstructs the cube by FISTA-TV. Every wall cube
+goes through the same fast-RSD phasor field. Scores against the noiseless wall cube and the
+depth MIP of its hidden volume (both scaled to the reference's peak): PSNR over the whole
+cube, SSIM averaged over the time bins that hold light, PSNR / SSIM of the depth MIP.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from ..files import atomic_savefig, atomic_write_text
+from ..metrics import psnr, ssim
+from .phasor import PhasorSetup, reconstruct_lattice
+from .render import poisson
+from .simulate import simulate
+from .wall import measure, nlos_geometry, reconstruct_wall, wall_to_frames
+
+COLUMNS = ("acquisition", "views", "photons", "wall_psnr", "wall_ssim", "mip_psnr", "mip_ssim", "seconds")
+
+
+def _scores(cube: np.ndarray, ref: np.ndarray, mip: np.ndarray, ref_mip: np.ndarray) -> dict:
+    peak = float(ref.max())
+    a, b = torch.from_numpy(cube / peak).clamp(0, 1), torch.from_numpy(ref / peak)
+    fa, fb = wall_to_frames(a.double()), wall_to_frames(b.double())
+    lit = fb.flatten(1).sum(1) >= 0.05 * float(fb.flatten(1).sum(1).max())
+    m, r = torch.from_numpy(mip / mip.max()), torch.from_numpy(ref_mip / ref_mip.max())
+    return {"wall_psnr": float(10 * torch.log10(1.0 / (a.double() - b.double()).pow(2).mean())),
+            "wall_ssim": float(ssim(fa[lit], fb[lit]).mean()),
+            "mip_psnr": float(psnr(m[None], r[None])[0]), "mip_ssim": float(ssim(m[None], r[None])[0])}
+
+
+def sweep(scene: str, views: list[int], photons: list[float], *, depth: float = 0.5, wall_size: float = 1.0,
+          grid: int = 32, dt: float = 10e-12, iterations: int = 30, weight: float = 0.02, seed: int = 0,
+          progress: bool = True) -> tuple[list[dict], dict]:
+    """Rows of :data:`COLUMNS` and the MIPs shown in the plot ({(acq, views, photons): (Y, X)})."""
+    for n in views:
+        nlos_geometry(n, grid)                       # reject a bad view count before the long work
+    sim = simulate(scene, depth, wall_size=wall_size, grid=grid, views=None, dt=dt, seed=seed)
+    ref = sim.wall.astype(np.float64)
+    setup = PhasorSetup(dt=sim.setup.dt, t0=sim.setup.t0, laser=sim.setup.laser3, wavelength=8 * sim.grid.voxel)
+    a0 = float(sim.setup.axis()[0])
+
+    def hidden_mip(cube):
+        vol = reconstruct_lattice(torch.from_numpy(np.ascontiguousarray(cube, dtype=np.float32)),
+                                  sim.setup.spacing, (a0, a0), sim.grid, setup, "rsd")
+        return vol.numpy().max(0)
+
+    ref_mip = hidden_mip(ref)
+    mips = {("reference", 0, 0.0): ref_mip}
+    rows = []
+    gen = torch.Generator().manual_seed(int(seed))
+    jobs = [("PS", 0, p) for p in photons] + [("LIFT", n, p) for n in views for p in photons]
+    for acq, n, p in tqdm(jobs, desc="nlos sweep", disable=not progress):
+        start = time.perf_counter()
+        if acq == "PS":
+            noisy = poisson(torch.from_numpy(ref), p, gen)
+            cube = (noisy * (float(ref.max()) / p)).numpy()
+        else:
+            g = nlos_geometry(n, grid)
+            y, scale = measure(g, torch.from_numpy(ref), p, gen)
+            cube = reconstruct_wall(y, g, weight=weight, iterations=iterations) / scale
+        mip = hidden_mip(cube)
+        rows.append({"acquisition": acq, "views": n, "photons": p, **_scores(cube, ref, mip, ref_mip),
+                     "seconds": time.perf_counter() - start})
+        mips[(acq, n, p)] = mip
+    return rows, mips
+
+
+def write_sweep(out: Path, rows: list[dict], mips: dict, title: str) -> dict:
+    """``nlos_sweep.csv``, ``.md`` (table) and ``.png`` (MIPs: rows acquisitions, columns photons)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    out.mkdir(parents=True, exist_ok=True)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=COLUMNS)
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in r.items()})
+    atomic_write_text(out / "nlos_sweep.csv", buf.getvalue())
+    lines = [f"# {title}", "", "| acquisition | views | photons | wall PSNR (dB) | wall SSIM | MIP PSNR (dB) | "
+             "MIP SSIM | s |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['acquisition']} | {r['views'] or '-'} | {r['photons']:g} | {r['wall_psnr']:.2f} | "
+                     f"{r['wall_ssim']:.3f} | {r['mip_psnr']:.2f} | {r['mip_ssim']:.3f} | {r['seconds']:.1f} |")
+    atomic_write_text(out / "nlos_sweep.md", "\n".join(lines) + "\n")
+    photons = sorted({r["photons"] for r in rows})
+    acqs = list(dict.fromkeys((r["acquisition"], r["views"]) for r in rows))
+    fig, axes = plt.subplots(len(acqs), len(photons) + 1, figsize=(2.2 * (len(photons) + 1), 2.2 * len(acqs)),
+                             squeeze=False, constrained_layout=True)
+    ref = mips[("reference", 0, 0.0)]
+    for i, (acq, n) in enumerate(acqs):
+        axes[i, 0].imshow(ref, origin="lower", cmap="hot")
+        axes[i, 0].set_title("noiseless PS" if i == 0 else "", fontsize=8)
+        axes[i, 0].set_ylabel(acq if acq == "PS" else f"LIFT-{n}")
+        for j, p in enumerate(photons):
+            ax = axes[i, j + 1]
+            ax.imshow(mips[(acq, n, p)], origin="lower", cmap="hot")
+            r = next(r for r in rows if (r["acquisition"], r["views"], r["photons"]) == (acq, n, p))
+            ax.set_title(f"{p:g} ph: {r['mip_ssim']:.2f}", fontsize=8)
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(f"{title} (depth MIP, title: photons, MIP SSIM)")
+    atomic_savefig(fig, out / "nlos_sweep.png")
+    plt.close(fig)
+    return {"csv": str(out / "nlos_sweep.csv"), "md": str(out / "nlos_sweep.md"), "png": str(out / "nlos_sweep.png")}
+
+
+def run_sweep(args) -> dict:
+    """``lift nlos sweep`` (see :func:`lift_dl.nlos.cli.build_parser`)."""
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"output {out} exists and is not a folder")
+    rows, mips = sweep(args.scene, args.views, args.photons, depth=args.depth, wall_size=args.wall_size,
+                       grid=args.grid, dt=args.dt * 1e-12, iterations=args.iterations, weight=args.tv_weight,
+                       seed=args.seed)
+    return write_sweep(out, rows, mips, f"{args.scene}, {args.grid}x{args.grid} wall, depth {args.depth} m")
