@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -261,3 +262,20 @@ def test_bad_nlos_mat_without_calibration_fields(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "lacks the NLOS field(s)" in err and "grid_pos" in err
     assert not (tmp_path / "h.h5").exists()
+
+
+def test_sweep_writes_table_csv_and_plot(tmp_path):
+    from lift_dl.nlos.sweep import COLUMNS, sweep, write_sweep
+    rows, mips = sweep("letter_T", [7, 14], [50.0, 5000.0], depth=0.3, wall_size=0.6, grid=16, dt=20e-12,
+                       iterations=10, progress=False)
+    assert len(rows) == 6 and all(set(COLUMNS) == set(r) for r in rows)
+    score = {(r["acquisition"], r["views"], r["photons"]): r for r in rows}
+    for acq, n in (("PS", 0), ("LIFT", 7), ("LIFT", 14)):
+        assert score[(acq, n, 5000.0)]["wall_psnr"] > score[(acq, n, 50.0)]["wall_psnr"]   # more photons help
+    assert score[("LIFT", 14, 5000.0)]["wall_psnr"] > score[("LIFT", 7, 5000.0)]["wall_psnr"]  # more views help
+    files = write_sweep(tmp_path / "out", rows, mips, "test")
+    text = (tmp_path / "out" / "nlos_sweep.csv").read_text().splitlines()
+    assert text[0].split(",") == list(COLUMNS) and len(text) == 7
+    assert all(Path(f).stat().st_size > 0 for f in files.values())
+    with pytest.raises(ValueError, match="multiple of 7"):
+        sweep("letter_T", [10], [100.0], grid=16)

@@ -64,3 +64,26 @@ def save_hidden_png(path, volume: np.ndarray, grid: VolumeGrid, title: str = "",
     out = atomic_savefig(fig, path)
     plt.close(fig)
     return out
+
+
+def template_correlation(mip: np.ndarray, letter: str, sizes=None, mirror: bool = True) -> dict:
+    """Best normalised cross-correlation of a depth MIP (Y, X; y up) with a rendered letter
+    over positions (every pixel) and template sizes (default 15-90 % of the MIP's side),
+    upright and, with ``mirror``, left-right mirrored (the view through the wall from the
+    hidden side). Returns ``{"correlation", "size", "row", "col", "mirrored"}``."""
+    from skimage.feature import match_template
+    from .render import letter_mask
+    mip = np.asarray(mip, dtype=np.float64)
+    side = min(mip.shape)
+    sizes = np.unique(np.linspace(0.15 * side, 0.9 * side, 16).astype(int)) if sizes is None else sizes
+    best = {"correlation": -1.0}
+    for size in sizes:
+        base = np.flipud(letter_mask(letter, int(size))).astype(np.float64)   # y up, as the MIP
+        for mirrored in (False, True) if mirror else (False,):
+            tmpl = base[:, ::-1] if mirrored else base
+            ncc = match_template(mip, tmpl)
+            r, c = np.unravel_index(int(ncc.argmax()), ncc.shape)
+            if ncc[r, c] > best["correlation"]:
+                best = {"correlation": float(ncc[r, c]), "size": int(size), "row": int(r), "col": int(c),
+                        "mirrored": mirrored}
+    return best

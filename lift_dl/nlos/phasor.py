@@ -28,7 +28,7 @@ import torch
 from tqdm.auto import tqdm
 
 C = 299_792_458.0  # m/s
-_VOXEL_BLOCK_ELEMS = 1 << 16  # voxel x wall-point pairs per backprojection block
+_VOXEL_BLOCK, _WALL_CHUNK = 4096, 64  # backprojection work unit: voxels x wall points
 
 
 @dataclass(frozen=True)
@@ -114,10 +114,10 @@ class PhasorSetup:
 
 
 def _kernel_spectrum(setup: PhasorSetup, n: int) -> tuple[int, np.ndarray]:
-    """FFT length L (a power of two >= n + kernel) and the kernel's spectrum (L,), the kernel
+    """FFT length L (a multiple of 256, >= n + kernel) and the kernel's spectrum (L,), the kernel
     stored circularly (negative tau at the end) so the convolution keeps time zero."""
     kern = phasor_kernel(setup.wavelength_bins, setup.cycles)
-    length = 1 << (n + kern.size - 1).bit_length()
+    length = -(-(n + kern.size) // 256) * 256   # the kept frequencies grow with L: no power-of-two padding
     half = kern.size // 2
     circ = np.zeros(length, dtype=np.complex128)
     circ[:half + 1] = kern[half:]
@@ -189,36 +189,41 @@ def backprojection(wall, wall_pos, normal, grid: VolumeGrid, setup: PhasorSetup,
     length_needed = _max_delay_bins(pts, np.asarray(wall_pos), setup)
     field = phasor_field(wall, setup, max(0, length_needed - wall.shape[-1]))   # (P, L) complex
     n_wall, length = field.shape
-    re, im = field.real.contiguous().reshape(-1), field.imag.contiguous().reshape(-1)
-    base = (torch.arange(n_wall, device=dev) * length)[None, :]
-    px, py, pz = (pos[:, i][None, :] for i in range(3))
+    re, im = field.real.contiguous(), field.imag.contiguous()
     inv_bin = 1.0 / setup.bin_length
     laser = torch.as_tensor(setup.laser, dtype=rdtype, device=dev)
     vox = torch.as_tensor(pts.reshape(-1, 3), dtype=rdtype, device=dev)
     t_vox = setup.t0 + (vox - laser).norm(dim=-1) * inv_bin                  # (voxels,)
     out = torch.empty(vox.shape[0], dtype=rdtype, device=dev)
-    block = max(1, _VOXEL_BLOCK_ELEMS // n_wall)
-    for s in tqdm(range(0, vox.shape[0], block), desc="backprojection", disable=not progress, leave=False):
-        v = vox[s:s + block]
-        dx, dy, dz = v[:, 0:1] - px, v[:, 1:2] - py, v[:, 2:3] - pz           # (b, P)
-        r = (dx * dx + dy * dy + dz * dz).sqrt_()
-        cos = (dx * nrm[0] + dy * nrm[1] + dz * nrm[2]).div_(r.clamp_min(1e-12))
-        tau = r.mul_(inv_bin).add_(t_vox[s:s + block, None])
-        i0 = tau.floor()
-        frac = tau.sub_(i0)
-        inside = (i0 >= 0) & (i0 < length - 1)
-        cos = cos.masked_fill_(~inside, 0.0)
-        idx = (i0.long().clamp_(0, length - 2) + base).reshape(-1)
-        w1 = (frac * cos).reshape(-1)
-        w0 = cos.reshape(-1) - w1
-        vr = (re.take(idx) * w0).addcmul_(re.take(idx + 1), w1).reshape(r.shape)
-        vi = (im.take(idx) * w0).addcmul_(im.take(idx + 1), w1).reshape(r.shape)
-        mag2 = vr.sum(1).square() + vi.sum(1).square()
+    # blocks of voxels x chunks of wall points: a chunk's field rows stay in cache for the gathers
+    for s in tqdm(range(0, vox.shape[0], _VOXEL_BLOCK), desc="backprojection", disable=not progress, leave=False):
+        v, tv = vox[s:s + _VOXEL_BLOCK], t_vox[s:s + _VOXEL_BLOCK, None]
+        acc_r = v.new_zeros(v.shape[0])
+        acc_i, power = torch.zeros_like(acc_r), torch.zeros_like(acc_r)
+        for w in range(0, n_wall, _WALL_CHUNK):
+            p = pos[w:w + _WALL_CHUNK]
+            dx, dy, dz = v[:, 0:1] - p[:, 0], v[:, 1:2] - p[:, 1], v[:, 2:3] - p[:, 2]   # (b, w)
+            r = (dx * dx + dy * dy + dz * dz).sqrt_()
+            cos = (dx * nrm[0] + dy * nrm[1] + dz * nrm[2]).div_(r.clamp_min(1e-12))
+            tau = r.mul_(inv_bin).add_(tv)
+            i0 = tau.floor()
+            frac = tau.sub_(i0)
+            cos.masked_fill_(~((i0 >= 0) & (i0 < length - 1)), 0.0)
+            idx = (i0.long().clamp_(0, length - 2) + (torch.arange(p.shape[0], device=dev) * length)).reshape(-1)
+            w1 = frac.mul_(cos).reshape(-1)
+            w0 = cos.reshape(-1) - w1
+            fr, fi = re[w:w + _WALL_CHUNK].reshape(-1), im[w:w + _WALL_CHUNK].reshape(-1)
+            vr = (fr.take(idx) * w0).addcmul_(fr.take(idx + 1), w1).reshape(r.shape)
+            vi = (fi.take(idx) * w0).addcmul_(fi.take(idx + 1), w1).reshape(r.shape)
+            acc_r += vr.sum(1)
+            acc_i += vi.sum(1)
+            if coherence:
+                power += (vr.square() + vi.square()).sum(1)
+        mag2 = acc_r.square() + acc_i.square()
         if coherence:
-            power = (vr.square() + vi.square()).sum(1)
-            out[s:s + block] = mag2.sqrt() * mag2 / (n_wall * power).clamp_min(torch.finfo(rdtype).tiny)
+            out[s:s + _VOXEL_BLOCK] = mag2.sqrt() * mag2 / (n_wall * power).clamp_min(torch.finfo(rdtype).tiny)
         else:
-            out[s:s + block] = mag2.sqrt()
+            out[s:s + _VOXEL_BLOCK] = mag2.sqrt()
     return out.reshape(grid.shape)
 
 

@@ -4,8 +4,8 @@ For one rendered scene: point scanning (PS) is the wall cube itself with Poisson
 the maximum count; LIFT-n measures the wall with n projections, Poisson noise at the same
 maximum count in the measurements, and reconstructs the cube by FISTA-TV. Every wall cube
 goes through the same fast-RSD phasor field. Scores against the noiseless wall cube and the
-depth MIP of its hidden volume (both scaled to the reference's peak): PSNR over the whole
-cube, SSIM averaged over the time bins that hold light, PSNR / SSIM of the depth MIP.
+depth MIP of its hidden volume (both scaled to the reference's peak): PSNR and mean SSIM
+over the time bins that hold light (5 % of the brightest bin's energy), PSNR / SSIM of the depth MIP.
 """
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ def _scores(cube: np.ndarray, ref: np.ndarray, mip: np.ndarray, ref_mip: np.ndar
     fa, fb = wall_to_frames(a.double()), wall_to_frames(b.double())
     lit = fb.flatten(1).sum(1) >= 0.05 * float(fb.flatten(1).sum(1).max())
     m, r = torch.from_numpy(mip / mip.max()), torch.from_numpy(ref_mip / ref_mip.max())
-    return {"wall_psnr": float(10 * torch.log10(1.0 / (a.double() - b.double()).pow(2).mean())),
+    return {"wall_psnr": float(10 * torch.log10(1.0 / (fa[lit] - fb[lit]).pow(2).mean())),
             "wall_ssim": float(ssim(fa[lit], fb[lit]).mean()),
             "mip_psnr": float(psnr(m[None], r[None])[0]), "mip_ssim": float(ssim(m[None], r[None])[0])}
 
