@@ -17,6 +17,7 @@ COMMANDS = {
     "lenslets": ("lift_dl.lightfield.cli:lenslets_main", "lenslet arrangement: m1, m2, DOF or depth-sense, search"),
     "simulate": ("lift_dl.lightfield.simulate:main", "synthetic data with ground truth: light-field"),
     "depth": ("lift_dl.lightfield.cli:depth_main", "focal stack -> depth, confidence, all-in-focus (3D/4D .h5)"),
+    "nlos": ("lift_dl.nlos.cli:main", "non-line-of-sight: simulate | reconstruct | sweep"),
 }
 
 
