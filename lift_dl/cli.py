@@ -18,6 +18,7 @@ COMMANDS = {
     "simulate": ("lift_dl.lightfield.simulate:main", "synthetic data with ground truth: light-field"),
     "depth": ("lift_dl.lightfield.cli:depth_main", "focal stack -> depth, confidence, all-in-focus (3D/4D .h5)"),
     "nlos": ("lift_dl.nlos.cli:main", "non-line-of-sight: simulate | reconstruct | sweep"),
+    "run": ("lift_dl.scenes.cli:main", "one scene end to end: scene=planar|transient|volume|transient_volume|nlos|auto"),
 }
 
 

@@ -1,0 +1,315 @@
+"""Compose a scene's config, check it against the input, plan it, run only its stages that are
+on, and record what ran in ``DIR/run.json``.
+
+``run.json``: ``{"scene", "why", "stages": [{"name", "ran", "seconds", "peak_mb", "added_mb"}...], "inputs":
+[{"path", "bytes", "sha256"}], "config", "version", "outputs", "notes"}``; ``peak_mb`` is the
+process's peak resident memory during the stage (Linux ``VmHWM``, reset before each stage),
+``added_mb`` that peak less the resident memory when the stage started.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from pathlib import Path
+
+from ..pipeline import CONFIGS
+from . import stages as st
+
+SCENE_DIR = CONFIGS / "scene"
+
+
+def scene_names() -> list[str]:
+    """The scenes of ``configs/scene`` (``auto`` included)."""
+    return sorted(p.stem for p in SCENE_DIR.glob("*.yaml"))
+
+
+def declared_stages(scene: str) -> list[str]:
+    """The stages a scene can run, in order, as its own config file lists them."""
+    from omegaconf import OmegaConf
+    return list(OmegaConf.load(SCENE_DIR / f"{scene}.yaml").get("stages", {}))
+
+
+def _scene_override(overrides: list[str]) -> str:
+    picks = [o.split("=", 1)[1] for o in overrides if o.split("=", 1)[0].lstrip("+") == "scene"]
+    return picks[-1] if picks else "auto"
+
+
+def compose(overrides: list[str]) -> dict:
+    """The run config for ``lift run OVERRIDES`` as a plain dict (``+stages.X=`` may add or replace)."""
+    from hydra import compose as hydra_compose, initialize_config_dir
+    from omegaconf import OmegaConf
+    from omegaconf.errors import MissingMandatoryValue
+    scene = _scene_override(overrides)
+    if scene not in scene_names():
+        raise ValueError(f"unknown scene {scene!r}; known: {', '.join(scene_names())}")
+    # a stage switch may add or replace (check_scene names the stages a scene cannot run)
+    overrides = ["++" + o.lstrip("+") if o.lstrip("+").startswith("stages.") else o for o in overrides]
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+        cfg = hydra_compose(config_name="run", overrides=overrides)
+    for key in ("input", "output"):
+        try:
+            getattr(cfg, key)
+        except MissingMandatoryValue:
+            raise ValueError(f"lift run needs {key}=...") from None
+    cfg = OmegaConf.to_container(cfg, resolve=True)
+    if cfg["rows"] is not None:
+        cfg["rows"] = str(cfg["rows"])            # rows=450 reaches Hydra as an int
+    return cfg
+
+
+# ------------------------------------------------------------------ the input
+def inspect_input(path: str | Path) -> dict:
+    """What a capture ``.mat`` is, read from its headers and calibration fields only:
+    ``{"rows", "pixels", "nlos": bool, "own_calibration": bool}``."""
+    import scipy.io
+    from ..nlos.capture import NLOS_FIELDS
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"input {path} does not exist")
+    if path.suffix.lower() != ".mat":
+        raise ValueError(f"input {path} is not a capture .mat (image_t); lift run reads the authors' captures")
+    try:
+        names = {name: shape for name, shape, _ in scipy.io.whosmat(str(path))}
+    except Exception as err:  # scipy raises several kinds for a file that is no .mat
+        raise ValueError(f"input {path} is not a readable MATLAB .mat file: {err}") from None
+    if "image_t" not in names:
+        raise ValueError(f"input {path} holds no streak image image_t (variables: {sorted(names)})")
+    nlos = False
+    if "Calib_Res" in names:
+        struct = scipy.io.loadmat(str(path), variable_names=["Calib_Res"])["Calib_Res"]
+        fields = set(struct.dtype.names or ())
+        nlos = all(f in fields for f in NLOS_FIELDS)
+    rows, pixels = names["image_t"]
+    return {"rows": int(rows), "pixels": int(pixels), "nlos": nlos, "own_calibration": "Calib_Res" in names}
+
+
+def detect_scene(info: dict) -> tuple[str, str]:
+    """``(scene, why)`` for ``scene=auto`` from :func:`inspect_input`."""
+    if info["nlos"]:
+        return "nlos", "its Calib_Res holds grid_pos, camera_pos, laser_pos and ReceiveDelay (NLOS wall data)"
+    if info["rows"] == 1:
+        return "volume", "image_t is one static sensor line (no time axis): depth from focus"
+    return "transient", (f"image_t has {info['rows']} time rows (light in flight); "
+                         "scene=transient_volume adds depth per time bin")
+
+
+def check_scene(cfg: dict, info: dict) -> None:
+    """Raise for stages the scene cannot run or an input that contradicts the scene."""
+    from ..infer.cli import parse_rows
+    scene, possible = cfg["scene_name"], declared_stages(cfg["scene_name"])
+    wrong = [s for s in cfg["stages"] if s not in possible]
+    if wrong:
+        why = " (one view set: no focal stack)" if scene == "planar" and "depth" in wrong else ""
+        raise ValueError(f"scene {scene} cannot run stage(s) {', '.join(wrong)}{why}; its stages: "
+                         f"{', '.join(possible)}")
+    if info["nlos"] != (scene == "nlos"):
+        raise ValueError(f"input {cfg['input']} is an NLOS capture (Calib_Res has the wall, camera and laser "
+                         f"positions), not a {scene} scene: use scene=nlos" if info["nlos"] else
+                         f"input {cfg['input']} is no NLOS capture (its Calib_Res lacks grid_pos, camera_pos, "
+                         "laser_pos, ReceiveDelay): use scene=transient, volume or planar")
+    rows = parse_rows(cfg["rows"], info["rows"])
+    t = rows.stop - rows.start
+    if scene == "volume" and t > 1:
+        raise ValueError(f"scene volume is static (one sensor line) but {cfg['input']} has {t} time rows: "
+                         "use scene=transient_volume, or rows=k for one of them")
+    if scene in ("transient", "transient_volume", "nlos") and info["rows"] == 1:
+        raise ValueError(f"scene {scene} needs time rows but {cfg['input']} is one static line: "
+                         "use scene=volume or planar")
+    if cfg["calibration"] is None and not info["own_calibration"]:
+        raise ValueError(f"input {cfg['input']} carries no Calib_Res: give calibration=Calib_Res.mat")
+    _check_flow(cfg)
+
+
+def _check_flow(cfg: dict) -> None:
+    """Every stage that is on gets what it needs from an earlier stage that is on."""
+    made: set[str] = set()
+    for name, on in cfg["stages"].items():
+        if not on:
+            continue
+        stage = st.STAGES[name]
+        missing = [n for n in stage.needs if n not in made]
+        if missing:
+            makers = sorted({m for m, s in st.STAGES.items() if set(missing) & set(s.makes)})
+            raise ValueError(f"stage {name} needs {', '.join(missing)}, which {' or '.join(makers)} makes; "
+                             f"switch it on (+stages.{makers[0]}=true) or {name} off")
+        made.update(stage.makes)
+
+
+# ------------------------------------------------------------------ the plan
+def _shapes(cfg: dict, info: dict) -> dict:
+    """Sizes the stages work on, from the input's header and the calibration."""
+    from ..infer.cli import parse_rows
+    from ..io.capture import load_calibration
+    rows = parse_rows(cfg["rows"], info["rows"])
+    calib = load_calibration(cfg["calibration"] or cfg["input"])
+    n, v = calib.image_size, calib.n_views
+    bins = 2 * int(-(-float(calib.window_widths().max()) // 2)) + 1
+    shapes = {"T": rows.stop - rows.start, "L": info["pixels"], "V": v, "B": bins, "N": n,
+              "D": int(cfg["depth"]["planes"])}
+    if cfg["scene_name"] == "nlos":
+        import scipy.io
+        struct = scipy.io.loadmat(str(cfg["input"]), variable_names=["Calib_Res"])["Calib_Res"]
+        shapes["G"] = int(struct["grid_pos"][0, 0].shape[1])
+        shapes["Z"], shapes["Y"], shapes["X"] = (int(s) for s in cfg["phasor"]["shape"])
+    return shapes
+
+
+def estimate(name: str, cfg: dict, s: dict) -> tuple[str, float, float]:
+    """``(output shape, MB, seconds)`` of a stage: the arrays it holds, and rates measured on a
+    busy 2-core machine (README "Scenes"); rough, to size a run before starting it."""
+    mb, t, l, v, b, n = 1e-6, s["T"], s["L"], s["V"], s["B"], s["N"]
+    iters = int(cfg["reconstruct"]["iterations"] or (30 if t > 1 else 50))
+    chunk = min(t, int(cfg["reconstruct"]["chunk"]))
+    per_frame = 4e-4 * iters * (n / 180) ** 2 if cfg["method"] == "fista" else 2e-3
+    if name == "load":
+        return f"streak ({s['T']}, {l})", 16 * info_rows(s) * l * mb, 0.2
+    if name == "distortion":
+        return f"image ({t}, {l})", 16 * info_rows(s) * l * mb, 1e-3 * info_rows(s)
+    if name == "refocus":
+        return "shear ()", 8 * 16 * v * b * n * mb, 20 * 8 * per_frame
+    if name == "sinogram":
+        return f"sinograms ({t}, {v}, {b})", (4 * t * v * b + 8 * t * l) * mb, 1e-4 * t
+    if name == "reconstruct":
+        return f"cube ({t}, {n}, {n}) -> cube.h5", (16 * v * b * n + 40 * chunk * n * n) * mb, per_frame * t
+    if name == "deconvolve":
+        return f"cube ({t}, {n}, {n}) -> cube_deconvolved.h5", 40 * chunk * n * n * mb, 5e-3 * t
+    if name == "depth":
+        d, c = s["D"], min(t, int(cfg["depth"]["chunk"]))
+        stack = 4 * t * d * n * n if cfg["depth"]["stack"] else 0
+        return (f"depth, confidence, all_in_focus ({t}, {n}, {n}) -> depth.h5",
+                (16 * d * v * b * n + 60 * c * d * n * n) * mb, stack * 0 + 2.5 * per_frame * d * t + 1.0 * t)
+    if name == "wall":
+        g = s["G"]
+        return f"wall ({g}, {g}, {t})", (4 * t * (n * n + 3 * g * g) + 16 * t * l) * mb, 1.2 * per_frame * t
+    if name == "phasor":
+        vox = s["Z"] * s["Y"] * s["X"]
+        return f"hidden ({s['Z']}, {s['Y']}, {s['X']}) -> hidden.h5", (8 * 4 * vox + 8 * s["G"] ** 2 * t) * mb, \
+            2e-7 * vox * 10
+    return "PNG", 50.0, 2.0
+
+
+def info_rows(s: dict) -> int:
+    """Rows of the whole streak image (loaded before ``rows`` crops it)."""
+    return s.get("rows_all", s["T"])
+
+
+def plan(cfg: dict, info: dict) -> list[dict]:
+    """``[{"name", "on", "shape", "mb", "seconds"}]`` for the scene's stages in order."""
+    shapes = {**_shapes(cfg, info), "rows_all": info["rows"]}
+    out = []
+    for name, on in cfg["stages"].items():
+        shape, mb, sec = estimate(name, cfg, shapes) if on else ("-", 0.0, 0.0)
+        out.append({"name": name, "on": bool(on), "shape": shape, "mb": round(mb, 1), "seconds": round(sec, 1)})
+    return out
+
+
+def format_plan(cfg: dict, why: str, steps: list[dict]) -> str:
+    lines = [f"scene {cfg['scene_name']}" + (f" (auto: {why})" if why else ""),
+             f"{'stage':<12}{'on':<5}{'output':<58}{'~MB':>8}{'~s':>8}"]
+    for s in steps:
+        lines.append(f"{s['name']:<12}{'yes' if s['on'] else 'no':<5}{s['shape']:<58}{s['mb']:>8.0f}{s['seconds']:>8.1f}")
+    on = [s for s in steps if s["on"]]
+    lines.append(f"estimated: peak ~{max((s['mb'] for s in on), default=0):.0f} MB above the interpreter, "
+                 f"~{sum(s['seconds'] for s in on):.0f} s")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------ running
+def _peak_reset() -> None:
+    try:
+        Path("/proc/self/clear_refs").write_text("5")   # resets VmHWM (Linux)
+    except OSError:
+        pass
+
+
+def _status_mb(key: str) -> float | None:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(key):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return None
+
+
+def _peak_mb() -> float:
+    """Peak resident memory since :func:`_peak_reset` (MB); the process's peak off Linux."""
+    peak = _status_mb("VmHWM:")
+    if peak is None:
+        import resource
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return peak
+
+
+def _rss_mb() -> float:
+    return _status_mb("VmRSS:") or 0.0
+
+
+def checksum(path) -> dict:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return {"path": str(path), "bytes": Path(path).stat().st_size, "sha256": h.hexdigest()}
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("lift-dl")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def prepare(overrides: list[str]) -> tuple[dict, str, dict]:
+    """(config, why auto picked the scene or "", input info), checked."""
+    cfg = compose(overrides)
+    info = inspect_input(cfg["input"])
+    why = ""
+    if cfg["scene_name"] == "auto":
+        scene, why = detect_scene(info)
+        cfg = compose([o for o in overrides if o.split("=", 1)[0].lstrip("+") != "scene"] + [f"scene={scene}"])
+    if cfg["calibration"] is not None and not Path(cfg["calibration"]).is_file():
+        raise ValueError(f"calibration {cfg['calibration']} does not exist")
+    check_scene(cfg, info)
+    return cfg, why, info
+
+
+def run_scene(cfg: dict, why: str = "") -> dict:
+    """Run the stages that are on, in order; write and return ``run.json``."""
+    import torch
+    from ..files import atomic_write_text
+    out = Path(cfg["output"])
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"output {out} is a file; lift run writes into a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    inputs = [checksum(p) for p in (cfg["input"], cfg["calibration"]) if p is not None]
+    ctx = st.Context(cfg, out)
+    record = {"scene": cfg["scene_name"], "why": why, "stages": [], "inputs": inputs, "config": cfg,
+              "version": _version(), "outputs": [], "notes": ctx.notes}
+    threads = torch.get_num_threads()
+    torch.set_num_threads(int(cfg["threads"]))
+    try:
+        for name, on in cfg["stages"].items():
+            entry = {"name": name, "ran": False, "seconds": 0.0, "peak_mb": 0.0}
+            record["stages"].append(entry)
+            if not on:
+                continue
+            _peak_reset()
+            before, t0 = _rss_mb(), time.perf_counter()
+            try:
+                getattr(st, name)(ctx)
+            except Exception as err:
+                entry["error"] = f"{type(err).__name__}: {err}"
+                raise
+            finally:
+                entry["seconds"] = round(time.perf_counter() - t0, 3)
+                entry["peak_mb"] = round(_peak_mb(), 1)
+                entry["added_mb"] = round(entry["peak_mb"] - before, 1)
+            entry["ran"] = True
+    finally:
+        torch.set_num_threads(threads)
+        record["outputs"] = sorted(p.name for p in out.iterdir() if p.is_file() and p.name != "run.json")
+        atomic_write_text(out / "run.json", json.dumps(record, indent=1, default=str))
+    return record
