@@ -19,6 +19,7 @@ LETTER_N = DATA / "NLOS" / "raw_data_LetterN.mat"
 needs_data = pytest.mark.skipif(not (DOF / "Calib_Res.mat").is_file(),
                                 reason=f"shared captures not at {DATA} (set LIFT_DATA)")
 FAST = ["progress=false", "refocus.shear=0", "reconstruct.iterations=5"]
+DOF_HELICAL = [f"input={DOF / 'HelicalFiber' / 'HelicalFiber.mat'}", f"calibration={DOF / 'Calib_Res.mat'}"]
 
 
 def _off(name):
@@ -35,7 +36,7 @@ def _lift_run(args, capsys) -> tuple[int, str, str]:
 
 def test_every_scene_composes_with_its_stages():
     expect = {"planar": "load distortion refocus sinogram reconstruct deconvolve pictures",
-              "transient": "load distortion refocus sinogram reconstruct deconvolve pictures depth",
+              "transient": "load distortion refocus sinogram reconstruct deconvolve depth pictures",
               "volume": "load distortion depth pictures", "transient_volume": "load distortion depth pictures",
               "nlos": "load wall phasor pictures", "auto": ""}
     assert scene_run.scene_names() == sorted(expect)
@@ -67,15 +68,14 @@ def test_transient_runs_its_stages_only(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(stages, "depth", _off("depth"))
     monkeypatch.setattr(refocus, "capture_planes", _off("capture_planes"))
     out = tmp_path / "t"
-    rc, text, err = _lift_run(["scene=transient", f"input={DOF / 'HelicalFiber' / 'HelicalFiber.mat'}",
-                               f"calibration={DOF / 'Calib_Res.mat'}", "method=fista", "rows=400:406",
+    rc, text, err = _lift_run(["scene=transient", *DOF_HELICAL, "method=fista", "rows=400:406",
                                "+stages.deconvolve=true", f"output={out}", *FAST], capsys)
     assert rc == 0, err
     record = json.loads((out / "run.json").read_text())
     assert record["scene"] == "transient"
     ran = {s["name"]: s["ran"] for s in record["stages"]}
     assert ran == {"load": True, "distortion": True, "refocus": True, "sinogram": True, "reconstruct": True,
-                   "deconvolve": True, "pictures": True, "depth": False}
+                   "deconvolve": True, "depth": False, "pictures": True}
     for s in record["stages"]:
         assert set(s) >= {"name", "ran", "seconds", "peak_mb"} and (s["peak_mb"] > 0) == s["ran"]
     assert [i["path"] for i in record["inputs"]] == [str(DOF / "HelicalFiber" / "HelicalFiber.mat"),
@@ -95,9 +95,8 @@ def test_planar_builds_no_focal_stack(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(refocus, "capture_planes", _off("capture_planes"))
     monkeypatch.setattr(stages, "deconvolve", _off("deconvolve"))
     out = tmp_path / "p"
-    rc, _, err = _lift_run(["scene=planar", f"input={DOF / 'HelicalFiber' / 'HelicalFiber.mat'}",
-                            f"calibration={DOF / 'Calib_Res.mat'}", "rows=450", "method=fbp",
-                            "stages.pictures=false", f"output={out}", *FAST], capsys)
+    rc, _, err = _lift_run(["scene=planar", *DOF_HELICAL, "rows=450", "method=fbp", "stages.pictures=false",
+                            f"output={out}", *FAST], capsys)
     assert rc == 0, err
     record = json.loads((out / "run.json").read_text())
     assert [s["name"] for s in record["stages"] if s["ran"]] == ["load", "distortion", "refocus", "sinogram",
@@ -161,9 +160,7 @@ def test_dry_run_prints_the_plan_and_runs_nothing(tmp_path, capsys, monkeypatch)
     assert "scene nlos (auto: its Calib_Res holds grid_pos" in text
     assert "wall (125, 125, 1016)" in text and "hidden (100, 100, 100)" in text and "estimated:" in text
     assert not out.exists()
-    rc, text, _ = _lift_run(["scene=transient", f"input={DOF / 'HelicalFiber' / 'HelicalFiber.mat'}",
-                             f"calibration={DOF / 'Calib_Res.mat'}", "rows=0:16", f"output={out}", "--dry-run"],
-                            capsys)
+    rc, text, _ = _lift_run(["scene=transient", *DOF_HELICAL, "rows=0:16", f"output={out}", "--dry-run"], capsys)
     assert rc == 0 and "cube (16, 180, 180)" in text and not out.exists()
     depth_line = [ln for ln in text.splitlines() if ln.startswith("depth")][0]
     assert depth_line.split()[1] == "no"
@@ -188,8 +185,7 @@ def test_dry_run_prints_the_plan_and_runs_nothing(tmp_path, capsys, monkeypatch)
     (["scene=transient", "INPUT_DOF", "stages.sinogram=false"], "stage reconstruct needs sinograms"),
 ])
 def test_bad_input_one_clear_line(tmp_path, capsys, args, message):
-    dof = [f"input={DOF / 'HelicalFiber' / 'HelicalFiber.mat'}", f"calibration={DOF / 'Calib_Res.mat'}"]
-    argv = [a for x in args for a in (dof if x == "INPUT_DOF" else [x])]
+    argv = [a for x in args for a in (DOF_HELICAL if x == "INPUT_DOF" else [x])]
     if not any(a.startswith("input=") for a in argv):
         argv.append("input=x.mat")
     rc, _, err = _lift_run([*argv, f"output={tmp_path / 'o'}", "--dry-run"], capsys)

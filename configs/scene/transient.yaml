@@ -1,6 +1,6 @@
 # @package _global_
 # (x, y, t), as the LIF captures: the planar stages streamed over time rows, optional
-# deconvolution, pictures with the MIP and time of peak (DIR/mip.png); depth per time
+# deconvolution, DIR/montage.png (frames, MIP, time of peak); depth per time
 # bin is off (transient_volume has it on; +stages.depth=true forces it here).
 scene_name: transient
 stages:
@@ -10,5 +10,5 @@ stages:
   sinogram: true
   reconstruct: true
   deconvolve: false
-  pictures: true
   depth: false          # focal stack -> depth per time bin -> DIR/depth.h5
+  pictures: true

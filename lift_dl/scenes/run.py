@@ -155,43 +155,48 @@ def _shapes(cfg: dict, info: dict) -> dict:
     return shapes
 
 
+#: rough rates for :func:`estimate`, measured by ``lift run`` on the shared captures on a busy
+#: 2-core machine (README "Scenes: one entry point per scene")
+RATES = {"load_s_per_row": 1e-3, "distortion_s_per_row": 1.2e-3, "refocus_s": 20.0,
+         "fista_s_per_frame_iter": 1.8e-3, "fbp_s_per_frame": 5e-3, "rl_s_per_frame": 5e-3,
+         "depth_s_per_frame_plane": 0.1, "phasor_s_per_voxel_row": 1e-6, "pictures_s": 2.0}
+
+
 def estimate(name: str, cfg: dict, s: dict) -> tuple[str, float, float]:
-    """``(output shape, MB, seconds)`` of a stage: the arrays it holds, and rates measured on a
-    busy 2-core machine (README "Scenes"); rough, to size a run before starting it."""
-    mb, t, l, v, b, n = 1e-6, s["T"], s["L"], s["V"], s["B"], s["N"]
-    iters = int(cfg["reconstruct"]["iterations"] or (30 if t > 1 else 50))
-    chunk = min(t, int(cfg["reconstruct"]["chunk"]))
-    per_frame = 4e-4 * iters * (n / 180) ** 2 if cfg["method"] == "fista" else 2e-3
+    """``(output shape, MB, seconds)`` of a stage from the sizes ``s`` (:func:`_shapes`): the
+    arrays it holds, and :data:`RATES`; rough, to size a run before starting it."""
+    mb, t, r, l, v, b, n = 1e-6, s["T"], s["rows_all"], s["L"], s["V"], s["B"], s["N"]
+    per_frame = (RATES["fista_s_per_frame_iter"] * int(cfg["reconstruct"]["iterations"] or (30 if r > 1 else 50))
+                 if cfg["method"] == "fista" else RATES["fbp_s_per_frame"]) * (n / 180) ** 2
+    operator = 16 * 4 * v * n * n * mb                  # sparse A: ~4 bins per pixel and view
     if name == "load":
-        return f"streak ({s['T']}, {l})", 16 * info_rows(s) * l * mb, 0.2
+        return f"streak ({r}, {l})", 6 * 8 * r * l * mb, RATES["load_s_per_row"] * r
     if name == "distortion":
-        return f"image ({t}, {l})", 16 * info_rows(s) * l * mb, 1e-3 * info_rows(s)
+        return f"image ({t}, {l})", 11 * 8 * r * l * mb, RATES["distortion_s_per_row"] * r
     if name == "refocus":
-        return "shear ()", 8 * 16 * v * b * n * mb, 20 * 8 * per_frame
+        return "shear", 10 * operator, RATES["refocus_s"]
     if name == "sinogram":
-        return f"sinograms ({t}, {v}, {b})", (4 * t * v * b + 8 * t * l) * mb, 1e-4 * t
+        return f"sinograms ({t}, {v}, {b})", (8 * t * v * b + 24 * t * l) * mb, 2e-4 * t
     if name == "reconstruct":
-        return f"cube ({t}, {n}, {n}) -> cube.h5", (16 * v * b * n + 40 * chunk * n * n) * mb, per_frame * t
+        chunk = min(t, int(cfg["reconstruct"]["chunk"]))
+        return f"cube ({t}, {n}, {n}) -> cube.h5", operator + 40 * chunk * n * n * mb, per_frame * t
     if name == "deconvolve":
-        return f"cube ({t}, {n}, {n}) -> cube_deconvolved.h5", 40 * chunk * n * n * mb, 5e-3 * t
+        chunk = min(t, int(cfg["reconstruct"]["chunk"]))
+        return f"cube ({t}, {n}, {n}) -> cube_deconvolved.h5", 40 * chunk * n * n * mb, RATES["rl_s_per_frame"] * t
     if name == "depth":
-        d, c = s["D"], min(t, int(cfg["depth"]["chunk"]))
-        stack = 4 * t * d * n * n if cfg["depth"]["stack"] else 0
-        return (f"depth, confidence, all_in_focus ({t}, {n}, {n}) -> depth.h5",
-                (16 * d * v * b * n + 60 * c * d * n * n) * mb, stack * 0 + 2.5 * per_frame * d * t + 1.0 * t)
+        d, chunk = s["D"], min(t, int(cfg["depth"]["chunk"]))
+        stack = f", stack ({t}, {d}, {n}, {n})" if cfg["depth"]["stack"] else ""
+        return (f"depth, all_in_focus ({t}, {n}, {n}){stack} -> depth.h5",
+                d * operator + 60 * chunk * d * n * n * mb,
+                (per_frame + RATES["depth_s_per_frame_plane"]) * d * t)
     if name == "wall":
         g = s["G"]
-        return f"wall ({g}, {g}, {t})", (4 * t * (n * n + 3 * g * g) + 16 * t * l) * mb, 1.2 * per_frame * t
+        return f"wall ({g}, {g}, {t})", operator + (4 * t * (n * n + 3 * g * g)) * mb, per_frame * t
     if name == "phasor":
         vox = s["Z"] * s["Y"] * s["X"]
-        return f"hidden ({s['Z']}, {s['Y']}, {s['X']}) -> hidden.h5", (8 * 4 * vox + 8 * s["G"] ** 2 * t) * mb, \
-            2e-7 * vox * 10
-    return "PNG", 50.0, 2.0
-
-
-def info_rows(s: dict) -> int:
-    """Rows of the whole streak image (loaded before ``rows`` crops it)."""
-    return s.get("rows_all", s["T"])
+        return (f"hidden ({s['Z']}, {s['Y']}, {s['X']}) -> hidden.h5", (16 * vox + 8 * 4 * s["G"] ** 2 * t) * mb,
+                RATES["phasor_s_per_voxel_row"] * vox * t)
+    return "PNG", 30.0, RATES["pictures_s"]
 
 
 def plan(cfg: dict, info: dict) -> list[dict]:
@@ -206,9 +211,9 @@ def plan(cfg: dict, info: dict) -> list[dict]:
 
 def format_plan(cfg: dict, why: str, steps: list[dict]) -> str:
     lines = [f"scene {cfg['scene_name']}" + (f" (auto: {why})" if why else ""),
-             f"{'stage':<12}{'on':<5}{'output':<58}{'~MB':>8}{'~s':>8}"]
+             f"{'stage':<12}{'on':<5}{'output':<66}{'~MB':>8}{'~s':>8}"]
     for s in steps:
-        lines.append(f"{s['name']:<12}{'yes' if s['on'] else 'no':<5}{s['shape']:<58}{s['mb']:>8.0f}{s['seconds']:>8.1f}")
+        lines.append(f"{s['name']:<12}{'yes' if s['on'] else 'no':<5}{s['shape']:<66}{s['mb']:>8.0f}{s['seconds']:>8.1f}")
     on = [s for s in steps if s["on"]]
     lines.append(f"estimated: peak ~{max((s['mb'] for s in on), default=0):.0f} MB above the interpreter, "
                  f"~{sum(s['seconds'] for s in on):.0f} s")
