@@ -137,7 +137,7 @@ def test_transient_volume_desense_helical(tmp_path, capsys):
 @needs_data
 def test_nlos_letter_n_small_hidden_grid(tmp_path, capsys):
     out = tmp_path / "n"
-    rc, _, err = _lift_run(["scene=auto", f"input={LETTER_N}", "rows=0:16", "wall.iterations=3",
+    rc, _, err = _lift_run(["scene=auto", f"input={LETTER_N}", "rows=250:266", "wall.iterations=3",
                             "phasor.method=backprojection", "phasor.shape=[4,8,8]", "stages.pictures=false",
                             f"output={out}", "progress=false"], capsys)
     assert rc == 0, err
@@ -145,8 +145,8 @@ def test_nlos_letter_n_small_hidden_grid(tmp_path, capsys):
     record = json.loads((out / "run.json").read_text())
     assert record["scene"] == "nlos" and "grid_pos" in record["why"]
     with h5py.File(out / "hidden.h5") as fh:
-        vol = fh["volume"][()] if "volume" in fh else fh[list(fh)[0]][()]
-    assert vol.shape == (4, 8, 8) and np.isfinite(vol).all()
+        vol = fh["volume"][()]
+    assert vol.shape == (4, 8, 8) and np.isfinite(vol).all() and vol.max() > 0
 
 
 @needs_data

@@ -159,7 +159,7 @@ def _shapes(cfg: dict, info: dict) -> dict:
 #: 2-core machine (README "Scenes: one entry point per scene")
 RATES = {"load_s_per_row": 1e-3, "distortion_s_per_row": 1.2e-3, "refocus_s": 20.0,
          "fista_s_per_frame_iter": 1.8e-3, "fbp_s_per_frame": 5e-3, "rl_s_per_frame": 5e-3,
-         "depth_s_per_frame_plane": 0.1, "phasor_s_per_voxel_row": 1e-6, "pictures_s": 2.0}
+         "depth_s_per_frame_plane": 0.1, "depth_s_per_plane": 1.3, "depth_mb_per_plane": 35.0, "phasor_s_per_voxel_row": 1.2e-5, "wall_s_per_frame_iter": 1.1e-3, "pictures_s": 2.0}
 
 
 def estimate(name: str, cfg: dict, s: dict) -> tuple[str, float, float]:
@@ -187,11 +187,12 @@ def estimate(name: str, cfg: dict, s: dict) -> tuple[str, float, float]:
         d, chunk = s["D"], min(t, int(cfg["depth"]["chunk"]))
         stack = f", stack ({t}, {d}, {n}, {n})" if cfg["depth"]["stack"] else ""
         return (f"depth, all_in_focus ({t}, {n}, {n}){stack} -> depth.h5",
-                d * operator + 60 * chunk * d * n * n * mb,
-                (per_frame + RATES["depth_s_per_frame_plane"]) * d * t)
+                RATES["depth_mb_per_plane"] * d + 60 * chunk * d * n * n * mb,
+                RATES["depth_s_per_plane"] * d + (per_frame + RATES["depth_s_per_frame_plane"]) * d * t)
     if name == "wall":
         g = s["G"]
-        return f"wall ({g}, {g}, {t})", operator + (4 * t * (n * n + 3 * g * g)) * mb, per_frame * t
+        wall_frame = RATES["wall_s_per_frame_iter"] * int(cfg["wall"]["iterations"]) * (n / 180) ** 2
+        return f"wall ({g}, {g}, {t})", operator + (4 * t * (n * n + 3 * g * g)) * mb, wall_frame * t
     if name == "phasor":
         vox = s["Z"] * s["Y"] * s["X"]
         return (f"hidden ({s['Z']}, {s['Y']}, {s['X']}) -> hidden.h5", (16 * vox + 8 * 4 * s["G"] ** 2 * t) * mb,
