@@ -116,6 +116,10 @@ def check_scene(cfg: dict, info: dict) -> None:
     if scene in ("transient", "transient_volume", "nlos") and info["rows"] == 1:
         raise ValueError(f"scene {scene} needs time rows but {cfg['input']} is one static line: "
                          "use scene=volume or planar")
+    if scene == "nlos" and cfg["calibration"] is not None:
+        raise ValueError("an NLOS capture carries its own Calib_Res (with the wall geometry); drop calibration=")
+    if scene == "nlos" and cfg["method"] not in ("fista", "fbp"):
+        raise ValueError(f"scene nlos reconstructs the wall with method=fista or fbp, not {cfg['method']}")
     if cfg["calibration"] is None and not info["own_calibration"]:
         raise ValueError(f"input {cfg['input']} carries no Calib_Res: give calibration=Calib_Res.mat")
     _check_flow(cfg)
