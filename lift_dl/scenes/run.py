@@ -163,12 +163,13 @@ def _shapes(cfg: dict, info: dict) -> dict:
 #: 2-core machine (README "Scenes: one entry point per scene")
 RATES = {"load_s_per_row": 1e-3, "distortion_s_per_row": 1.2e-3, "refocus_s": 20.0,
          "fista_s_per_frame_iter": 1.8e-3, "fbp_s_per_frame": 5e-3, "rl_s_per_frame": 5e-3,
-         "depth_s_per_frame_plane": 0.1, "depth_s_per_plane": 1.3, "depth_mb_per_plane": 35.0, "phasor_s_per_voxel_row": 1.2e-5, "wall_s_per_frame_iter": 1.1e-3, "pictures_s": 2.0}
+         "depth_s_per_frame_plane": 0.1, "depth_s_per_plane": 1.3, "depth_mb_per_plane": 35.0, "phasor_s_per_voxel_row": 5.3e-6, "wall_s_per_frame_iter": 4.6e-3, "pictures_s": 2.0}
 
 
-def estimate(name: str, cfg: dict, s: dict) -> tuple[str, float, float]:
+def estimate(name: str, cfg: dict, s: dict) -> tuple[str, float, float | None]:
     """``(output shape, MB, seconds)`` of a stage from the sizes ``s`` (:func:`_shapes`): the
-    arrays it holds, and :data:`RATES`; rough, to size a run before starting it."""
+    arrays it holds, and :data:`RATES`; rough, to size a run before starting it. Seconds are
+    None where no rate was measured (the RSD phasor field)."""
     mb, t, r, l, v, b, n = 1e-6, s["T"], s["rows_all"], s["L"], s["V"], s["B"], s["N"]
     per_frame = (RATES["fista_s_per_frame_iter"] * int(cfg["reconstruct"]["iterations"] or (30 if r > 1 else 50))
                  if cfg["method"] == "fista" else RATES["fbp_s_per_frame"]) * (n / 180) ** 2
@@ -200,7 +201,7 @@ def estimate(name: str, cfg: dict, s: dict) -> tuple[str, float, float]:
     if name == "phasor":
         vox = s["Z"] * s["Y"] * s["X"]
         return (f"hidden ({s['Z']}, {s['Y']}, {s['X']}) -> hidden.h5", (16 * vox + 8 * 4 * s["G"] ** 2 * t) * mb,
-                RATES["phasor_s_per_voxel_row"] * vox * t)
+                RATES["phasor_s_per_voxel_row"] * vox * t if cfg["phasor"]["method"] == "backprojection" else None)
     return "PNG", 30.0, RATES["pictures_s"]
 
 
@@ -210,7 +211,8 @@ def plan(cfg: dict, info: dict) -> list[dict]:
     out = []
     for name, on in cfg["stages"].items():
         shape, mb, sec = estimate(name, cfg, shapes) if on else ("-", 0.0, 0.0)
-        out.append({"name": name, "on": bool(on), "shape": shape, "mb": round(mb, 1), "seconds": round(sec, 1)})
+        out.append({"name": name, "on": bool(on), "shape": shape, "mb": round(mb, 1),
+                    "seconds": None if sec is None else round(sec, 1)})
     return out
 
 
@@ -218,10 +220,13 @@ def format_plan(cfg: dict, why: str, steps: list[dict]) -> str:
     lines = [f"scene {cfg['scene_name']}" + (f" (auto: {why})" if why else ""),
              f"{'stage':<12}{'on':<5}{'output':<66}{'~MB':>8}{'~s':>8}"]
     for s in steps:
-        lines.append(f"{s['name']:<12}{'yes' if s['on'] else 'no':<5}{s['shape']:<66}{s['mb']:>8.0f}{s['seconds']:>8.1f}")
+        sec = "?" if s["seconds"] is None else f"{s['seconds']:.1f}"
+        lines.append(f"{s['name']:<12}{'yes' if s['on'] else 'no':<5}{s['shape']:<66}{s['mb']:>8.0f}{sec:>8}")
     on = [s for s in steps if s["on"]]
+    unknown = [s["name"] for s in on if s["seconds"] is None]
     lines.append(f"estimated: peak ~{max((s['mb'] for s in on), default=0):.0f} MB above the interpreter, "
-                 f"~{sum(s['seconds'] for s in on):.0f} s")
+                 f"~{sum(s['seconds'] or 0 for s in on):.0f} s" + (f" + {', '.join(unknown)} (no rate measured)"
+                                                                 if unknown else ""))
     return "\n".join(lines)
 
 
