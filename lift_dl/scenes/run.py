@@ -163,7 +163,8 @@ def _shapes(cfg: dict, info: dict) -> dict:
 #: 2-core machine (README "Scenes: one entry point per scene")
 RATES = {"load_s_per_row": 1e-3, "distortion_s_per_row": 1.2e-3, "refocus_s": 20.0,
          "fista_s_per_frame_iter": 1.8e-3, "fbp_s_per_frame": 5e-3, "rl_s_per_frame": 5e-3,
-         "depth_s_per_frame_plane": 0.1, "depth_s_per_plane": 1.3, "depth_mb_per_plane": 35.0, "phasor_s_per_voxel_row": 5.3e-6, "wall_s_per_frame_iter": 4.6e-3, "pictures_s": 2.0}
+         "depth_s_per_frame_plane": 0.1, "depth_s_per_plane": 1.3, "depth_mb_per_plane": 35.0,
+         "wall_s_per_frame_iter": 4.6e-3, "phasor_s_per_voxel_row": 5.3e-6, "pictures_s": 2.0}
 
 
 def estimate(name: str, cfg: dict, s: dict) -> tuple[str, float, float | None]:
@@ -197,10 +198,10 @@ def estimate(name: str, cfg: dict, s: dict) -> tuple[str, float, float | None]:
     if name == "wall":
         g = s["G"]
         wall_frame = RATES["wall_s_per_frame_iter"] * int(cfg["wall"]["iterations"]) * (n / 180) ** 2
-        return f"wall ({g}, {g}, {t})", operator + (4 * t * (n * n + 3 * g * g)) * mb, wall_frame * t
+        return f"wall ({g}, {g}, {t})", operator + (16 * t * (n * n + 3 * g * g)) * mb, wall_frame * t
     if name == "phasor":
         vox = s["Z"] * s["Y"] * s["X"]
-        return (f"hidden ({s['Z']}, {s['Y']}, {s['X']}) -> hidden.h5", (16 * vox + 8 * 4 * s["G"] ** 2 * t) * mb,
+        return (f"hidden ({s['Z']}, {s['Y']}, {s['X']}) -> hidden.h5", (16 * vox + 80 * s["G"] ** 2 * t) * mb,
                 RATES["phasor_s_per_voxel_row"] * vox * t if cfg["phasor"]["method"] == "backprojection" else None)
     return "PNG", 30.0, RATES["pictures_s"]
 
