@@ -199,3 +199,20 @@ def test_bad_input_one_clear_line(tmp_path, capsys, args, message):
 def test_missing_output_is_named(capsys):
     rc, _, err = _lift_run(["scene=planar", "input=x.mat"], capsys)
     assert rc == 2 and "lift run needs output=..." in err
+
+
+@needs_data
+def test_a_failing_stage_is_recorded(tmp_path, capsys, monkeypatch):
+    def fails(ctx):
+        raise ValueError("no room left on the disk")
+    monkeypatch.setattr(stages, "pictures", fails)
+    out = tmp_path / "f"
+    (out).mkdir()
+    (out / "old.h5").write_bytes(b"")
+    os.utime(out / "old.h5", (0, 0))                    # an earlier run's file is not this run's output
+    rc, _, err = _lift_run(["scene=planar", *DOF_HELICAL, "rows=450", "method=fbp", f"output={out}", *FAST], capsys)
+    assert rc == 2 and "no room left on the disk" in err
+    record = json.loads((out / "run.json").read_text())
+    last = record["stages"][-1]
+    assert last["name"] == "pictures" and not last["ran"] and "no room left" in last["error"]
+    assert record["outputs"] == ["cube.h5"]

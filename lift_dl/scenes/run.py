@@ -304,7 +304,7 @@ def run_scene(cfg: dict, why: str = "") -> dict:
     ctx = st.Context(cfg, out)
     record = {"scene": cfg["scene_name"], "why": why, "stages": [], "inputs": inputs, "config": cfg,
               "version": _version(), "outputs": [], "notes": ctx.notes}
-    threads = torch.get_num_threads()
+    threads, started = torch.get_num_threads(), time.time()
     torch.set_num_threads(int(cfg["threads"]))
     try:
         for name, on in cfg["stages"].items():
@@ -326,6 +326,7 @@ def run_scene(cfg: dict, why: str = "") -> dict:
             entry["ran"] = True
     finally:
         torch.set_num_threads(threads)
-        record["outputs"] = sorted(p.name for p in out.iterdir() if p.is_file() and p.name != "run.json")
+        record["outputs"] = sorted(p.name for p in out.iterdir()            # what this run wrote
+                                   if p.is_file() and p.name != "run.json" and p.stat().st_mtime >= started - 1)
         atomic_write_text(out / "run.json", json.dumps(record, indent=1, default=str))
     return record

@@ -144,7 +144,8 @@ def deconvolve(ctx: Context) -> None:
                 x = torch.from_numpy(np.asarray(cube[start:start + chunk], dtype=np.float32))
                 writer.write(richardson_lucy(x, psf, n_iter=int(ctx.cfg["deconvolve"]["iterations"])).numpy())
     finally:
-        getattr(cube, "file", None) and cube.file.close()
+        if hasattr(cube, "file"):
+            cube.file.close()
     ctx.data["cube"] = path
 
 
