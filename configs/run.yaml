@@ -10,7 +10,7 @@ input: ???
 output: ???
 calibration: null       # Calib_Res .mat (default: the capture's own)
 method: fista           # fista | fbp | onnx | torch (reconstruct, wall and focal-stack stages)
-model: null             # .onnx or checkpoint for method onnx | torch
+model_path: null        # .onnx or checkpoint for method onnx | torch (`model` is train.py's group)
 rows: null              # time rows a:b of the capture (python slice), default all
 threads: 1              # torch CPU threads
 progress: true

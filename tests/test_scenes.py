@@ -185,6 +185,9 @@ def test_dry_run_prints_the_plan_and_runs_nothing(tmp_path, capsys, monkeypatch)
     (["scene=nlos", f"input={LETTER_N}", f"calibration={DOF / 'Calib_Res.mat'}"], "drop calibration="),
     (["scene=nlos", f"input={LETTER_N}", "method=onnx"], "method=fista or fbp, not onnx"),
     (["scene=transient", "INPUT_DOF", "nosuchkey=1"], "Could not override 'nosuchkey'"),
+    (["scene=transient", "INPUT_DOF", "method=foo"], "unknown method 'foo'; known: fbp, fista, onnx, torch"),
+    (["scene=transient", "INPUT_DOF", "method=onnx"], "method=onnx needs model_path=FILE"),
+    (["scene=transient", "INPUT_DOF", "method=torch", "model_path=/nonexistent.pt"], "/nonexistent.pt does not exist"),
     (["scene=transient", "INPUT_DOF", "stages.sinogram=false"], "stage reconstruct needs sinograms"),
 ])
 def test_bad_input_one_clear_line(tmp_path, capsys, args, message):

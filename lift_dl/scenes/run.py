@@ -120,6 +120,13 @@ def check_scene(cfg: dict, info: dict) -> None:
         raise ValueError("an NLOS capture carries its own Calib_Res (with the wall geometry); drop calibration=")
     if scene == "nlos" and cfg["method"] not in ("fista", "fbp"):
         raise ValueError(f"scene nlos reconstructs the wall with method=fista or fbp, not {cfg['method']}")
+    from ..infer import BACKENDS
+    if cfg["method"] not in BACKENDS:
+        raise ValueError(f"unknown method {cfg['method']!r}; known: {', '.join(sorted(BACKENDS))}")
+    model = cfg["model_path"]
+    if cfg["method"] in ("onnx", "torch") and not (model and Path(model).is_file()):
+        raise ValueError(f"method={cfg['method']} needs model_path=FILE (an exported .onnx or a checkpoint)"
+                         + (f"; {model} does not exist" if model else ""))
     if cfg["calibration"] is None and not info["own_calibration"]:
         raise ValueError(f"input {cfg['input']} carries no Calib_Res: give calibration=Calib_Res.mat")
     _check_flow(cfg)

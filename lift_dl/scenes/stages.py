@@ -90,9 +90,7 @@ def _reconstructor_options(ctx: Context, transient: bool) -> dict:
         options.update(reg=None if r["reg"] == "none" else r["reg"], weight=float(r["weight"]),
                        iterations=int(r["iterations"] or (30 if transient else 50)))
     if cfg["method"] in ("onnx", "torch"):
-        if not cfg["model"]:
-            raise ValueError(f"method={cfg['method']} needs model=... (an exported .onnx or a checkpoint)")
-        options["model"] = cfg["model"]
+        options["model"] = cfg["model_path"]
     return options
 
 
