@@ -9,6 +9,7 @@ defaults:
 input: ???
 output: ???
 calibration: null       # Calib_Res .mat (default: the capture's own)
+geometry: null          # camera .yaml/.json of a frames input .npy/.h5/.tif (default: an .h5's own)
 method: fista           # fista | fbp | onnx | torch (reconstruct, wall and focal-stack stages)
 model_path: null        # .onnx or checkpoint for method onnx | torch (`model` is train.py's group)
 rows: null              # time rows a:b of the capture (python slice), default all

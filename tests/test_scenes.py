@@ -219,3 +219,34 @@ def test_a_failing_stage_is_recorded(tmp_path, capsys, monkeypatch):
     last = record["stages"][-1]
     assert last["name"] == "pictures" and not last["ran"] and "no room left" in last["error"]
     assert record["outputs"] == ["cube.h5"]
+
+
+def test_planar_on_synthetic_frames_matches_the_truth(tmp_path, capsys):
+    """Sinograms A x of a phantom in a .npy with the camera in a .yaml: the capture stages are off,
+    the cube is close to the phantom, and contradicting stages or scenes are refused."""
+    import torch
+    from lift_dl.geometry import LiftGeometry
+    from lift_dl.operator import LiftOperator
+    from lift_dl.phantoms import rasterize_ellipses, shepp_logan_ellipses
+    g = LiftGeometry.preset("uniform", image_size=32, n_views=32, angle_range=(0, 180))
+    phantom = rasterize_ellipses(shepp_logan_ellipses(32), 32)
+    x = torch.from_numpy(np.stack([phantom, np.roll(phantom, 2, axis=1)])).double()
+    np.save(tmp_path / "frames.npy", LiftOperator(g).A(x).numpy().astype(np.float32))
+    (tmp_path / "cam.yaml").write_text(g.to_yaml())
+    args = [f"input={tmp_path / 'frames.npy'}", f"geometry={tmp_path / 'cam.yaml'}", "progress=false",
+            "reconstruct.iterations=100", "reconstruct.support=none", "reconstruct.reg=tv", "stages.pictures=false"]
+    rc, _, err = _lift_run(["scene=auto", *args, f"output={tmp_path / 'o'}"], capsys)
+    assert rc == 0, err
+    record = json.loads((tmp_path / "o" / "run.json").read_text())
+    assert record["scene"] == "planar" and "frames file (2, 32" in record["why"]
+    assert [s["name"] for s in record["stages"] if s["ran"]] == ["load", "reconstruct"]
+    with h5py.File(tmp_path / "o" / "cube.h5") as fh:
+        cube = fh["cube"][()]
+    err_rel = np.linalg.norm(cube - x.numpy()) / np.linalg.norm(x.numpy())
+    assert cube.shape == (2, 32, 32) and err_rel < 0.25, err_rel
+    for extra, message in (("scene=volume", "scene volume needs a capture .mat"),
+                           ("+stages.deconvolve=true", "stage(s) deconvolve need a calibrated capture")):
+        rc, _, err = _lift_run([extra, *args, f"output={tmp_path / 'x'}", "--dry-run"], capsys)
+        assert rc == 2 and message in err, err
+    rc, _, err = _lift_run(["scene=planar", f"input={tmp_path / 'frames.npy'}", f"output={tmp_path / 'x'}"], capsys)
+    assert rc == 2 and "give geometry=camera.yaml" in err

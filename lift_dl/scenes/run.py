@@ -59,16 +59,28 @@ def compose(overrides: list[str]) -> dict:
 
 
 # ------------------------------------------------------------------ the input
+#: stages that need a calibrated capture: a frames file brings sinograms (or lines) and a geometry
+CAPTURE_STAGES = ("distortion", "refocus", "sinogram", "deconvolve", "depth")
+
+
 def inspect_input(path: str | Path) -> dict:
-    """What a capture ``.mat`` is, read from its headers and calibration fields only:
-    ``{"rows", "pixels", "nlos": bool, "own_calibration": bool}``."""
+    """What the input is, from its headers (and a capture's calibration fields) only:
+    ``{"rows", "pixels", "nlos": bool, "own_calibration": bool, "frames": shape or None}``."""
     import scipy.io
+    from ..io.cube import CUBE_SUFFIXES
     from ..nlos.capture import NLOS_FIELDS
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"input {path} does not exist")
+    if path.suffix.lower() in CUBE_SUFFIXES:
+        from ..io import read_frames
+        frames = read_frames(path)
+        shape = tuple(frames.shape)
+        if hasattr(frames, "file"):
+            frames.file.close()
+        return {"rows": shape[0], "pixels": shape[-1], "nlos": False, "own_calibration": False, "frames": shape}
     if path.suffix.lower() != ".mat":
-        raise ValueError(f"input {path} is not a capture .mat (image_t); lift run reads the authors' captures")
+        raise ValueError(f"input {path} is neither a capture .mat nor frames ({', '.join(CUBE_SUFFIXES)})")
     try:
         names = {name: shape for name, shape, _ in scipy.io.whosmat(str(path))}
     except Exception as err:  # scipy raises several kinds for a file that is no .mat
@@ -81,13 +93,34 @@ def inspect_input(path: str | Path) -> dict:
         fields = set(struct.dtype.names or ())
         nlos = all(f in fields for f in NLOS_FIELDS)
     rows, pixels = names["image_t"]
-    return {"rows": int(rows), "pixels": int(pixels), "nlos": nlos, "own_calibration": "Calib_Res" in names}
+    return {"rows": int(rows), "pixels": int(pixels), "nlos": nlos, "own_calibration": "Calib_Res" in names,
+            "frames": None}
+
+
+def frames_geometry(cfg: dict):
+    """The camera of a frames input: ``geometry=`` (.yaml/.yml/.json) or the file's own attribute."""
+    from ..geometry import LiftGeometry
+    if cfg["geometry"] is not None:
+        path = Path(cfg["geometry"])
+        if path.suffix.lower() not in (".yaml", ".yml", ".json") or not path.is_file():
+            raise ValueError(f"geometry={path} must be an existing .yaml/.yml or .json camera file")
+        text = path.read_text()
+        return LiftGeometry.from_json(text) if path.suffix.lower() == ".json" else LiftGeometry.from_yaml(text)
+    if Path(cfg["input"]).suffix.lower() in (".h5", ".hdf5"):
+        import h5py
+        with h5py.File(cfg["input"], "r") as fh:
+            text = fh.attrs.get("geometry")
+        if text:
+            return LiftGeometry.from_json(text.decode() if isinstance(text, bytes) else text)
+    raise ValueError(f"input {cfg['input']} is a frames file without a camera: give geometry=camera.yaml")
 
 
 def detect_scene(info: dict) -> tuple[str, str]:
     """``(scene, why)`` for ``scene=auto`` from :func:`inspect_input`."""
     if info["nlos"]:
         return "nlos", "its Calib_Res holds grid_pos, camera_pos, laser_pos and ReceiveDelay (NLOS wall data)"
+    if info["frames"] is not None:
+        return "planar", f"a frames file {info['frames']}: one image per frame, no calibration to refocus with"
     if info["rows"] == 1:
         return "volume", "image_t is one static sensor line (no time axis): depth from focus"
     return "transient", (f"image_t has {info['rows']} time rows (light in flight); "
@@ -103,6 +136,8 @@ def check_scene(cfg: dict, info: dict) -> None:
         why = " (one view set: no focal stack)" if scene == "planar" and "depth" in wrong else ""
         raise ValueError(f"scene {scene} cannot run stage(s) {', '.join(wrong)}{why}; its stages: "
                          f"{', '.join(possible)}")
+    if info["frames"] is not None:
+        _check_frames(cfg, info)
     if info["nlos"] != (scene == "nlos"):
         raise ValueError(f"input {cfg['input']} is an NLOS capture (Calib_Res has the wall, camera and laser "
                          f"positions), not a {scene} scene: use scene=nlos" if info["nlos"] else
@@ -127,14 +162,32 @@ def check_scene(cfg: dict, info: dict) -> None:
     if cfg["method"] in ("onnx", "torch") and not (model and Path(model).is_file()):
         raise ValueError(f"method={cfg['method']} needs model_path=FILE (an exported .onnx or a checkpoint)"
                          + (f"; {model} does not exist" if model else ""))
-    if cfg["calibration"] is None and not info["own_calibration"]:
+    if cfg["calibration"] is None and not info["own_calibration"] and info["frames"] is None:
         raise ValueError(f"input {cfg['input']} carries no Calib_Res: give calibration=Calib_Res.mat")
-    _check_flow(cfg)
+    _check_flow(cfg, {"sinograms", "layout"} if info["frames"] is not None else set())
 
 
-def _check_flow(cfg: dict) -> None:
-    """Every stage that is on gets what it needs from an earlier stage that is on."""
-    made: set[str] = set()
+def _check_frames(cfg: dict, info: dict) -> None:
+    """A frames file: planar or transient, no capture stage, frames that fit the camera."""
+    if cfg["scene_name"] not in ("planar", "transient"):
+        raise ValueError(f"input {cfg['input']} is a frames file: scene planar or transient reconstructs it; "
+                         f"scene {cfg['scene_name']} needs a capture .mat")
+    if cfg["calibration"] is not None:
+        raise ValueError("a frames file's camera is geometry=..., not calibration=")
+    on = [s for s in CAPTURE_STAGES if cfg["stages"].get(s)]
+    if on:
+        raise ValueError(f"stage(s) {', '.join(on)} need a calibrated capture .mat; input {cfg['input']} is "
+                         f"frames {info['frames']} (switch them off: " + " ".join(f"stages.{s}=false" for s in on) + ")")
+    g = frames_geometry(cfg)
+    if info["frames"][1:] not in ((g.n_views, g.n_bins), (g.sensor_length,)):
+        raise ValueError(f"frames {info['frames']} fit neither (T, views={g.n_views}, bins={g.n_bins}) sinograms "
+                         f"nor (T, sensor_length={g.sensor_length}) lines of geometry {g.name}")
+
+
+def _check_flow(cfg: dict, given: set[str] = frozenset()) -> None:
+    """Every stage that is on gets what it needs from an earlier stage that is on (or ``given``
+    by the input, as a frames file's sinograms)."""
+    made: set[str] = set(given)
     for name, on in cfg["stages"].items():
         if not on:
             continue
@@ -153,9 +206,13 @@ def _shapes(cfg: dict, info: dict) -> dict:
     from ..infer.cli import parse_rows
     from ..io.capture import load_calibration
     rows = parse_rows(cfg["rows"], info["rows"])
-    calib = load_calibration(cfg["calibration"] or cfg["input"])
-    n, v = calib.image_size, calib.n_views
-    bins = 2 * int(-(-float(calib.window_widths().max()) // 2)) + 1
+    if info["frames"] is not None:
+        g = frames_geometry(cfg)
+        n, v, bins = g.image_size, g.n_views, g.n_bins
+    else:
+        calib = load_calibration(cfg["calibration"] or cfg["input"])
+        n, v = calib.image_size, calib.n_views
+        bins = 2 * int(-(-float(calib.window_widths().max()) // 2)) + 1
     shapes = {"T": rows.stop - rows.start, "L": info["pixels"], "V": v, "B": bins, "N": n,
               "D": int(cfg["depth"]["planes"])}
     if cfg["scene_name"] == "nlos":
@@ -182,6 +239,8 @@ def estimate(name: str, cfg: dict, s: dict) -> tuple[str, float, float | None]:
     per_frame = (RATES["fista_s_per_frame_iter"] * int(cfg["reconstruct"]["iterations"] or (30 if r > 1 else 50))
                  if cfg["method"] == "fista" else RATES["fbp_s_per_frame"]) * (n / 180) ** 2
     operator = 16 * 4 * v * n * n * mb                  # sparse A: ~4 bins per pixel and view
+    if name == "load" and s.get("frames"):
+        return f"frames {s['frames']} (read lazily)", 0.0, 0.1
     if name == "load":
         return f"streak ({r}, {l})", 6 * 8 * r * l * mb, RATES["load_s_per_row"] * r
     if name == "distortion":
@@ -215,7 +274,7 @@ def estimate(name: str, cfg: dict, s: dict) -> tuple[str, float, float | None]:
 
 def plan(cfg: dict, info: dict) -> list[dict]:
     """``[{"name", "on", "shape", "mb", "seconds"}]`` for the scene's stages in order."""
-    shapes = {**_shapes(cfg, info), "rows_all": info["rows"]}
+    shapes = {**_shapes(cfg, info), "rows_all": info["rows"], "frames": info["frames"]}
     out = []
     for name, on in cfg["stages"].items():
         shape, mb, sec = estimate(name, cfg, shapes) if on else ("-", 0.0, 0.0)
@@ -293,6 +352,11 @@ def prepare(overrides: list[str]) -> tuple[dict, str, dict]:
     if cfg["scene_name"] == "auto":
         scene, why = detect_scene(info)
         cfg = compose([o for o in overrides if o.split("=", 1)[0].lstrip("+") != "scene"] + [f"scene={scene}"])
+    if info["frames"] is not None:           # the capture stages do not apply to frames
+        user = {o.lstrip("+").split("=", 1)[0] for o in overrides}
+        for name in CAPTURE_STAGES:
+            if name in cfg["stages"] and f"stages.{name}" not in user:
+                cfg["stages"][name] = False
     if cfg["calibration"] is not None and not Path(cfg["calibration"]).is_file():
         raise ValueError(f"calibration {cfg['calibration']} does not exist")
     check_scene(cfg, info)

@@ -43,10 +43,26 @@ def _image(ctx: Context) -> np.ndarray:
     return ctx.data["image"]
 
 
+@dataclass(frozen=True)
+class FrameLayout:
+    """The layout of a frames file: its camera, every bin measured."""
+
+    geometry: object
+    measured: None = None
+
+
 def load(ctx: Context) -> None:
-    """input (+ calibration) -> capture, rows."""
-    from ..infer.cli import parse_rows
+    """input (+ calibration) -> capture, rows; a frames file -> sinograms (T, V, B) or lines
+    (T, L), read lazily, and its layout."""
+    from ..infer.cli import RowView, parse_rows
     cfg = ctx.cfg
+    if Path(cfg["input"]).suffix.lower() != ".mat":
+        from ..io import read_frames
+        from .run import frames_geometry
+        frames = read_frames(cfg["input"])
+        ctx.data["rows"] = rows = parse_rows(cfg["rows"], frames.shape[0])
+        ctx.data.update(sinograms=RowView(frames, rows), layout=FrameLayout(frames_geometry(cfg)))
+        return
     if cfg["scene_name"] == "nlos":
         from ..nlos.capture import load_nlos_capture
         cap = load_nlos_capture(cfg["input"])
@@ -100,16 +116,20 @@ def reconstruct(ctx: Context) -> None:
     from ..io import CubeWriter
     lay, sino = ctx.data["layout"], ctx.data["sinograms"]
     r = ctx.cfg["reconstruct"]
-    options = _reconstructor_options(ctx, ctx.data["capture"].transient)
+    rows = ctx.data["rows"]
+    options = _reconstructor_options(ctx, rows.stop - rows.start > 1)
     rec = make_reconstructor(ctx.cfg["method"], lay.geometry, chunk=int(r["chunk"]), measured=lay.measured,
                              support=None if r["support"] == "none" else r["support"], **options)
     path = ctx.out / "cube.h5"
     n = lay.geometry.image_size
-    rows = ctx.data["rows"]
     attrs = {"scene": ctx.cfg["scene_name"], "method": ctx.cfg["method"], "source": str(ctx.cfg["input"]),
              "rows": [rows.start, rows.stop], "shear": float(ctx.data.get("shear", 0.0))}
-    with CubeWriter(path, (sino.shape[0], n, n), lay.geometry, attrs) as writer:
-        stats = rec.stream(sino, writer.write)
+    try:
+        with CubeWriter(path, (sino.shape[0], n, n), lay.geometry, attrs) as writer:
+            stats = rec.stream(sino, writer.write)
+    finally:
+        if hasattr(getattr(sino, "data", None), "file"):   # a frames file's HDF5 dataset
+            sino.data.file.close()
     del ctx.data["sinograms"]                      # the cube is on disk; the sinograms are done
     ctx.data["cube"] = path
     ctx.notes["reconstruct"] = stats.summary()
