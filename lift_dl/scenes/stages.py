@@ -6,7 +6,7 @@
 Artefacts (shapes): ``capture`` (:class:`~lift_dl.io.Capture` or
 :class:`~lift_dl.nlos.capture.NlosCapture`), ``rows`` (slice), ``image`` (T, L) corrected and
 normalised streak rows, ``shear`` (float), ``sinograms`` (T, V, B) with ``layout``
-(:class:`~lift_dl.io.CaptureLayout`), ``cube`` (path of a (T, N, N) ``.h5``), ``depth`` (path
+(:class:`~lift_dl.io.CaptureLayout`, or :class:`FrameLayout` for a frames file), ``cube`` (path of a (T, N, N) ``.h5``), ``depth`` (path
 of ``depth.h5``: depth, confidence, all_in_focus (T, N, N)), ``wall`` (G, G, T) unwarped wall
 cube, ``hidden`` (path of ``hidden.h5``, (Z, Y, X)) with ``grid``.
 """
