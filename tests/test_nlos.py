@@ -279,3 +279,38 @@ def test_sweep_writes_table_csv_and_plot(tmp_path):
     assert all(Path(f).stat().st_size > 0 for f in files.values())
     with pytest.raises(ValueError, match="multiple of 7"):
         sweep("letter_T", [10], [100.0], grid=16)
+
+
+def test_template_correlation_finds_the_rendered_letter():
+    from lift_dl.nlos.hidden import template_correlation
+    from lift_dl.nlos.render import letter_mask
+    mip = np.zeros((40, 40))
+    mip[8:28, 12:32] = np.flipud(letter_mask("N", 20))                   # y up, as a depth MIP
+    own, other = (template_correlation(mip, c, sizes=(16, 20, 24)) for c in "NV")
+    assert own["correlation"] > 0.99 and own["size"] == 20 and not own["mirrored"]
+    assert other["correlation"] < own["correlation"] - 0.2
+
+
+DATA = Path(__import__("os").environ.get("LIFT_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "lift-data"))
+LETTER_N = DATA / "NLOS" / "raw_data_LetterN.mat"
+
+
+@pytest.mark.skipif(not LETTER_N.is_file(), reason=f"the NLOS captures are not at {DATA} (set LIFT_DATA)")
+def test_authors_nlos_capture_reads_and_runs_end_to_end():
+    from lift_dl.nlos.capture import correct_polynomial, load_nlos_capture, reconstruct_capture, wall_cube
+    cap = load_nlos_capture(LETTER_N)
+    assert cap.grid_pos.shape == (125, 125, 3) and cap.receive_delay == 100 and cap.poly is not None
+    assert cap.calibration.image_size == 174 and cap.streak.shape == (1016, 1344)
+    # the decoded polynomial is a mild correction: a bright column moves by 5-20 pixels (a tilt)
+    probe = np.zeros((1016, 1344))
+    probe[:, 700] = 1.0
+    moved = correct_polynomial(probe, cap.poly)
+    cols = (moved * np.arange(1344)).sum(1) / moved.sum(1)
+    assert np.all(np.abs(cols[100:900] - 700) < 25)
+    cube = wall_cube(cap, iterations=5, rows=(280, 296))
+    assert cube.shape == (125, 125, 16) and np.isfinite(cube).all() and cube.max() > 0
+    vol, grid, notes = reconstruct_capture(cap, method="rsd", voxel=0.03, shape=(6, 8, 8), depth_start=0.2,
+                                           cube=np.pad(cube, ((0, 0), (0, 0), (280, 720))))
+    assert vol.shape == (6, 8, 8) and np.isfinite(vol).all() and notes["plane_rms_m"] < 0.05
+    with pytest.raises(ValueError, match="does not match the wall cube"):
+        reconstruct_capture(cap, cube=cube[:100], voxel=0.03, shape=(6, 8, 8))

@@ -161,17 +161,21 @@ def reconstruct_capture(cap: NlosCapture, *, wall: str = "fista", method: str = 
                         voxel: float = 6e-3, shape: tuple[int, int, int] = (100, 100, 100),
                         depth_start: float | None = None, wavelength_voxels: float = 8.0, cycles: float = 3.0,
                         weight: float = 0.02, iterations: int = 50, rows: tuple[int, int] | None = None,
-                        cube: np.ndarray | None = None, progress: bool = False):
+                        cube: np.ndarray | None = None, t0: float | None = None, progress: bool = False):
     """Hidden volume (Z, Y, X), its :class:`VolumeGrid` (wall frame, see :func:`wall_frame`) and notes.
 
     ``cube``: an already reconstructed unwarped wall cube (G, G, T) (skips :func:`wall_cube`).
     ``depth_start``: nearest plane (m from the wall), default one voxel.
+    ``t0``: the bin of time zero in the unwarped cube; default ``-ReceiveDelay`` (the streak
+    window opens ReceiveDelay bins after the laser hits the wall): a fit of the three-bounce
+    arrival times of the letters puts time zero before the first row (about -211 bins for
+    LetterN), which rules out ``+ReceiveDelay``.
     """
+    first_row = 0
     if cube is None:
         cube = wall_cube(cap, method=wall, weight=weight, iterations=iterations, rows=rows, progress=progress)
-        t0 = cap.receive_delay - (rows[0] if rows else 0)
-    else:
-        t0 = cap.receive_delay
+        first_row = rows[0] if rows else 0
+    t0 = (-cap.receive_delay if t0 is None else float(t0)) - first_row
     if cube.shape[:2] != cap.grid_pos.shape[:2]:
         raise ValueError(f"the wall grid {cap.grid_pos.shape[:2]} does not match the wall cube {cube.shape[:2]}")
     origin, rot = wall_frame(cap.grid_pos, cap.camera)

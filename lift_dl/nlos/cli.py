@@ -66,6 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--voxel", type=float, default=6.0, help="voxel size for captures, mm")
     r.add_argument("--shape", type=_ints, default=[100, 100, 100], help="Z,Y,X voxels for captures")
     r.add_argument("--depth-start", type=float, default=None, help="nearest plane for captures, m")
+    r.add_argument("--t0", type=float, default=None, help="time-zero bin of a capture (default -ReceiveDelay)")
     r.add_argument("--time-rows", type=_ints, default=None, help="first,last streak rows to use (captures)")
     r.add_argument("--output", required=True, help="hidden volume .h5")
     r.add_argument("--montage", default=None, help="PNG of the depth MIP, depth and top view")
@@ -136,7 +137,7 @@ def _reconstruct(args) -> dict:
             cap, wall=args.wall, method=args.method, coherence=args.coherence, voxel=args.voxel * 1e-3,
             shape=tuple(args.shape), depth_start=args.depth_start, wavelength_voxels=args.wavelength,
             cycles=args.cycles, weight=args.tv_weight, iterations=args.iterations,
-            rows=None if args.time_rows is None else tuple(args.time_rows), progress=True)
+            rows=None if args.time_rows is None else tuple(args.time_rows), t0=args.t0, progress=True)
         reference = None
     else:
         from .simulate import read_simulation
