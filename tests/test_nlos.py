@@ -295,6 +295,7 @@ DATA = Path(__import__("os").environ.get("LIFT_DATA", Path(__file__).resolve().p
 LETTER_N = DATA / "NLOS" / "raw_data_LetterN.mat"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not LETTER_N.is_file(), reason=f"the NLOS captures are not at {DATA} (set LIFT_DATA)")
 def test_authors_nlos_capture_reads_and_runs_end_to_end():
     from lift_dl.nlos.capture import correct_polynomial, load_nlos_capture, reconstruct_capture, wall_cube
