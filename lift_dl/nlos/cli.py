@@ -81,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--iterations", type=int, default=30)
     w.add_argument("--tv-weight", type=float, default=0.02)
     w.add_argument("--seed", type=int, default=0)
+    w.add_argument("--wavelength", type=float, default=4.0, help="phasor wavelength, voxel sizes (>= 2)")
     w.add_argument("--output", required=True, help="folder for nlos_sweep.csv, .md, .png")
     return p
 

@@ -41,13 +41,13 @@ def _scores(cube: np.ndarray, ref: np.ndarray, mip: np.ndarray, ref_mip: np.ndar
 
 def sweep(scene: str, views: list[int], photons: list[float], *, depth: float = 0.5, wall_size: float = 1.0,
           grid: int = 32, dt: float = 10e-12, iterations: int = 30, weight: float = 0.02, seed: int = 0,
-          progress: bool = True) -> tuple[list[dict], dict]:
+          wavelength_voxels: float = 4.0, progress: bool = True) -> tuple[list[dict], dict]:
     """Rows of :data:`COLUMNS` and the MIPs shown in the plot ({(acq, views, photons): (Y, X)})."""
     for n in views:
         nlos_geometry(n, grid)                       # reject a bad view count before the long work
     sim = simulate(scene, depth, wall_size=wall_size, grid=grid, views=None, dt=dt, seed=seed)
     ref = sim.wall.astype(np.float64)
-    setup = PhasorSetup(dt=sim.setup.dt, t0=sim.setup.t0, laser=sim.setup.laser3, wavelength=8 * sim.grid.voxel)
+    setup = PhasorSetup(dt=sim.setup.dt, t0=sim.setup.t0, laser=sim.setup.laser3, wavelength=wavelength_voxels * sim.grid.voxel)
     a0 = float(sim.setup.axis()[0])
 
     def hidden_mip(cube):
@@ -124,5 +124,6 @@ def run_sweep(args) -> dict:
         raise ValueError(f"output {out} exists and is not a folder")
     rows, mips = sweep(args.scene, args.views, args.photons, depth=args.depth, wall_size=args.wall_size,
                        grid=args.grid, dt=args.dt * 1e-12, iterations=args.iterations, weight=args.tv_weight,
-                       seed=args.seed)
-    return write_sweep(out, rows, mips, f"{args.scene}, {args.grid}x{args.grid} wall, depth {args.depth} m")
+                       seed=args.seed, wavelength_voxels=args.wavelength)
+    return write_sweep(out, rows, mips, f"{args.scene}, {args.grid}x{args.grid} wall, depth {args.depth} m, "
+                                        f"phasor {args.wavelength:g} voxels")
