@@ -16,13 +16,15 @@ def bench_phasor(wall_grid: int = 125, volume: int = 100, voxel: float = 6e-3, d
                  bp_planes: int | None = None, repeat: int = 1) -> dict:
     """Seconds for each method (best of ``repeat``) and their volumes' correlation. With
     ``bp_planes`` the backprojection runs on that many depth planes only and is scaled to the
-    whole volume (its cost is linear in the planes); the dict says which."""
+    whole volume (its cost is linear in the planes), on the planes around the letter's depth;
+    the correlation is over the planes both computed."""
     setup = WallSetup(wall_size=wall_grid * voxel, grid=wall_grid, dt=dt, n_bins=2)
     grid = VolumeGrid((volume, volume, volume), (-voxel * (volume - 1) / 2,) * 2 + (0.1,), voxel)
     far = grid.origin[2] + voxel * (volume - 1)
     t_len = int(np.ceil(2 * np.sqrt(2 * (setup.wall_size) ** 2 + far ** 2) / (3e8 * dt))) + 8
     setup = WallSetup(wall_size=wall_grid * voxel, grid=wall_grid, dt=dt, n_bins=t_len)
-    cube = render_transient(make_scene("letter_T", 0.35, size=0.3, samples=40), setup).float()
+    depth = 0.35
+    cube = render_transient(make_scene("letter_T", depth, size=0.3, samples=40), setup).float()
     phasor = PhasorSetup(dt=dt, t0=0.0, laser=setup.laser3, wavelength=8 * voxel)
     a0 = float(setup.axis()[0])
     out = {"wall": f"{wall_grid}x{wall_grid}x{t_len}", "volume": f"{volume}^3", "threads": torch.get_num_threads()}
@@ -33,13 +35,14 @@ def bench_phasor(wall_grid: int = 125, volume: int = 100, voxel: float = 6e-3, d
         best = min(best, time.perf_counter() - t)
     out["rsd_s"] = best
     planes = volume if bp_planes is None else int(bp_planes)
-    sub = VolumeGrid((planes, volume, volume), grid.origin, voxel)
+    first = 0 if planes == volume else min(volume - planes, max(0, int(round((depth - 0.1) / voxel)) - planes // 2))
+    sub = VolumeGrid((planes, volume, volume), grid.origin[:2] + (grid.origin[2] + first * voxel,), voxel)
     t = time.perf_counter()
     v_bp = reconstruct_lattice(cube, setup.spacing, (a0, a0), sub, phasor, "backprojection", progress=True)
     out["backprojection_s"] = (time.perf_counter() - t) * volume / planes
     out["backprojection_planes_run"] = planes
     out["speedup"] = out["backprojection_s"] / out["rsd_s"]
-    out["correlation"] = float(np.corrcoef(v_rsd[:planes].numpy().ravel(), v_bp.numpy().ravel())[0, 1])
+    out["correlation"] = float(np.corrcoef(v_rsd[first:first + planes].numpy().ravel(), v_bp.numpy().ravel())[0, 1])
     return out
 
 
