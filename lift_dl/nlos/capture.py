@@ -152,8 +152,6 @@ def wall_cube(cap: NlosCapture, *, method: str = "fista", weight: float = 0.02, 
     g = cap.grid_pos.shape[0]
     frames = torch.nn.functional.interpolate(frames[:, None], size=(g, g), mode="area")[:, 0]
     cube = frames.permute(1, 2, 0).contiguous()                             # (G, G, T), [r, c] -> grid_pos[:, r, c]
-    if cube.shape[:2] != cap.grid_pos.shape[:2]:
-        raise ValueError(f"the wall grid {cap.grid_pos.shape[:2]} does not match the reconstructed cube {cube.shape[:2]}")
     return unwarp(cube, cap.grid_pos, cap.camera, cap.laser, cap.dt).numpy()
 
 

@@ -4,13 +4,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from .phasor import METHODS, PhasorSetup, VolumeGrid, reconstruct_lattice
+from .phasor import METHODS
 
 WALL_METHODS = ("fista", "fbp", "truth")
 
@@ -97,30 +95,6 @@ def _simulate(args) -> dict:
             "measurements": list(sim.measurements.shape), "views": args.views}
 
 
-def reconstruct_simulation(sim, wall: str = "fista", method: str = "rsd", *, coherence: bool = False,
-                           wavelength_voxels: float = 8.0, cycles: float = 3.0, weight: float = 0.02,
-                           iterations: int = 50, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
-    """(hidden volume (Z, Y, X), wall cube (X, Y, T), notes) of a :class:`Simulation`."""
-    from .wall import reconstruct_wall
-    if wall == "truth":
-        cube = sim.wall
-    else:
-        if sim.measurements is None or sim.geometry is None:
-            raise ValueError("the simulation holds no LIFT measurements; use --wall truth")
-        cube = reconstruct_wall(sim.measurements, sim.geometry, method=wall, weight=weight,
-                                iterations=iterations, progress=progress)
-    if cube.shape[:2] != (sim.setup.grid, sim.setup.grid):
-        raise ValueError(f"the wall grid ({sim.setup.grid} x {sim.setup.grid}) does not match the "
-                         f"reconstructed cube {cube.shape[:2]}")
-    setup = PhasorSetup(dt=sim.setup.dt, t0=sim.setup.t0, laser=sim.setup.laser3,
-                        wavelength=wavelength_voxels * sim.grid.voxel, cycles=cycles)
-    a0 = float(sim.setup.axis()[0])
-    t = time.perf_counter()
-    vol = reconstruct_lattice(torch.from_numpy(np.ascontiguousarray(cube)), sim.setup.spacing, (a0, a0),
-                              sim.grid, setup, method, coherence=coherence, progress=progress)
-    return vol.numpy(), cube, {"phasor_seconds": time.perf_counter() - t, "wavelength_m": setup.wavelength}
-
-
 def _reconstruct(args) -> dict:
     from .hidden import save_hidden_png, write_hidden
     out = _output(args.output, (".h5", ".hdf5"))
@@ -141,7 +115,7 @@ def _reconstruct(args) -> dict:
             rows=None if args.time_rows is None else tuple(args.time_rows), t0=args.t0, progress=True)
         reference = None
     else:
-        from .simulate import read_simulation
+        from .simulate import read_simulation, reconstruct_simulation
         sim = read_simulation(src)
         vol, _, notes = reconstruct_simulation(sim, args.wall, args.method, coherence=args.coherence,
                                                wavelength_voxels=args.wavelength, cycles=args.cycles,

@@ -12,6 +12,7 @@ the wall cube is already unwarped (time counted from the laser spot).
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,9 +21,9 @@ import torch
 
 from ..files import atomic_write
 from ..geometry import LiftGeometry
-from .phasor import C, VolumeGrid
+from .phasor import C, PhasorSetup, VolumeGrid, reconstruct_lattice
 from .render import JITTER_FWHM, WallSetup, make_scene, render_transient, voxelize
-from .wall import measure, nlos_geometry
+from .wall import measure, nlos_geometry, reconstruct_wall
 
 
 @dataclass
@@ -119,3 +120,25 @@ def read_simulation(path) -> Simulation:
     return Simulation(wall=wall, hidden=hidden, measurements=y, geometry=geometry, setup=setup, grid=grid,
                       attrs={k: v for k, v in attrs.items() if k != "geometry"})
 
+
+def reconstruct_simulation(sim, wall: str = "fista", method: str = "rsd", *, coherence: bool = False,
+                           wavelength_voxels: float = 8.0, cycles: float = 3.0, weight: float = 0.02,
+                           iterations: int = 50, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(hidden volume (Z, Y, X), wall cube (X, Y, T), notes) of a :class:`Simulation`."""
+    if wall == "truth":
+        cube = sim.wall
+    else:
+        if sim.measurements is None or sim.geometry is None:
+            raise ValueError("the simulation holds no LIFT measurements; use --wall truth")
+        cube = reconstruct_wall(sim.measurements, sim.geometry, method=wall, weight=weight,
+                                iterations=iterations, progress=progress)
+    if cube.shape[:2] != (sim.setup.grid, sim.setup.grid):
+        raise ValueError(f"the wall grid ({sim.setup.grid} x {sim.setup.grid}) does not match the "
+                         f"reconstructed cube {cube.shape[:2]}")
+    setup = PhasorSetup(dt=sim.setup.dt, t0=sim.setup.t0, laser=sim.setup.laser3,
+                        wavelength=wavelength_voxels * sim.grid.voxel, cycles=cycles)
+    a0 = float(sim.setup.axis()[0])
+    t = time.perf_counter()
+    vol = reconstruct_lattice(torch.from_numpy(np.ascontiguousarray(cube)), sim.setup.spacing, (a0, a0),
+                              sim.grid, setup, method, coherence=coherence, progress=progress)
+    return vol.numpy(), cube, {"phasor_seconds": time.perf_counter() - t, "wavelength_m": setup.wavelength}

@@ -47,7 +47,8 @@ def sweep(scene: str, views: list[int], photons: list[float], *, depth: float = 
         nlos_geometry(n, grid)                       # reject a bad view count before the long work
     sim = simulate(scene, depth, wall_size=wall_size, grid=grid, views=None, dt=dt, seed=seed)
     ref = sim.wall.astype(np.float64)
-    setup = PhasorSetup(dt=sim.setup.dt, t0=sim.setup.t0, laser=sim.setup.laser3, wavelength=wavelength_voxels * sim.grid.voxel)
+    setup = PhasorSetup(dt=sim.setup.dt, t0=sim.setup.t0, laser=sim.setup.laser3,
+                        wavelength=wavelength_voxels * sim.grid.voxel)
     a0 = float(sim.setup.axis()[0])
 
     def hidden_mip(cube):
