@@ -4,13 +4,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from .phasor import METHODS, PhasorSetup, VolumeGrid, reconstruct_lattice
+from .phasor import METHODS
 
 WALL_METHODS = ("fista", "fbp", "truth")
 
@@ -66,6 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--voxel", type=float, default=6.0, help="voxel size for captures, mm")
     r.add_argument("--shape", type=_ints, default=[100, 100, 100], help="Z,Y,X voxels for captures")
     r.add_argument("--depth-start", type=float, default=None, help="nearest plane for captures, m")
+    r.add_argument("--t0", type=float, default=None, help="time-zero bin of a capture (default -ReceiveDelay)")
     r.add_argument("--time-rows", type=_ints, default=None, help="first,last streak rows to use (captures)")
     r.add_argument("--output", required=True, help="hidden volume .h5")
     r.add_argument("--montage", default=None, help="PNG of the depth MIP, depth and top view")
@@ -80,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--iterations", type=int, default=30)
     w.add_argument("--tv-weight", type=float, default=0.02)
     w.add_argument("--seed", type=int, default=0)
+    w.add_argument("--wavelength", type=float, default=4.0, help="phasor wavelength, voxel sizes (>= 2)")
     w.add_argument("--output", required=True, help="folder for nlos_sweep.csv, .md, .png")
     return p
 
@@ -93,30 +93,6 @@ def _simulate(args) -> dict:
     write_simulation(out, sim)
     return {"output": str(out), "wall": list(sim.wall.shape), "hidden": list(sim.hidden.shape),
             "measurements": list(sim.measurements.shape), "views": args.views}
-
-
-def reconstruct_simulation(sim, wall: str = "fista", method: str = "rsd", *, coherence: bool = False,
-                           wavelength_voxels: float = 8.0, cycles: float = 3.0, weight: float = 0.02,
-                           iterations: int = 50, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
-    """(hidden volume (Z, Y, X), wall cube (X, Y, T), notes) of a :class:`Simulation`."""
-    from .wall import reconstruct_wall
-    if wall == "truth":
-        cube = sim.wall
-    else:
-        if sim.measurements is None or sim.geometry is None:
-            raise ValueError("the simulation holds no LIFT measurements; use --wall truth")
-        cube = reconstruct_wall(sim.measurements, sim.geometry, method=wall, weight=weight,
-                                iterations=iterations, progress=progress)
-    if cube.shape[:2] != (sim.setup.grid, sim.setup.grid):
-        raise ValueError(f"the wall grid ({sim.setup.grid} x {sim.setup.grid}) does not match the "
-                         f"reconstructed cube {cube.shape[:2]}")
-    setup = PhasorSetup(dt=sim.setup.dt, t0=sim.setup.t0, laser=sim.setup.laser3,
-                        wavelength=wavelength_voxels * sim.grid.voxel, cycles=cycles)
-    a0 = float(sim.setup.axis()[0])
-    t = time.perf_counter()
-    vol = reconstruct_lattice(torch.from_numpy(np.ascontiguousarray(cube)), sim.setup.spacing, (a0, a0),
-                              sim.grid, setup, method, coherence=coherence, progress=progress)
-    return vol.numpy(), cube, {"phasor_seconds": time.perf_counter() - t, "wavelength_m": setup.wavelength}
 
 
 def _reconstruct(args) -> dict:
@@ -136,10 +112,10 @@ def _reconstruct(args) -> dict:
             cap, wall=args.wall, method=args.method, coherence=args.coherence, voxel=args.voxel * 1e-3,
             shape=tuple(args.shape), depth_start=args.depth_start, wavelength_voxels=args.wavelength,
             cycles=args.cycles, weight=args.tv_weight, iterations=args.iterations,
-            rows=None if args.time_rows is None else tuple(args.time_rows), progress=True)
+            rows=None if args.time_rows is None else tuple(args.time_rows), t0=args.t0, progress=True)
         reference = None
     else:
-        from .simulate import read_simulation
+        from .simulate import read_simulation, reconstruct_simulation
         sim = read_simulation(src)
         vol, _, notes = reconstruct_simulation(sim, args.wall, args.method, coherence=args.coherence,
                                                wavelength_voxels=args.wavelength, cycles=args.cycles,
