@@ -114,3 +114,16 @@ class StagedWriter:
             self.close()
         else:
             self.abort()
+
+
+def open_hdf5(path):
+    """An existing HDF5 file, opened for reading; a missing, truncated or corrupt file raises
+    FileNotFoundError or ValueError naming it (one message for every reader)."""
+    import h5py
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no such file: {path}")
+    try:
+        return h5py.File(path, "r")
+    except OSError as err:
+        raise ValueError(f"{path} is not a readable HDF5 file (corrupt or truncated?): {err}") from None

@@ -292,7 +292,7 @@ def test_reconstruct_checks_every_argument_first(frames, capsys, tmp_path, setup
 @pytest.mark.parametrize("name, content, msg", [
     ("t.npy", b"hello", "is not a readable .npy array"),
     ("g.tif", b"garbage" * 10, "is not a readable TIFF"),
-    ("t.h5", None, "is not a readable HDF5 file (truncated"),
+    ("t.h5", None, "is not a readable HDF5 file (corrupt or truncated"),
 ])
 def test_reconstruct_names_an_unreadable_input(frames, capsys, tmp_path, name, content, msg):
     path = tmp_path / name

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from ..files import StagedWriter, temp_path
+from ..files import StagedWriter, open_hdf5, temp_path
 from ..geometry import LiftGeometry
 
 FORMAT_VERSION = 1
@@ -163,13 +163,7 @@ def read_info(path) -> dict[str, Any]:
     """Check a dataset file and return its attributes (JSON ones decoded) plus
     ``geometry`` as a LiftGeometry, ``n_samples`` and ``has_sensor_lines``."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"dataset file not found: {path}")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as e:
-        raise ValueError(f"{path} is not a readable HDF5 dataset file (corrupt or truncated?): {e}") from e
-    with f:
+    with open_hdf5(path) as f:
         missing = [k for k in REQUIRED if k not in f]
         if missing:
             raise ValueError(f"{path} is not a LIFT-DL dataset: missing dataset(s) {missing}")

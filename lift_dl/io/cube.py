@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ..files import StagedWriter, atomic_write_text, temp_path
+from ..files import StagedWriter, atomic_write_text, open_hdf5, temp_path
 from ..geometry import LiftGeometry
 
 CUBE_SUFFIXES = (".npy", ".h5", ".hdf5", ".tif", ".tiff")
@@ -220,10 +220,7 @@ def read_frames(path, key: str | None = None):
             raise ValueError(f"{path} is a TIFF without image data")
         return data
     import h5py
-    try:
-        fh = h5py.File(path, "r")
-    except OSError as err:
-        raise ValueError(f"{path} is not a readable HDF5 file (truncated or corrupt?): {err}") from None
+    fh = open_hdf5(path)
     names = [k for k in fh if isinstance(fh[k], h5py.Dataset)]
     if key is None:
         key = next((k for k in FRAME_KEYS if k in names), names[0] if len(names) == 1 else None)

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..files import atomic_write
+from ..files import atomic_write, open_hdf5
 from ..geometry import LiftGeometry
 from .phasor import C, PhasorSetup, VolumeGrid, reconstruct_lattice
 from .render import JITTER_FWHM, WallSetup, make_scene, render_transient, voxelize
@@ -92,15 +92,8 @@ def write_simulation(path, sim: Simulation) -> Path:
 
 def read_simulation(path) -> Simulation:
     """Read a file written by :func:`write_simulation`; a clear error for anything else."""
-    import h5py
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no such file: {path}")
-    try:
-        fh = h5py.File(path, "r")
-    except OSError as exc:
-        raise ValueError(f"{path} is not a readable HDF5 file ({exc})") from exc
-    with fh:
+    with open_hdf5(path) as fh:
         missing = [k for k in ("wall", "hidden", "positions") if k not in fh]
         need = [k for k in ("dt_s", "t0_bins", "wall_size_m", "grid", "voxel_size_m", "origin_m") if k not in fh.attrs]
         if missing or need:
