@@ -254,8 +254,10 @@ def test_dataset_of_another_camera_is_refused(tmp_path, shared_data, finished_ru
 
 
 def test_on_the_fly_training_makes_only_val_and_test_files(tmp_path):
+    threads = torch.get_num_threads()
     metrics = run(make_cfg(tmp_path, "data.on_the_fly=true", "trainer.max_epochs=1", "eval.baselines=false",
-                           "eval.bar_widths=[]"))
+                           "eval.bar_widths=[]", f"threads={threads + 1}"))
+    assert torch.get_num_threads() == threads    # an in-process run leaves the caller's thread count
     assert sorted(p.name for p in (tmp_path / "data").iterdir()) == ["test.h5", "val.h5"]
     assert set(metrics) >= {"dann", "geometry_fingerprint"} and "fista" not in metrics
     assert load_checkpoint(tmp_path / "checkpoints" / "last.ckpt")["progress"]["global_step"] == 6

@@ -201,6 +201,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     """Train, checkpoint and evaluate as ``cfg`` says; returns the ``metrics.json`` content
     (an empty dict on ranks other than 0)."""
     check_config(cfg)
+    threads = torch.get_num_threads()
     if cfg.get("threads") is not None:  # sweeps running jobs side by side cap each job's threads
         torch.set_num_threads(int(cfg.threads))
     ctx = D.setup(str(cfg.device))
@@ -208,7 +209,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     torch.use_deterministic_algorithms(bool(cfg.trainer.deterministic), warn_only=True)
     try:
         return _run(cfg, ctx)
-    finally:
+    finally:  # a run called in-process leaves the caller's torch settings as they were
+        torch.set_num_threads(threads)
         torch.use_deterministic_algorithms(deterministic[0], warn_only=deterministic[1])
         if ctx.distributed and dist.is_initialized():
             dist.destroy_process_group()
