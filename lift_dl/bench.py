@@ -130,10 +130,11 @@ def bench_inference(image_size: int = 128, frames: int = 1000, fista_frames: int
 
     from .export import OnnxModel, export_onnx
     from .models import DANN
+    from .train.checkpoints import load_model
     from .recon import fista
 
     if checkpoints:
-        models = {str(c): DANN.from_checkpoint(c) for c in checkpoints}
+        models = {str(c): load_model(c) for c in checkpoints}
     else:
         g = LiftGeometry.preset("lift7_limited", image_size=image_size)
         models = {name: DANN(g, unet).eval() for name, unet in UNTRAINED.items()}

@@ -217,12 +217,12 @@ def export_checkpoint(checkpoint: str | os.PathLike, output: str | os.PathLike, 
                       data: str | os.PathLike | None = None, frames: int = 32, atol: float = 1e-4) -> dict:
     """Export a training checkpoint's DANN; verify on ``frames`` held-out frames of
     ``data`` (a dataset .h5 of the same geometry) or on random frames when None."""
-    from .models import DANN
+    from .train.checkpoints import load_model
 
     ckpt = Path(checkpoint)
     if not ckpt.is_file():
         raise ValueError(f"checkpoint {ckpt} does not exist")
-    model = DANN.from_checkpoint(ckpt)
+    model = load_model(ckpt)
     verify = None
     if data is not None:
         from .data import LiftDataset

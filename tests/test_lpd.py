@@ -172,7 +172,6 @@ def test_lpd_trains_through_the_loop(lpd_run):
     assert 0 < metrics["lpd"]["psnr"] < 60 and metrics["lpd"]["ms_per_frame"] > 0
     model = load_model(run_dir / "checkpoints" / "best.ckpt")
     assert isinstance(model, LPD) and model.config()["lpd"]["stages"] == 2
-    assert isinstance(DANN.from_checkpoint(run_dir / "checkpoints" / "best.ckpt"), LPD)  # one loader
 
 
 def test_measurement_only_fine_tunes_from_a_checkpoint_and_resumes(lpd_run, tmp_path, monkeypatch):

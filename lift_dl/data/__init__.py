@@ -16,10 +16,10 @@ Public API (used by training, evaluation and the ablations):
   the fly, deterministic per index (:mod:`.synthetic`).
 * :func:`generate_splits` (config) -> train/val/test files (:mod:`.generate`,
   entry point ``data_gen/generate.py``).
-* :func:`import_capture`, :func:`read_capture`: monitor-captured pairs (:mod:`.capture`).
+* :func:`import_capture`, :func:`read_capture`: monitor-captured pairs (:mod:`.monitor`, :class:`MonitorCapture`).
 * :func:`structure_stats`: mean total variation and edge density of images.
 """
-from .capture import Capture, import_capture, read_capture
+from .monitor import MonitorCapture, import_capture, read_capture
 from .generate import generate_splits
 from .noise import NoiseModel, simulate
 from .sources import SOURCE_NAMES, ImageSource, make_source
@@ -28,7 +28,7 @@ from .store import FORMAT_VERSION, DatasetWriter, LiftDataset, read_info, write_
 from .synthetic import SyntheticPairs
 
 __all__ = [
-    "Capture", "DatasetWriter", "FORMAT_VERSION", "ImageSource", "LiftDataset", "NoiseModel",
+    "DatasetWriter", "FORMAT_VERSION", "ImageSource", "LiftDataset", "MonitorCapture", "NoiseModel",
     "SOURCE_NAMES", "SyntheticPairs", "generate_splits", "import_capture", "make_source",
     "read_capture", "read_info", "simulate", "structure_stats", "write_dataset",
 ]

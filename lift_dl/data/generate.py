@@ -37,7 +37,7 @@ from ..progress import tqdm
 
 from ..geometry import LiftGeometry
 from ..operator import LiftOperator
-from .capture import read_capture, write_capture
+from .monitor import read_capture, write_capture
 from .noise import NoiseModel, simulate
 from .sources import SPLITS, make_source
 from .store import DatasetWriter
@@ -128,7 +128,7 @@ def generate_splits(cfg: Mapping) -> dict[str, Path]:
     if name == "captured":
         missing = [k for k in ("images", "measurements") if not src_cfg.get(k)]
         if missing:
-            raise ValueError(f"source 'captured' needs {missing} (paths; see lift_dl.data.capture)")
+            raise ValueError(f"source 'captured' needs {missing} (paths; see lift_dl.data.monitor)")
         src_cfg["geometry"] = src_cfg.get("geometry") or geometry
         capture = read_capture(**src_cfg)
         need = sum(counts.values())

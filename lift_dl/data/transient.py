@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from .render import spline_matrix
-from .sources import ImageSource, _range
+from .source_base import ImageSource, _range
 
 FAMILIES = ("curved", "straight", "spots", "pulse", "blobs", "empty")
 DEFAULT_WEIGHTS = {"curved": 0.3, "straight": 0.2, "spots": 0.12, "pulse": 0.2, "blobs": 0.1, "empty": 0.08}

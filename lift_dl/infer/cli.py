@@ -21,15 +21,13 @@ import numpy as np
 
 from ..errors import one_line
 from ..geometry import LiftGeometry
-from ..io import CaptureLayout, CubeWriter, layout_for, load_capture, read_frames
+from ..io import CaptureLayout, layout_for, load_capture, read_frames
 from ..io.cube import CUBE_SUFFIXES, cube_file_datasets
+from .flow import RowView, capture_psf, cube_montage, file_geometry, parse_rows, read_geometry, write_cube
 from .focus import bright_rows, focus_residual, focus_shear
 from .reconstructor import BACKENDS, make_reconstructor
 
 LEARNED = ("onnx", "torch")
-
-#: The authors crop their time-resolved PSF to its centre before Richardson-Lucy.
-TD_PSF_MARGIN = 19
 
 #: Largest view disagreement (relative FISTA-L1 residual on the bright rows, see
 #: :func:`focus_residual`) of a calibration that fits its capture. On the shared captures
@@ -38,61 +36,7 @@ TD_PSF_MARGIN = 19
 FIT_THRESHOLD = 0.3
 
 
-def parse_rows(text: str | None, total: int) -> slice:
-    """``"a:b"`` (either end optional) or ``"k"`` -> a non-empty slice within ``total`` rows."""
-    if text is None:
-        return slice(0, total)
-    try:
-        if ":" in text:
-            a, b = text.split(":", 1)
-            start, stop = int(a) if a.strip() else 0, int(b) if b.strip() else total
-        else:
-            start = int(text)
-            stop = start + 1
-    except ValueError:
-        raise ValueError(f"--rows must look like a:b or k, got {text!r}") from None
-    start, stop, _ = slice(start, stop).indices(total)
-    if stop <= start:
-        raise ValueError(f"--rows {text} selects no rows of the {total} available")
-    return slice(start, stop)
-
-
-class RowView:
-    """Rows ``rows`` of a lazily read array (memmap, HDF5 dataset), still read lazily."""
-
-    def __init__(self, data, rows: slice):
-        self.data, self.start = data, rows.start
-        self.shape = (rows.stop - rows.start, *data.shape[1:])
-
-    def __getitem__(self, index: slice):
-        start, stop, _ = index.indices(self.shape[0])
-        return self.data[self.start + start:self.start + stop]
-
-
-def _read_geometry(path: str) -> LiftGeometry:
-    suffix = Path(path).suffix.lower()
-    if suffix not in (".json", ".yaml", ".yml"):
-        raise ValueError(f"--geometry must be a .yaml/.yml or .json file, got {path}")
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"--geometry {path} does not exist")
-    text = Path(path).read_text()
-    try:
-        return LiftGeometry.from_json(text) if suffix == ".json" else LiftGeometry.from_yaml(text)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"--geometry {path}: {err}") from None
-
-
-def _file_geometry(path: str) -> LiftGeometry | None:
-    """The camera a LIFT-DL dataset or cube ``.h5`` carries (its ``geometry`` attribute), if any."""
-    if Path(path).suffix.lower() not in (".h5", ".hdf5"):
-        return None
-    import h5py
-    try:
-        with h5py.File(path, "r") as fh:
-            text = fh.attrs.get("geometry")
-    except OSError:
-        return None  # read_frames names the problem
-    return LiftGeometry.from_json(text.decode() if isinstance(text, bytes) else text) if text else None
+_read_geometry = read_geometry   # the name lift_dl/lightfield/cli.py imports
 
 
 def check_args(args) -> None:
@@ -164,13 +108,7 @@ def _capture_frames(args, notes: dict):
                              f"(relative residual {misfit:.3f} at shear {shear:g}, above {FIT_THRESHOLD} that no "
                              "shared capture with its own calibration exceeds); give the capture's own calibration, "
                              "or --no-fit-check to reconstruct anyway")
-    psf = None
-    if args.deconvolve:
-        psf = calib.td_psf if capture.transient and calib.td_psf is not None else calib.psf
-        if psf is None:
-            raise ValueError(f"calibration {calib.source} has no PSF for --deconvolve")
-        if capture.transient and calib.td_psf is not None:
-            psf = psf[TD_PSF_MARGIN:-TD_PSF_MARGIN, TD_PSF_MARGIN:-TD_PSF_MARGIN]
+    psf = capture_psf(capture) if args.deconvolve else None
     notes.update(source=str(args.input), calibration=calib.source, shear=round(shear, 4),
                  depth=args.depth, resample_windows=bool(args.resample_windows))
     # The camera's disc and measured bins are part of lay.geometry (its operator applies them).
@@ -196,7 +134,7 @@ def _model_geometry(args) -> LiftGeometry | None:
 def _file_frames(args, notes: dict):
     """The same for a frame file with ``--geometry`` (or the camera of ``--model``)."""
     model_geometry = _model_geometry(args)
-    own = _file_geometry(args.input) if args.geometry is None else None
+    own = file_geometry(args.input) if args.geometry is None else None
     if args.geometry is None and model_geometry is None and own is None:
         raise ValueError(f"{args.input} is not a capture .mat and carries no geometry: give its camera "
                          "with --geometry")
@@ -205,7 +143,7 @@ def _file_frames(args, notes: dict):
             raise ValueError(f"{flag} applies to capture .mat files; a frame file's camera is its --geometry")
     if args.resample_windows or args.no_distortion:
         raise ValueError("--resample-windows and --no-distortion apply to capture .mat files only")
-    geometry = _read_geometry(args.geometry) if args.geometry else (model_geometry or own)
+    geometry = read_geometry(args.geometry) if args.geometry else (model_geometry or own)
     if model_geometry is not None and geometry.fingerprint() != model_geometry.fingerprint():
         raise ValueError(f"--model {args.model} was made for geometry {model_geometry.name} "
                          f"({model_geometry.fingerprint()}), --geometry is {geometry.name} ({geometry.fingerprint()}): "
@@ -226,13 +164,6 @@ def _file_frames(args, notes: dict):
     notes.update(source=str(args.input))
     return dict(frames=RowView(frames, rows), geometry=geometry, psf=psf, rows=rows,
                 iterations=50, support=None, measured=None)
-
-
-def _close(data) -> None:
-    """Close the file behind an HDF5 dataset (other arrays need nothing)."""
-    fh = getattr(data, "file", None)
-    if fh is not None and hasattr(fh, "close"):
-        fh.close()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -309,25 +240,12 @@ def _run(args) -> dict:
                        iterations=job["iterations"] if args.iterations is None else args.iterations)
         notes.update(reg=reg, weight=weight, iterations=options["iterations"])
     recon = make_reconstructor(args.method, geometry, **options)
-    recon.frame_kind(frames.shape)  # raises for a shape that fits neither sinograms nor lines
-    n_frames = frames.shape[0]
     notes.update(method=args.method, rows=[rows.start, rows.stop], deconvolve=bool(args.deconvolve),
                  support=support or ("disc" if geometry.support_disc else "none"))
-    n = geometry.image_size
-    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-    try:
-        with CubeWriter(args.output, (n_frames, n, n), geometry, notes) as writer:
-            stats = recon.stream(frames, writer.write)
-    finally:
-        _close(getattr(frames, "data", frames))
+    stats = write_cube(recon, frames, args.output, notes)
     if args.montage:
-        from ..report.montage import save_montage
-        cube = read_frames(args.output)
-        try:
-            save_montage(cube, args.montage, row_offset=rows.start,
-                         title=f"{Path(args.input).stem}: {args.method}, rows {rows.start}:{rows.stop}")
-        finally:
-            _close(cube)
+        cube_montage(args.output, args.montage, rows,
+                     title=f"{Path(args.input).stem}: {args.method}, rows {rows.start}:{rows.stop}")
     return {**notes, "frames": stats.frames, "seconds": stats.seconds,
             "ms_per_frame": 1e3 * stats.seconds_per_frame, "summary": stats.summary(),
             "total_seconds": time.perf_counter() - start}

@@ -42,9 +42,9 @@ class TorchReconstructor(Reconstructor):
     """A DANN training checkpoint run by eager torch (on ``device``)."""
 
     def __init__(self, geometry: LiftGeometry | None = None, *, model: str, device: str = "cpu", **common):
-        from ..models import DANN
+        from ..train.checkpoints import load_model
         self.device = torch.device(device)
-        self.model = DANN.from_checkpoint(model, map_location=self.device).eval()
+        self.model = load_model(model, map_location=self.device)
         super().__init__(_same_camera(self.model.geometry, geometry, str(model)), **common)
 
     def solve(self, y: torch.Tensor) -> torch.Tensor:

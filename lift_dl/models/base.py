@@ -33,12 +33,6 @@ class LiftModel(nn.Module):
     def geometry(self) -> LiftGeometry:
         return self.adjoint.geometry
 
-    @classmethod
-    def from_checkpoint(cls, path, map_location="cpu") -> "LiftModel":
-        """The model (eval mode) from a training checkpoint (see :mod:`lift_dl.train.checkpoints`)."""
-        from ..train.checkpoints import load_model
-        return load_model(path, map_location=map_location)
-
     def forward(self, data: torch.Tensor) -> torch.Tensor:
         """Reconstruct images from LIFT data.
 

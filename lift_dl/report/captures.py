@@ -35,7 +35,7 @@ from scipy import ndimage as ndi
 from ..files import atomic_write_text
 from ..io import layout_for, load_calibration, load_capture
 from ..infer import make_reconstructor
-from ..infer.cli import TD_PSF_MARGIN
+from ..infer.flow import TD_PSF_MARGIN
 from ..operator import LiftOperator
 from ..recon import richardson_lucy
 from .montage import finish_figure, pick_frames, summarize
@@ -251,7 +251,7 @@ def run(model: str, captures: str, output: str, *, rows: str | None = None, ever
         progress: bool = True) -> list[dict]:
     """Write captures.csv / .md / PNGs for every capture under ``captures``; returns the rows."""
     from tqdm.auto import tqdm
-    from ..infer.cli import parse_rows
+    from ..infer.flow import parse_rows
     folder, out = Path(captures), Path(output)
     if not Path(model).is_file():
         raise ValueError(f"--model {model} does not exist")

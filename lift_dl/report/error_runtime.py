@@ -152,7 +152,7 @@ def run(checkpoint: str, data: str, output: str, onnx: str | None = None, frames
     argument is checked before any work."""
     from ..data import LiftDataset
     from ..export import OnnxModel, export_onnx
-    from ..models import DANN
+    from ..train.checkpoints import load_model
 
     ckpt, out = Path(checkpoint), Path(output)
     for name, value in (("--repeat", repeat), ("--frames", frames), ("--threads", threads)):
@@ -166,7 +166,7 @@ def run(checkpoint: str, data: str, output: str, onnx: str | None = None, frames
         raise ValueError(f"--data {data} does not exist (a dataset .h5 of the model's camera, e.g. RUN/data/test.h5)")
     if out.exists() and not out.is_dir():
         raise ValueError(f"--output {out} is a file; the report needs a folder")
-    model = DANN.from_checkpoint(ckpt)
+    model = load_model(ckpt)
     if onnx is not None:
         OnnxModel(onnx)  # a missing or foreign model fails here, before the timings
     ds = LiftDataset(data, geometry=model.geometry)

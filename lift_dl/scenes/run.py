@@ -97,24 +97,6 @@ def inspect_input(path: str | Path) -> dict:
             "frames": None}
 
 
-def frames_geometry(cfg: dict):
-    """The camera of a frames input: ``geometry=`` (.yaml/.yml/.json) or the file's own attribute."""
-    from ..geometry import LiftGeometry
-    if cfg["geometry"] is not None:
-        path = Path(cfg["geometry"])
-        if path.suffix.lower() not in (".yaml", ".yml", ".json") or not path.is_file():
-            raise ValueError(f"geometry={path} must be an existing .yaml/.yml or .json camera file")
-        text = path.read_text()
-        return LiftGeometry.from_json(text) if path.suffix.lower() == ".json" else LiftGeometry.from_yaml(text)
-    if Path(cfg["input"]).suffix.lower() in (".h5", ".hdf5"):
-        import h5py
-        with h5py.File(cfg["input"], "r") as fh:
-            text = fh.attrs.get("geometry")
-        if text:
-            return LiftGeometry.from_json(text.decode() if isinstance(text, bytes) else text)
-    raise ValueError(f"input {cfg['input']} is a frames file without a camera: give geometry=camera.yaml")
-
-
 def detect_scene(info: dict) -> tuple[str, str]:
     """``(scene, why)`` for ``scene=auto`` from :func:`inspect_input`."""
     if info["nlos"]:
@@ -129,7 +111,7 @@ def detect_scene(info: dict) -> tuple[str, str]:
 
 def check_scene(cfg: dict, info: dict) -> None:
     """Raise for stages the scene cannot run or an input that contradicts the scene."""
-    from ..infer.cli import parse_rows
+    from ..infer.flow import parse_rows
     scene, possible = cfg["scene_name"], declared_stages(cfg["scene_name"])
     wrong = [s for s in cfg["stages"] if s not in possible]
     if wrong:
@@ -143,7 +125,7 @@ def check_scene(cfg: dict, info: dict) -> None:
                          f"positions), not a {scene} scene: use scene=nlos" if info["nlos"] else
                          f"input {cfg['input']} is no NLOS capture (its Calib_Res lacks grid_pos, camera_pos, "
                          "laser_pos, ReceiveDelay): use scene=transient, volume or planar")
-    rows = parse_rows(cfg["rows"], info["rows"])
+    rows = parse_rows(cfg["rows"], info["rows"], "rows")
     t = rows.stop - rows.start
     if scene == "volume" and t > 1:
         raise ValueError(f"scene volume is static (one sensor line) but {cfg['input']} has {t} time rows: "
@@ -178,7 +160,7 @@ def _check_frames(cfg: dict, info: dict) -> None:
     if on:
         raise ValueError(f"stage(s) {', '.join(on)} need a calibrated capture .mat; input {cfg['input']} is "
                          f"frames {info['frames']} (switch them off: " + " ".join(f"stages.{s}=false" for s in on) + ")")
-    g = frames_geometry(cfg)
+    g = st.frames_geometry(cfg)
     if info["frames"][1:] not in ((g.n_views, g.n_bins), (g.sensor_length,)):
         raise ValueError(f"frames {info['frames']} fit neither (T, views={g.n_views}, bins={g.n_bins}) sinograms "
                          f"nor (T, sensor_length={g.sensor_length}) lines of geometry {g.name}")
@@ -203,11 +185,11 @@ def _check_flow(cfg: dict, given: set[str] = frozenset()) -> None:
 # ------------------------------------------------------------------ the plan
 def _shapes(cfg: dict, info: dict) -> dict:
     """Sizes the stages work on, from the input's header and the calibration."""
-    from ..infer.cli import parse_rows
+    from ..infer.flow import parse_rows
     from ..io.capture import load_calibration
-    rows = parse_rows(cfg["rows"], info["rows"])
+    rows = parse_rows(cfg["rows"], info["rows"], "rows")
     if info["frames"] is not None:
-        g = frames_geometry(cfg)
+        g = st.frames_geometry(cfg)
         n, v, bins = g.image_size, g.n_views, g.n_bins
     else:
         calib = load_calibration(cfg["calibration"] or cfg["input"])

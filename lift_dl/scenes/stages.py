@@ -51,16 +51,26 @@ class FrameLayout:
     measured: None = None
 
 
+def frames_geometry(cfg: dict):
+    """The camera of a frames input: ``geometry=`` (.yaml/.yml/.json) or the file's own attribute."""
+    from ..infer.flow import file_geometry, read_geometry
+    if cfg["geometry"] is not None:
+        return read_geometry(cfg["geometry"], "geometry")
+    own = file_geometry(cfg["input"])
+    if own is None:
+        raise ValueError(f"input {cfg['input']} is a frames file without a camera: give geometry=camera.yaml")
+    return own
+
+
 def load(ctx: Context) -> None:
     """input (+ calibration) -> capture, rows; a frames file -> sinograms (T, V, B) or lines
     (T, L), read lazily, and its layout."""
-    from ..infer.cli import RowView, parse_rows
+    from ..infer.flow import RowView, parse_rows
     cfg = ctx.cfg
     if Path(cfg["input"]).suffix.lower() != ".mat":
         from ..io import read_frames
-        from .run import frames_geometry
         frames = read_frames(cfg["input"])
-        ctx.data["rows"] = rows = parse_rows(cfg["rows"], frames.shape[0])
+        ctx.data["rows"] = rows = parse_rows(cfg["rows"], frames.shape[0], "rows")
         ctx.data.update(sinograms=RowView(frames, rows), layout=FrameLayout(frames_geometry(cfg)))
         return
     if cfg["scene_name"] == "nlos":
@@ -70,7 +80,7 @@ def load(ctx: Context) -> None:
         from ..io import load_capture
         cap = load_capture(cfg["input"], cfg["calibration"])
     ctx.data["capture"] = cap
-    ctx.data["rows"] = parse_rows(cfg["rows"], cap.streak.shape[0])
+    ctx.data["rows"] = parse_rows(cfg["rows"], cap.streak.shape[0], "rows")
 
 
 def distortion(ctx: Context) -> None:
@@ -113,7 +123,7 @@ def _reconstructor_options(ctx: Context, transient: bool) -> dict:
 def reconstruct(ctx: Context) -> None:
     """sinograms, layout -> cube: DIR/cube.h5 (T, N, N), streamed chunk by chunk over time rows."""
     from ..infer import make_reconstructor
-    from ..io import CubeWriter
+    from ..infer.flow import write_cube
     lay, sino = ctx.data["layout"], ctx.data["sinograms"]
     r = ctx.cfg["reconstruct"]
     rows = ctx.data["rows"]
@@ -121,15 +131,9 @@ def reconstruct(ctx: Context) -> None:
     rec = make_reconstructor(ctx.cfg["method"], lay.geometry, chunk=int(r["chunk"]), measured=lay.measured,
                              support=None if r["support"] == "none" else r["support"], **options)
     path = ctx.out / "cube.h5"
-    n = lay.geometry.image_size
     attrs = {"scene": ctx.cfg["scene_name"], "method": ctx.cfg["method"], "source": str(ctx.cfg["input"]),
              "rows": [rows.start, rows.stop], "shear": float(ctx.data.get("shear", 0.0))}
-    try:
-        with CubeWriter(path, (sino.shape[0], n, n), lay.geometry, attrs) as writer:
-            stats = rec.stream(sino, writer.write)
-    finally:
-        if hasattr(getattr(sino, "data", None), "file"):   # a frames file's HDF5 dataset
-            sino.data.file.close()
+    stats = write_cube(rec, sino, path, attrs)
     del ctx.data["sinograms"]                      # the cube is on disk; the sinograms are done
     ctx.data["cube"] = path
     ctx.notes["reconstruct"] = stats.summary()
@@ -139,18 +143,11 @@ def deconvolve(ctx: Context) -> None:
     """cube -> DIR/cube_deconvolved.h5: Richardson-Lucy with the calibrated PSF (TD_PSF for
     transient captures, cropped as the authors do), chunk by chunk."""
     import torch
-    from ..infer.cli import TD_PSF_MARGIN
+    from ..infer.flow import capture_psf, close
     from ..io import CubeWriter, read_frames
     from ..io.cube import read_metadata
     from ..recon.deconv import richardson_lucy
-    cap = ctx.data["capture"]
-    calib = cap.calibration
-    psf = calib.td_psf if cap.transient and calib.td_psf is not None else calib.psf
-    if psf is None:
-        raise ValueError(f"calibration {calib.source} has no PSF: the deconvolve stage cannot run "
-                         "(+stages.deconvolve=false)")
-    if cap.transient and calib.td_psf is not None:
-        psf = psf[TD_PSF_MARGIN:-TD_PSF_MARGIN, TD_PSF_MARGIN:-TD_PSF_MARGIN]
+    psf = capture_psf(ctx.data["capture"], "the deconvolve stage (switch it off: stages.deconvolve=false)")
     src, path = ctx.data["cube"], ctx.out / "cube_deconvolved.h5"
     cube, chunk = read_frames(src), int(ctx.cfg["reconstruct"]["chunk"])
     geometry = ctx.data["layout"].geometry if "layout" in ctx.data else None
@@ -162,8 +159,7 @@ def deconvolve(ctx: Context) -> None:
                 x = torch.from_numpy(np.asarray(cube[start:start + chunk], dtype=np.float32))
                 writer.write(richardson_lucy(x, psf, n_iter=int(ctx.cfg["deconvolve"]["iterations"])).numpy())
     finally:
-        if hasattr(cube, "file"):
-            cube.file.close()
+        close(cube)
     ctx.data["cube"] = path
 
 
@@ -229,14 +225,10 @@ def pictures(ctx: Context) -> None:
     name = Path(ctx.cfg["input"]).stem
     made = []
     if "cube" in ctx.data:
-        from ..io import read_frames
-        from ..report.montage import save_montage
-        cube, rows = read_frames(ctx.data["cube"]), ctx.data["rows"]
-        try:
-            made.append(save_montage(cube, ctx.out / "montage.png", row_offset=rows.start,
-                                     title=f"{name}: {ctx.cfg['method']}, rows {rows.start}:{rows.stop}"))
-        finally:
-            cube.file.close()
+        from ..infer.flow import cube_montage
+        rows = ctx.data["rows"]
+        made.append(cube_montage(ctx.data["cube"], ctx.out / "montage.png", rows,
+                                 f"{name}: {ctx.cfg['method']}, rows {rows.start}:{rows.stop}"))
     if "depth" in ctx.data:
         from ..lightfield.pictures import save_depth_montage
         made.append(save_depth_montage(ctx.data["depth"], ctx.out / "depth.png"))

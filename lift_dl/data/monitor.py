@@ -1,4 +1,5 @@
 """Monitor-captured training pairs: import what a lab records into a dataset file.
+(Not the authors' streak captures of a scene: those are :mod:`lift_dl.io.capture`.)
 
 The paper's training data (Supplementary Note 8) are images shown on a monitor and
 the sensor line the LIFT camera recorded for each. A capture is three things:
@@ -36,14 +37,14 @@ import torch
 
 from ..geometry import LiftGeometry
 from ..operator import LiftOperator
-from .sources import ImageSource
+from .source_base import ImageSource
 from .store import write_dataset
 
 IMAGE_EXT = (".png", ".tif", ".tiff", ".npy")
 
 
 @dataclass
-class Capture:
+class MonitorCapture:
     """Checked capture: images (K, N, N), measurements (K, V, B), labels (K,)."""
 
     images: np.ndarray
@@ -187,7 +188,7 @@ def read_measurements(path, geometry: LiftGeometry) -> tuple[np.ndarray, np.ndar
                      f"expects sensor lines (K, {g.sensor_length}) or sinograms (K, {g.n_views}, {g.n_bins})")
 
 
-def read_capture(images, measurements, geometry, labels=None, gain: float | str | None = "fit") -> Capture:
+def read_capture(images, measurements, geometry, labels=None, gain: float | str | None = "fit") -> MonitorCapture:
     """Read and check a capture (see module doc)."""
     g = load_geometry(geometry)
     img = read_images(images, g.image_size)
@@ -220,11 +221,11 @@ def read_capture(images, measurements, geometry, labels=None, gain: float | str 
     residual = float(np.linalg.norm(meas - sim) / max(np.linalg.norm(sim), 1e-300))
     origin = {"images": str(images), "measurements": str(measurements),
               "labels": None if labels is None else str(labels)}
-    return Capture(img, meas, lab, g, None if lines is None else (lines * k).astype(np.float32),
+    return MonitorCapture(img, meas, lab, g, None if lines is None else (lines * k).astype(np.float32),
                    k, residual, origin)
 
 
-def write_capture(capture: Capture, output, indices=None, split: str = "captured", attrs=None) -> Path:
+def write_capture(capture: MonitorCapture, output, indices=None, split: str = "captured", attrs=None) -> Path:
     """Write (a subset of) a capture as a dataset file."""
     idx = np.arange(len(capture)) if indices is None else np.asarray(indices)
     lines = None if capture.sensor_lines is None else capture.sensor_lines[idx]
@@ -250,7 +251,7 @@ class CapturedSource(ImageSource):
         super().__init__(image_size)
         if images is None or measurements is None or geometry is None:
             raise ValueError("source 'captured' needs images=, measurements= and geometry= paths "
-                             "(see lift_dl.data.capture)")
+                             "(see lift_dl.data.monitor)")
         self.capture = read_capture(images, measurements, geometry, labels, gain)
         if self.capture.geometry.image_size != self.image_size:
             raise ValueError(f"capture geometry has N={self.capture.geometry.image_size}, "

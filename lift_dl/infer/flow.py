@@ -1,0 +1,116 @@
+"""The steps of a reconstruction that ``lift reconstruct`` (:mod:`lift_dl.infer.cli`) and the
+scene stages (:mod:`lift_dl.scenes.stages`) share, so the flow has one home: time rows, a
+frame file's camera, a capture's PSF, the streamed write of the cube (T, N, N) and its montage.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..geometry import LiftGeometry
+
+#: The authors crop their time-resolved PSF to its centre before Richardson-Lucy.
+TD_PSF_MARGIN = 19
+
+
+def parse_rows(text: str | None, total: int, flag: str = "--rows") -> slice:
+    """``"a:b"`` (either end optional) or ``"k"`` -> a non-empty slice within ``total`` rows."""
+    if text is None:
+        return slice(0, total)
+    try:
+        if ":" in text:
+            a, b = text.split(":", 1)
+            start, stop = int(a) if a.strip() else 0, int(b) if b.strip() else total
+        else:
+            start = int(text)
+            stop = start + 1
+    except ValueError:
+        raise ValueError(f"{flag} must look like a:b or k, got {text!r}") from None
+    start, stop, _ = slice(start, stop).indices(total)
+    if stop <= start:
+        raise ValueError(f"{flag} {text} selects no rows of the {total} available")
+    return slice(start, stop)
+
+
+class RowView:
+    """Rows ``rows`` of a lazily read array (memmap, HDF5 dataset), still read lazily."""
+
+    def __init__(self, data, rows: slice):
+        self.data, self.start = data, rows.start
+        self.shape = (rows.stop - rows.start, *data.shape[1:])
+
+    def __getitem__(self, index: slice):
+        start, stop, _ = index.indices(self.shape[0])
+        return self.data[self.start + start:self.start + stop]
+
+
+def read_geometry(path: str | Path, flag: str = "--geometry") -> LiftGeometry:
+    """The camera in a ``.yaml``/``.yml``/``.json`` file (``flag`` names the option in errors)."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in (".json", ".yaml", ".yml"):
+        raise ValueError(f"{flag} must be a .yaml/.yml or .json file, got {path}")
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{flag} {path} does not exist")
+    text = Path(path).read_text()
+    try:
+        return LiftGeometry.from_json(text) if suffix == ".json" else LiftGeometry.from_yaml(text)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{flag} {path}: {err}") from None
+
+
+def file_geometry(path: str | Path) -> LiftGeometry | None:
+    """The camera a LIFT-DL dataset or cube ``.h5`` carries (its ``geometry`` attribute), if any."""
+    if Path(path).suffix.lower() not in (".h5", ".hdf5"):
+        return None
+    import h5py
+    try:
+        with h5py.File(path, "r") as fh:
+            text = fh.attrs.get("geometry")
+    except OSError:
+        return None  # read_frames names the problem
+    return LiftGeometry.from_json(text.decode() if isinstance(text, bytes) else text) if text else None
+
+
+def capture_psf(capture, stage: str = "--deconvolve") -> np.ndarray:
+    """The PSF (H, W) to deconvolve a capture's cube with: the time-resolved one (cropped by
+    :data:`TD_PSF_MARGIN`, as the authors) for a transient capture that has it, else ``psf``."""
+    calib = capture.calibration
+    if capture.transient and calib.td_psf is not None:
+        return calib.td_psf[TD_PSF_MARGIN:-TD_PSF_MARGIN, TD_PSF_MARGIN:-TD_PSF_MARGIN]
+    if calib.psf is None:
+        raise ValueError(f"calibration {calib.source} has no PSF for {stage}")
+    return calib.psf
+
+
+def close(data) -> None:
+    """Close the file behind an HDF5 dataset (or a :class:`RowView` of one; others need nothing)."""
+    fh = getattr(getattr(data, "data", data), "file", None)
+    if fh is not None and hasattr(fh, "close"):
+        fh.close()
+
+
+def write_cube(recon, frames, path: str | Path, attrs: dict):
+    """Reconstruct ``frames`` (T, V, B) or (T, L) with ``recon`` (a
+    :class:`~lift_dl.infer.Reconstructor`) chunk by chunk into the cube file ``path`` (T, N, N),
+    atomically; closes the file behind ``frames``. Returns the stream's stats."""
+    from ..io import CubeWriter
+    try:
+        recon.frame_kind(frames.shape)  # raises for a shape that fits neither sinograms nor lines
+        n = recon.geometry.image_size
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        with CubeWriter(path, (frames.shape[0], n, n), recon.geometry, attrs) as writer:
+            return recon.stream(frames, writer.write)
+    finally:
+        close(frames)
+
+
+def cube_montage(cube_path: str | Path, png: str | Path, rows: slice, title: str) -> Path:
+    """A PNG montage (frames, MIP, time of peak) of a cube file whose frame 0 is time row ``rows.start``."""
+    from ..io import read_frames
+    from ..report.montage import save_montage
+    cube = read_frames(cube_path)
+    try:
+        return save_montage(cube, png, row_offset=rows.start, title=title)
+    finally:
+        close(cube)

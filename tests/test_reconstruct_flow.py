@@ -1,0 +1,70 @@
+"""One home for the reconstruction flow: ``lift reconstruct`` and the scene stages of ``lift run``
+both write the cube through :mod:`lift_dl.infer.flow` and pick the deconvolution PSF there."""
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from lift_dl.geometry import LiftGeometry
+from lift_dl.infer import cli as infer_cli, flow
+from lift_dl.infer.flow import TD_PSF_MARGIN, capture_psf
+from lift_dl.operator import LiftOperator
+from lift_dl.phantoms import rasterize_ellipses, shepp_logan_ellipses
+from lift_dl.scenes import cli as scene_cli
+
+
+def test_lift_reconstruct_and_lift_run_share_one_flow(tmp_path, capsys, monkeypatch):
+    """The same frames file through both entry points, with the same defaults: each enters
+    ``write_cube`` once and the two cubes agree (and are close to the phantoms)."""
+    g = LiftGeometry.preset("uniform", image_size=24, n_views=16, angle_range=(0, 180))
+    phantom = rasterize_ellipses(shepp_logan_ellipses(24), 24)
+    x = torch.from_numpy(np.stack([phantom, np.roll(phantom, 3, axis=0), 0.5 * phantom])).double()
+    np.save(tmp_path / "f.npy", LiftOperator(g).A(x).numpy().astype(np.float32))
+    (tmp_path / "g.yaml").write_text(g.to_yaml())
+    written, real = [], flow.write_cube
+
+    def counted(recon, frames, path, attrs):
+        written.append(Path(path).name)
+        return real(recon, frames, path, attrs)
+    monkeypatch.setattr(flow, "write_cube", counted)           # what the scene stages call
+    monkeypatch.setattr(infer_cli, "write_cube", counted)      # the name lift reconstruct calls
+    assert infer_cli.main(["--input", str(tmp_path / "f.npy"), "--geometry", str(tmp_path / "g.yaml"),
+                           "--output", str(tmp_path / "a.h5"), "--rows", "1:3", "--quiet"]) == 0
+    rc = scene_cli.main([f"input={tmp_path / 'f.npy'}", f"geometry={tmp_path / 'g.yaml'}", "scene=planar",
+                         "rows=1:3", f"output={tmp_path / 'o'}", "progress=false", "stages.pictures=false",
+                         "reconstruct.iterations=50", "reconstruct.reg=tv", "reconstruct.weight=0.001",
+                         "reconstruct.support=none"])
+    assert rc == 0, capsys.readouterr().err
+    assert written == ["a.h5", "cube.h5"]
+    with h5py.File(tmp_path / "a.h5") as fa, h5py.File(tmp_path / "o" / "cube.h5") as fb:
+        a, b = fa["cube"][()], fb["cube"][()]
+    assert a.shape == (2, 24, 24) and np.abs(a).max() > 0.1
+    np.testing.assert_allclose(b, a, rtol=0, atol=1e-6 * np.abs(a).max())   # same defaults, same cube
+    err_rel = np.linalg.norm(a - x.numpy()[1:3]) / np.linalg.norm(x.numpy()[1:3])
+    assert err_rel < 0.3, err_rel
+
+
+def test_capture_psf_is_the_one_psf_choice():
+    """A transient capture with a time-resolved PSF gets it cropped by TD_PSF_MARGIN; otherwise
+    the calibration's PSF; none at all names the stage that asked."""
+    td, psf = np.arange(50 * 60.0).reshape(50, 60), np.ones((5, 5))
+    cap = SimpleNamespace(transient=True, calibration=SimpleNamespace(td_psf=td, psf=psf, source="c.mat"))
+    np.testing.assert_array_equal(capture_psf(cap), td[TD_PSF_MARGIN:50 - TD_PSF_MARGIN,
+                                                       TD_PSF_MARGIN:60 - TD_PSF_MARGIN])
+    assert capture_psf(SimpleNamespace(transient=False, calibration=cap.calibration)) is psf
+    bare = SimpleNamespace(transient=True, calibration=SimpleNamespace(td_psf=None, psf=None, source="c.mat"))
+    with pytest.raises(ValueError, match="calibration c.mat has no PSF for the deconvolve stage"):
+        capture_psf(bare, "the deconvolve stage")
+
+
+def test_rows_errors_name_the_option_of_each_entry_point():
+    assert flow.parse_rows("2:", 5) == slice(2, 5) and flow.parse_rows("3", 5) == slice(3, 4)
+    with pytest.raises(ValueError, match=r"^--rows must look like a:b or k, got 'x'$"):
+        flow.parse_rows("x", 5)
+    with pytest.raises(ValueError, match=r"^rows 9:12 selects no rows of the 5 available$"):
+        flow.parse_rows("9:12", 5, "rows")
