@@ -35,7 +35,7 @@ from scipy import ndimage as ndi
 from ..files import atomic_write_text
 from ..io import layout_for, load_calibration, load_capture
 from ..infer import make_reconstructor
-from ..infer.flow import TD_PSF_MARGIN
+from ..infer.flow import capture_psf
 from ..operator import LiftOperator
 from ..recon import richardson_lucy
 from .montage import finish_figure, pick_frames, summarize
@@ -146,13 +146,6 @@ def capture_kind(path: Path) -> str:
 
 
 # ----------------------------------------------------------------- running
-def _psf(capture):
-    calib = capture.calibration
-    if capture.transient and calib.td_psf is not None:
-        return calib.td_psf[TD_PSF_MARGIN:-TD_PSF_MARGIN, TD_PSF_MARGIN:-TD_PSF_MARGIN]
-    return calib.psf
-
-
 def reconstruct_capture(path: Path, calibration, model: str, *, rows: slice | None = None,
                         fista_iterations: int | None = None, threads: int = 2, progress: bool = False):
     """Every method on one capture at the model's camera.
@@ -167,7 +160,10 @@ def reconstruct_capture(path: Path, calibration, model: str, *, rows: slice | No
     lay = layout_for(geometry, capture.calibration, image.shape[1])
     sino = lay.sinograms(image)
     prep = time.perf_counter() - t0
-    psf = _psf(capture)
+    try:
+        psf = capture_psf(capture)
+    except ValueError:                  # a calibration without PSF: the cubes are not deconvolved
+        psf = None
     op = LiftOperator(lay.geometry)
     iterations = fista_iterations or (30 if capture.transient else 50)
     chunk = 64
