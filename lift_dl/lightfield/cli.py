@@ -71,7 +71,7 @@ def lenslets_main(argv: list[str]) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from ..infer.reconstructor import BACKENDS
     from . import focus as fm
-    from .depth import COREGISTRATIONS, FUSIONS
+    from .depth import COREGISTRATIONS, FUSIONS, SPOT_FOCUS
     p = argparse.ArgumentParser(prog="lift depth", description="focal stack -> depth map, confidence, all-in-focus")
     p.add_argument("--input", required=True, help="light-field .h5, frames (.npy/.h5/.tif), or capture .mat")
     p.add_argument("--calibration", help="Calib_Res .mat of a capture (default: the capture's own)")
@@ -92,6 +92,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fusion", choices=FUSIONS, help="all-in-focus fusion (default: layered for one "
                                                      "simulated frame, graphcut otherwise)")
     p.add_argument("--min-confidence", type=float, default=0.05)
+    p.add_argument("--spots", type=int, default=0, help="also find this many bright spots per frame and their "
+                                                        "depths (dataset 'spots', plane fit in attrs)")
+    p.add_argument("--spot-focus", default="consistency", choices=SPOT_FOCUS,
+                   help="per-spot focus: data consistency of the spot's re-projected window (default) "
+                        "or the image focus measure")
+    p.add_argument("--spot-window", type=int, default=9, help="spot window side, pixels (odd)")
     p.add_argument("--no-stack", action="store_true", help="do not store the focal stack")
     p.add_argument("--chunk", type=int, default=16, help="frames per block")
     p.add_argument("--output", required=True, help="output .h5")
@@ -165,7 +171,8 @@ def depth_main(argv: list[str]) -> int:
                                  and args.method in ("fista", "fbp") and args.coregister == "none"
                                  and not str(args.input).lower().endswith(".mat") else "graphcut")
         options = DepthOptions(measure=args.measure, window=args.window, denoise=args.denoise,
-                               coregister=args.coregister, fusion=fusion, min_confidence=args.min_confidence)
+                               coregister=args.coregister, fusion=fusion, min_confidence=args.min_confidence,
+                               spots=args.spots, spot_focus=args.spot_focus, spot_window=args.spot_window)
         attrs.update(method=args.method, dof=bool(args.dof))
         summary = run_depth(planes, frames, options, args.output, geometry=geometry, dof=args.dof,
                             keep_stack=not args.no_stack, chunk=args.chunk, attrs=attrs)

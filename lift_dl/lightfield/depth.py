@@ -21,6 +21,7 @@ from .refocus import Plane, focal_stack, layered_reconstruction, lenslet_offsets
 
 FUSIONS = ("argmax", "graphcut", "layered")
 COREGISTRATIONS = ("none", "predicted", "measured")
+SPOT_FOCUS = ("consistency", "image")
 
 
 @dataclass
@@ -35,10 +36,16 @@ class DepthOptions:
     fusion: str = "graphcut"
     smoothness: float = 0.5
     min_confidence: float = 0.05
+    spots: int = 0
+    spot_focus: str = "consistency"
+    spot_window: int = 9
 
     def __post_init__(self):
+        if isinstance(self.spots, bool) or int(self.spots) != self.spots or self.spots < 0:
+            raise ValueError(f"spots must be a nonnegative integer, got {self.spots}")
         for name, allowed in (("measure", fm.MEASURES), ("denoise", fm.DENOISERS),
-                              ("coregister", COREGISTRATIONS), ("fusion", FUSIONS)):
+                              ("coregister", COREGISTRATIONS), ("fusion", FUSIONS),
+                              ("spot_focus", SPOT_FOCUS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"unknown {name} {getattr(self, name)!r}; known: {', '.join(allowed)}")
 
@@ -160,25 +167,54 @@ def run_depth(planes: list[Plane], frames, options: DepthOptions, output, *, geo
     shears = np.array([p.shear for p in planes])
     meta = {"depth_unit": "shear", "shears": shears.tolist(), "planes": shears.tolist(),
             "options": asdict(options), **(attrs or {})}
-    confident, total = 0, 0
+    confident, total, spots = 0, 0, []
     with DepthWriter(output, len(frames), n, shears, stack=keep_stack, attrs=meta) as writer:
         for k, stack in enumerate(focal_stack(planes, frames, chunk, progress)):
-            block = frames[k * chunk:(k + 1) * chunk] if options.fusion == "layered" else None
-            out = depth_block(stack, planes, options, geometry=geometry, frames=block, dof=dof)
+            block = frames[k * chunk:(k + 1) * chunk]
+            out = depth_block(stack, planes, options, geometry=geometry,
+                              frames=block if options.fusion == "layered" else None, dof=dof)
+            if options.spots:
+                spots += [frame_spots(planes, f, s, sh, options) for f, s, sh in
+                          zip(np.asarray(block), out["stack"], out["shifts"])]
             writer.write(out)
             confident += int(np.isfinite(out["depth"]).sum())
             total += out["depth"].size
-    return {"frames": len(frames), "planes": shears.tolist(), "confident_fraction": confident / max(total, 1),
-            "output": str(output)}
+        summary = {"frames": len(frames), "planes": shears.tolist(),
+                   "confident_fraction": confident / max(total, 1), "output": str(output)}
+        if spots:
+            writer.fh.create_dataset("spots", data=np.stack(spots).astype(np.float32))
+            writer.fh["spots"].attrs["columns"] = "row, col, depth"
+            fit = fit_plane(spots[0][:, :2], spots[0][:, 2], n)
+            writer.fh.attrs["spot_plane"] = json.dumps(fit)
+            summary["spot_plane"] = fit
+    return summary
+
+
+def frame_spots(planes, frame, stack, shifts, options: DepthOptions) -> np.ndarray:
+    """The ``options.spots`` bright spots of one frame's co-registered stack (D, N, N) and
+    their depths by ``options.spot_focus``: (K, 3) (row, col, depth)."""
+    shears = np.array([p.shear for p in planes])
+    spots = find_spots(np.asarray(stack).max(0), options.spots)        # each spot where it is sharpest
+    if options.spot_focus == "image":
+        _, depth = spot_depths(stack, shears, options.spots, window=options.spot_window, spots=spots)
+    else:
+        f = spot_consistency(planes, frame, stack, spots, shifts, window=options.spot_window)
+        depth = fm.depth_from_focus(f[:, None, :], shears, min_confidence=0.0)[0][0]
+    return np.column_stack([spots, depth])
 
 
 def find_spots(image, n_spots: int, *, sigma: float = 2.0, spacing: int = 21) -> np.ndarray:
     """The ``n_spots`` brightest local maxima of a Gaussian-smoothed image at least
-    ``spacing // 2`` pixels apart: (K, 2) (row, col), brightest first."""
+    ``spacing // 2`` pixels apart and from the image border (where the field of view ends
+    and a spot's window would hang off): (K, 2) (row, col), brightest first."""
     from scipy import ndimage
     sm = ndimage.gaussian_filter(np.asarray(image, dtype=np.float64), sigma)
     peaks = (sm == ndimage.maximum_filter(sm, size=spacing)) & (sm > 0)
-    r, c = np.nonzero(peaks)
+    m = spacing // 2
+    peaks[:m], peaks[-m:], peaks[:, :m], peaks[:, -m:] = False, False, False, False
+    labels, count = ndimage.label(peaks)                      # a plateau of equal maxima is one spot
+    r, c = (np.array(ndimage.maximum_position(sm, labels, np.arange(1, count + 1)), dtype=int).reshape(-1, 2).T
+            if count else (np.zeros(0, int), np.zeros(0, int)))
     order = np.argsort(-sm[r, c])[:n_spots]
     if order.size < n_spots:
         raise ValueError(f"found {order.size} spots, expected {n_spots}")
@@ -186,12 +222,13 @@ def find_spots(image, n_spots: int, *, sigma: float = 2.0, spacing: int = 21) ->
 
 
 def spot_depths(stack, planes, n_spots: int, *, measure: str = "variance", window: int = 9,
-                sigma: float = 2.0, spacing: int = 21) -> tuple[np.ndarray, np.ndarray]:
+                sigma: float = 2.0, spacing: int = 21, spots=None) -> tuple[np.ndarray, np.ndarray]:
     """Depths of the ``n_spots`` bright spots of a co-registered stack (D, N, N): spots
-    from the stack's mean (:func:`find_spots`), each one's depth from its focus curve
-    (argmax plus parabola, :func:`depth_from_focus`). Returns (spots (K, 2), depths (K,))."""
+    (given, or from the stack's mean, :func:`find_spots`), each one's depth from its image
+    focus curve (argmax plus parabola, :func:`depth_from_focus`). Returns (spots (K, 2), depths (K,))."""
     stack = np.asarray(stack, dtype=np.float32)
-    spots = find_spots(stack.mean(0), n_spots, sigma=sigma, spacing=spacing)
+    if spots is None:
+        spots = find_spots(stack.mean(0), n_spots, sigma=sigma, spacing=spacing)
     f = fm.focus_measure(stack, measure, window)[:, spots[:, 0], spots[:, 1]]      # (D, K)
     depth, _, _ = fm.depth_from_focus(f[:, None, :], planes, min_confidence=0.0)
     return spots, depth[0]
@@ -222,3 +259,50 @@ def fit_plane(spots, depths, n: int, *, keep: int | None = None) -> dict:
     return {"coef": coef.tolist(), "rms": rms, "rms_fraction": rms / max(float(np.ptp(z[s])), 1e-12),
             "tilt": float(np.hypot(coef[1], coef[2]) * extent), "depth_range": float(np.ptp(z[s])),
             "outliers": sorted(set(range(len(z))) - set(s))}
+
+
+
+def spot_consistency(planes: list[Plane], frame, stack, spots, shifts=None, *, window: int = 9) -> np.ndarray:
+    """Per-spot data-consistency focus: how much of each plane's data a spot's own window
+    of that plane's slice explains, (D, K).
+
+    For plane d and spot k, ``p = A_d(M_k x_d)``: the slice ``x_d`` (raw, i.e. at the spot
+    position plus the slice's shift) cut to a ``window`` x ``window`` box around the spot,
+    re-projected with the plane's operator; the score is the squared cosine
+    ``<y_d, p>^2 / (|p|^2 |y_d|^2)`` with the plane's data ``y_d``, the share of the data that
+    box explains in least squares. In focus the spot's energy sits in its box and its
+    footprint falls on the data in every view; out of focus the box holds part of it and
+    ghosts of other spots, which re-project where the data are not.
+
+    Args:
+        planes: the stack's planes (their reconstructors' operators and data cuts).
+        frame: one frame as the planes take it ((V, B) sinogram or (L,) sensor line).
+        stack: (D, N, N) slices, co-registered by ``shifts`` (D, 2) (dy, dx) when given.
+        spots: (K, 2) (row, col) in the co-registered frame.
+    """
+    import torch
+    stack = np.asarray(stack, dtype=np.float32)
+    d, n = stack.shape[0], stack.shape[-1]
+    if len(planes) != d:
+        raise ValueError(f"{len(planes)} planes for a stack of {d} slices")
+    if isinstance(window, bool) or int(window) != window or window < 1 or window % 2 == 0:
+        raise ValueError(f"window must be a positive odd integer, got {window}")
+    spots = np.asarray(spots, dtype=np.float64).reshape(-1, 2)
+    shifts = np.zeros((d, 2)) if shifts is None else np.asarray(shifts, dtype=np.float64).reshape(d, 2)
+    raw = fm.translate(stack, shifts) if np.any(shifts) else stack
+    idx = np.arange(n)
+    score = np.zeros((d, len(spots)))
+    for k, (p, x) in enumerate(zip(planes, raw)):             # one batch of K windows per plane
+        op = p.reconstructor.op
+        y = torch.as_tensor(np.asarray(p.cut(np.asarray(frame)[None]), dtype=np.float32)).reshape(op.data_shape)
+        measured = getattr(op, "measured", None)
+        if measured is not None:
+            y = y * measured
+        centre = np.rint(spots + shifts[k])                                      # (K, 2)
+        inside = [(np.abs(idx[None, :] - centre[:, a, None]) <= window // 2) for a in (0, 1)]
+        masks = torch.from_numpy((inside[0][:, :, None] & inside[1][:, None, :]).astype(np.float32))
+        proj = op.A(masks * torch.from_numpy(x)).reshape(len(spots), -1).to(torch.float64)
+        yy = y.reshape(-1).to(torch.float64)
+        dot = proj @ yy
+        score[k] = (dot.clamp_min(0) ** 2 / ((proj * proj).sum(1) * (yy @ yy)).clamp_min(1e-30)).numpy()
+    return score
