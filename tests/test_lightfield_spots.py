@@ -40,7 +40,8 @@ def _spots_run(tmp_path, scene, **scene_args):
     assert lift(["depth", "--input", str(src), "--method", "fista", "--fusion", "argmax", "--no-stack",
                  "--spots", str(n_spots), "--output", str(out)]) == 0
     fh = h5py.File(out, "r")
-    return sim, fh["spots"][0], json.loads(fh.attrs["spot_plane"])
+    assert ("spot_plane" in fh.attrs) == (n_spots >= 3)
+    return sim, fh["spots"][0], json.loads(fh.attrs.get("spot_plane", "null"))
 
 
 def test_slanted_dots_spot_depths_follow_the_plane(tmp_path):

@@ -184,9 +184,10 @@ def run_depth(planes: list[Plane], frames, options: DepthOptions, output, *, geo
         if spots:
             writer.fh.create_dataset("spots", data=np.stack(spots).astype(np.float32))
             writer.fh["spots"].attrs["columns"] = "row, col, depth"
-            fit = fit_plane(spots[0][:, :2], spots[0][:, 2], n)
-            writer.fh.attrs["spot_plane"] = json.dumps(fit)
-            summary["spot_plane"] = fit
+            if options.spots >= 3:                             # a plane needs three spots
+                fit = fit_plane(spots[0][:, :2], spots[0][:, 2], n)
+                writer.fh.attrs["spot_plane"] = json.dumps(fit)
+                summary["spot_plane"] = fit
     return summary
 
 
