@@ -38,7 +38,8 @@ def _spots_run(tmp_path, scene, **scene_args):
     write_simulation(src, sim)
     n_spots = 9 if scene == "slanted_dots" else 1
     assert lift(["depth", "--input", str(src), "--method", "fista", "--fusion", "argmax", "--no-stack",
-                 "--spots", str(n_spots), "--output", str(out)]) == 0
+                 "--spots", str(n_spots), "--output", str(out), "--montage", str(tmp_path / "m.png")]) == 0
+    assert (tmp_path / "m.png").stat().st_size > 0
     fh = h5py.File(out, "r")
     assert ("spot_plane" in fh.attrs) == (n_spots >= 3)
     return sim, fh["spots"][0], json.loads(fh.attrs.get("spot_plane", "null"))

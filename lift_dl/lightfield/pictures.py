@@ -1,7 +1,8 @@
 """Pictures of a depth file (``lift depth --montage``): all-in-focus, depth and confidence
 of the brightest frame, a few focal slices, and for a transient capture the maximum
 intensity projection over time, a depth-coded MIP and the depth of the brightest pixel
-against time (z against t)."""
+against time (z against t); with ``--spots`` the spots and their depths, and the
+brightest spot's depth against time."""
 from __future__ import annotations
 
 import json
@@ -31,6 +32,7 @@ def save_depth_montage(depth_file, path) -> Path:
         stack = np.asarray(fh["stack"][k]) if "stack" in fh else None
         a, d, c = np.asarray(aif[k]), np.asarray(depth[k]), np.asarray(conf[k])
         transient = aif.shape[0] > 1
+        spots = np.asarray(fh["spots"]) if "spots" in fh else None           # (T, K, 3) row, col, depth
         if transient:
             rows = np.arange(aif.shape[0])
             zt = np.full(aif.shape[0], np.nan)
@@ -53,6 +55,10 @@ def save_depth_montage(depth_file, path) -> Path:
     ax = next(it)
     ax.imshow(a, cmap="hot", vmin=0)
     ax.set_title(f"all-in-focus (frame {k})", fontsize=9)
+    if spots is not None:
+        ax.scatter(spots[k, :, 1], spots[k, :, 0], s=40, facecolors="none", edgecolors="cyan", linewidths=0.8)
+        for r, col, z in spots[k]:
+            ax.annotate(f"{z:.2f}", (col, r), color="cyan", fontsize=6, xytext=(4, 4), textcoords="offset points")
     ax = next(it)
     shown = np.ma.masked_where(~np.isfinite(d) | (a < 0.1 * max(float(a.max()), 1e-12)), d)
     im = ax.imshow(shown, cmap="viridis", vmin=planes.min(), vmax=planes.max())
@@ -76,7 +82,10 @@ def save_depth_montage(depth_file, path) -> Path:
         fig.colorbar(im, ax=ax, fraction=0.046, pad=0.02)
         ax = next(it)
         ax.axis("on")
-        ax.plot(rows, zt, ".", ms=2)
+        ax.plot(rows, zt, ".", ms=2, label="brightest pixel")
+        if spots is not None:
+            ax.plot(rows, spots[:, 0, 2], ".-", ms=3, lw=0.6, label="brightest spot (--spots)")
+            ax.legend(fontsize=6)
         ax.set_xlabel("time row", fontsize=8)
         ax.set_ylabel(f"z of brightest pixel ({unit})", fontsize=8)
         ax.set_title("z against t", fontsize=9)
