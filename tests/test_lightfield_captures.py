@@ -58,3 +58,28 @@ def test_b_opt_cross_check():
     assert rep["b_opt"][2] == pytest.approx(rep["paper_accuracy_mm"], rel=0.05)   # ~2 mm, Note 3.4
     d = np.array(rep["depth_if_D_a"])
     assert np.all(np.diff(d) > 0) and 100 < d.min() < d.max() < 115       # the README's 103..113 mm
+
+
+def _spot_pattern(tmp_path, method):
+    import json
+
+    import h5py
+    from lift_dl.cli import main as lift
+    d = LIF / "DeSense_Ver"
+    out = tmp_path / f"spots_{method}.h5"
+    assert lift(["depth", "--input", str(d / "SpotPattern" / "SpotPattern.mat"), "--calibration",
+                 str(d / "Calib_Res.mat"), "--method", method, "--shears=-3.4:2.0:0.6", "--spots", "9",
+                 "--no-stack", "--output", str(out)]) == 0
+    with h5py.File(out, "r") as fh:
+        return fh["spots"][0], json.loads(fh.attrs["spot_plane"])
+
+
+def test_spot_pattern_spots_on_the_grid_and_closer_to_a_plane(tmp_path):
+    """The 9 spots on their 3 x 3 grid (rows and columns ~31 px apart); per-spot data
+    consistency puts them within 19.8 % of their range of a plane (README), against 23-25 %
+    with the image focus measure. The issue's 15 % is not reached."""
+    spots, fit = _spot_pattern(tmp_path, "fista")
+    rows, cols = (np.sort(spots[:, a]).reshape(3, 3) for a in (0, 1))
+    assert np.all(np.ptp(rows, 1) < 8) and np.all(np.ptp(cols, 1) < 8)
+    assert np.all(np.abs(np.diff(rows.mean(1)) - 31) < 6) and np.all(np.abs(np.diff(cols.mean(1)) - 31) < 6)
+    assert fit["rms_fraction"] <= 0.21

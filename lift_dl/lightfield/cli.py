@@ -130,7 +130,8 @@ def _inputs(args):
         cal = calibration_shears(calib)
         shears = (np.linspace(cal.min(), cal.max(), 7) if args.shears is None else parse_shears(args.shears))
         check_in_range(shears, calib)
-        opts.setdefault("iterations", 30 if capture.transient else 50)
+        if args.method == "fista":
+            opts.setdefault("iterations", 30 if capture.transient else 50)
         planes = capture_planes(args.method, calib, image.shape[1], shears, support="disc", **opts)
         return planes, image, None, {"source": str(path), "calibration": calib.source,
                                      "calibration_shears": cal.tolist(), "rows": [rows.start, rows.stop],
