@@ -315,3 +315,19 @@ def test_authors_nlos_capture_reads_and_runs_end_to_end():
     assert vol.shape == (6, 8, 8) and np.isfinite(vol).all() and notes["plane_rms_m"] < 0.05
     with pytest.raises(ValueError, match="does not match the wall cube"):
         reconstruct_capture(cap, cube=cube[:100], voxel=0.03, shape=(6, 8, 8))
+
+
+def test_capture_wall_frame_follows_the_grid_columns():
+    """The wall frame of a capture is pinned to the grid (x along columns, y against rows, z to
+    the camera), not to the plane's principal axes, which turn at random on a square grid."""
+    from lift_dl.nlos.capture import wall_frame
+    angle = math.radians(25.0)
+    ax, ay = np.array([math.cos(angle), math.sin(angle), 0.0]), np.array([-math.sin(angle), math.cos(angle), 0.0])
+    r, c = np.meshgrid(np.linspace(-0.5, 0.5, 11), np.linspace(-0.5, 0.5, 11), indexing="ij")
+    grid = c[..., None] * ax + r[..., None] * ay + np.array([0.1, 0.0, 0.0])      # (11, 11, 3) on z = 0
+    origin, rot = wall_frame(grid, np.array([0.3, 0.2, -1.5]))                 # camera at z < 0
+    assert np.allclose(rot @ rot.T, np.eye(3)) and np.isclose(np.linalg.det(rot), 1.0)
+    assert np.allclose(rot[0], ax) and np.allclose(rot[2], [0, 0, -1]) and np.allclose(rot[1], np.cross(rot[2], ax))
+    local = (grid - origin) @ rot.T
+    assert np.allclose(local[..., 2], 0.0) and np.all(np.diff(local[..., 0], axis=1) > 0)
+    assert np.all(np.diff(local[..., 1], axis=0) < 0)                           # rows run down the image

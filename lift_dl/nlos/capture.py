@@ -123,16 +123,19 @@ def load_nlos_capture(path, dt: float = DT_LETTERS) -> NlosCapture:
 
 def wall_frame(grid_pos: np.ndarray, camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares plane of the wall points: (origin (3,), rotation R (3, 3)) so that
-    ``(p - origin) @ R.T`` has the wall near z = 0 and the camera at z > 0."""
+    ``(p - origin) @ R.T`` has the wall near z = 0 and the camera at z > 0, x along the grid's
+    columns (``grid_pos[:, r, c]`` with c growing) and y = z cross x, against the rows: the
+    camera's image axes, so a depth MIP (y up) is upright as the camera sees the wall. (The
+    plane's principal axes are no frame: on a near-square grid they turn at random.)"""
     pts = grid_pos.reshape(-1, 3)
     origin = pts.mean(0)
-    _, _, vt = np.linalg.svd(pts - origin, full_matrices=False)
-    ex, ey, ez = vt[0], vt[1], vt[2]
+    ez = np.linalg.svd(pts - origin, full_matrices=False)[2][2]
     if ez @ (camera - origin) < 0:
         ez = -ez
-    if np.cross(ex, ey) @ ez < 0:
-        ey = -ey
-    return origin, np.stack([ex, ey, ez])
+    ex = (grid_pos[:, -1] - grid_pos[:, 0]).mean(0)
+    ex = ex - (ex @ ez) * ez
+    ex /= np.linalg.norm(ex)
+    return origin, np.stack([ex, np.cross(ez, ex), ez])
 
 
 def wall_cube(cap: NlosCapture, *, method: str = "fista", weight: float = 0.02, iterations: int = 50,
