@@ -331,3 +331,15 @@ def test_capture_wall_frame_follows_the_grid_columns():
     local = (grid - origin) @ rot.T
     assert np.allclose(local[..., 2], 0.0) and np.all(np.diff(local[..., 0], axis=1) > 0)
     assert np.all(np.diff(local[..., 1], axis=0) < 0)                           # rows run down the image
+
+
+def test_wall_frames_are_cropped_to_the_grid_as_the_authors_do():
+    """174 x 174 frames -> the 125 x 125 square inscribed in the disc: MATLAB rows/columns
+    26..150 (1-based) about the centre pixel 88; another grid size is refused."""
+    from lift_dl.nlos.capture import crop_to_grid
+    frames = np.arange(2 * 174 * 174, dtype=np.float32).reshape(2, 174, 174)
+    out = crop_to_grid(frames, 125)
+    assert out.shape == (2, 125, 125)
+    assert np.array_equal(out, frames[:, 25:150, 25:150])
+    with pytest.raises(ValueError, match="does not match the 125-pixel crop"):
+        crop_to_grid(frames, 124)

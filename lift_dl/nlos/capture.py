@@ -9,8 +9,9 @@ plus the NLOS fields ``grid_pos`` (3 x G x G wall points, metres), ``camera_pos`
 
 Steps (:func:`reconstruct_capture`): distortion correction and min-max normalisation of the
 streak image; sinograms cut by :class:`lift_dl.io.CaptureLayout`; FISTA-TV per time bin on
-the N x N grid of the calibration (N = 2 round(Reg_Size / 2)); each frame resampled to the
-G x G wall grid (area average); frame pixel [r, c] is wall point ``grid_pos[:, r, c]``; the
+the N x N grid of the calibration (N = 2 round(Reg_Size / 2)); each frame cropped to the
+G x G square inscribed in the disc (:func:`crop_to_grid`, as the authors' code); frame pixel
+[r, c] is wall point ``grid_pos[:, r, c]``; the
 unwarp; the wall frame fitted to ``grid_pos`` (plane by least squares, z towards the
 camera, the hidden side); phasor field on a ``shape`` volume of ``voxel`` metres centred
 laterally on the wall: backprojection on the measured wall points, or fast RSD after
@@ -138,6 +139,19 @@ def wall_frame(grid_pos: np.ndarray, camera: np.ndarray) -> tuple[np.ndarray, np
     return origin, np.stack([ex, np.cross(ez, ex), ez])
 
 
+def crop_to_grid(frames: np.ndarray, g: int) -> np.ndarray:
+    """The authors' crop of the N x N wall frames to the square inscribed in the LIFT disc:
+    half-width round(N / (2 sqrt 2)) about pixel round((N + 1) / 2) (1-based), so 125 of 174;
+    ``grid_pos`` holds the wall points of that crop (a resampling to G would stretch the
+    wall by N / G). (T, N, N) -> (T, G, G)."""
+    n = frames.shape[-1]
+    half, centre = round(n / math.sqrt(2) / 2), round((n + 1) / 2) - 1
+    if 2 * half + 1 != g:
+        raise ValueError(f"the wall grid of {g} x {g} points does not match the {2 * half + 1}-pixel crop "
+                         f"of the {n} x {n} reconstruction")
+    return frames[..., centre - half:centre + half + 1, centre - half:centre + half + 1]
+
+
 def wall_cube(cap: NlosCapture, *, method: str = "fista", weight: float = 0.02, iterations: int = 50,
               rows: tuple[int, int] | None = None, progress: bool = False) -> np.ndarray:
     """The unwarped wall cube (G, G, T) on ``grid_pos`` (index [r, c] of the grid) from the streak image."""
@@ -151,9 +165,7 @@ def wall_cube(cap: NlosCapture, *, method: str = "fista", weight: float = 0.02, 
     options = dict(reg="tv", weight=weight, iterations=iterations) if method == "fista" else {}
     rec = make_reconstructor(method, layout.geometry, measured=layout.measured, support="disc",
                              progress=progress, chunk=64, **options)
-    frames = torch.from_numpy(rec(sino))                                    # (T, N, N)
-    g = cap.grid_pos.shape[0]
-    frames = torch.nn.functional.interpolate(frames[:, None], size=(g, g), mode="area")[:, 0]
+    frames = torch.from_numpy(crop_to_grid(rec(sino), cap.grid_pos.shape[0]))   # (T, G, G)
     cube = frames.permute(1, 2, 0).contiguous()                             # (G, G, T), [r, c] -> grid_pos[:, r, c]
     return unwarp(cube, cap.grid_pos, cap.camera, cap.laser, cap.dt).numpy()
 
