@@ -343,3 +343,22 @@ def test_wall_frames_are_cropped_to_the_grid_as_the_authors_do():
     assert np.array_equal(out, frames[:, 25:150, 25:150])
     with pytest.raises(ValueError, match="does not match the 125-pixel crop"):
         crop_to_grid(frames, 124)
+
+
+LETTER_V = DATA / "NLOS" / "raw_data_LetterV.mat"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not LETTER_V.is_file(), reason=f"the NLOS captures are not at {DATA} (set LIFT_DATA)")
+def test_authors_letter_v_shows_a_v():
+    """LetterV end to end on its lit rows (FISTA-TV, cropped frames, unwarp, fast RSD at 8 mm):
+    the depth MIP correlates better with a V than with an N."""
+    from lift_dl.nlos.capture import load_nlos_capture, reconstruct_capture
+    from lift_dl.nlos.hidden import template_correlation
+    torch.set_num_threads(1)
+    cap = load_nlos_capture(LETTER_V)
+    vol, grid, notes = reconstruct_capture(cap, method="rsd", voxel=0.008, shape=(36, 90, 90), depth_start=0.1,
+                                           iterations=30, rows=(130, 410))
+    mip = vol.max(0)
+    own, other = template_correlation(mip, "V"), template_correlation(mip, "N")
+    assert own["correlation"] > other["correlation"] + 0.05, (own, other)
