@@ -315,3 +315,50 @@ def test_authors_nlos_capture_reads_and_runs_end_to_end():
     assert vol.shape == (6, 8, 8) and np.isfinite(vol).all() and notes["plane_rms_m"] < 0.05
     with pytest.raises(ValueError, match="does not match the wall cube"):
         reconstruct_capture(cap, cube=cube[:100], voxel=0.03, shape=(6, 8, 8))
+
+
+def test_capture_wall_frame_follows_the_grid_columns():
+    """The wall frame of a capture is pinned to the grid (x along columns, y against rows, z to
+    the camera), not to the plane's principal axes, which turn at random on a square grid."""
+    from lift_dl.nlos.capture import wall_frame
+    angle = math.radians(25.0)
+    ax, ay = np.array([math.cos(angle), math.sin(angle), 0.0]), np.array([-math.sin(angle), math.cos(angle), 0.0])
+    r, c = np.meshgrid(np.linspace(-0.5, 0.5, 11), np.linspace(-0.5, 0.5, 11), indexing="ij")
+    grid = c[..., None] * ax + r[..., None] * ay + np.array([0.1, 0.0, 0.0])      # (11, 11, 3) on z = 0
+    origin, rot = wall_frame(grid, np.array([0.3, 0.2, -1.5]))                 # camera at z < 0
+    assert np.allclose(rot @ rot.T, np.eye(3)) and np.isclose(np.linalg.det(rot), 1.0)
+    assert np.allclose(rot[0], ax) and np.allclose(rot[2], [0, 0, -1]) and np.allclose(rot[1], np.cross(rot[2], ax))
+    local = (grid - origin) @ rot.T
+    assert np.allclose(local[..., 2], 0.0) and np.all(np.diff(local[..., 0], axis=1) > 0)
+    assert np.all(np.diff(local[..., 1], axis=0) < 0)                           # rows run down the image
+
+
+def test_wall_frames_are_cropped_to_the_grid_as_the_authors_do():
+    """174 x 174 frames -> the 125 x 125 square inscribed in the disc: MATLAB rows/columns
+    26..150 (1-based) about the centre pixel 88; another grid size is refused."""
+    from lift_dl.nlos.capture import crop_to_grid
+    frames = np.arange(2 * 174 * 174, dtype=np.float32).reshape(2, 174, 174)
+    out = crop_to_grid(frames, 125)
+    assert out.shape == (2, 125, 125)
+    assert np.array_equal(out, frames[:, 25:150, 25:150])
+    with pytest.raises(ValueError, match="does not match the 125-pixel crop"):
+        crop_to_grid(frames, 124)
+
+
+LETTER_V = DATA / "NLOS" / "raw_data_LetterV.mat"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not LETTER_V.is_file(), reason=f"the NLOS captures are not at {DATA} (set LIFT_DATA)")
+def test_authors_letter_v_shows_a_v():
+    """LetterV end to end on its lit rows (FISTA-TV, cropped frames, unwarp, fast RSD at 8 mm):
+    the depth MIP correlates better with a V than with an N."""
+    from lift_dl.nlos.capture import load_nlos_capture, reconstruct_capture
+    from lift_dl.nlos.hidden import template_correlation
+    torch.set_num_threads(1)
+    cap = load_nlos_capture(LETTER_V)
+    vol, grid, notes = reconstruct_capture(cap, method="rsd", voxel=0.008, shape=(36, 90, 90), depth_start=0.1,
+                                           iterations=30, rows=(130, 410))
+    mip = vol.max(0)
+    own, other = template_correlation(mip, "V"), template_correlation(mip, "N")
+    assert own["correlation"] > other["correlation"] + 0.05, (own, other)

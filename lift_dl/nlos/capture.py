@@ -9,8 +9,9 @@ plus the NLOS fields ``grid_pos`` (3 x G x G wall points, metres), ``camera_pos`
 
 Steps (:func:`reconstruct_capture`): distortion correction and min-max normalisation of the
 streak image; sinograms cut by :class:`lift_dl.io.CaptureLayout`; FISTA-TV per time bin on
-the N x N grid of the calibration (N = 2 round(Reg_Size / 2)); each frame resampled to the
-G x G wall grid (area average); frame pixel [r, c] is wall point ``grid_pos[:, r, c]``; the
+the N x N grid of the calibration (N = 2 round(Reg_Size / 2)); each frame cropped to the
+G x G square inscribed in the disc (:func:`crop_to_grid`, as the authors' code); frame pixel
+[r, c] is wall point ``grid_pos[:, r, c]``; the
 unwarp; the wall frame fitted to ``grid_pos`` (plane by least squares, z towards the
 camera, the hidden side); phasor field on a ``shape`` volume of ``voxel`` metres centred
 laterally on the wall: backprojection on the measured wall points, or fast RSD after
@@ -123,16 +124,32 @@ def load_nlos_capture(path, dt: float = DT_LETTERS) -> NlosCapture:
 
 def wall_frame(grid_pos: np.ndarray, camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares plane of the wall points: (origin (3,), rotation R (3, 3)) so that
-    ``(p - origin) @ R.T`` has the wall near z = 0 and the camera at z > 0."""
+    ``(p - origin) @ R.T`` has the wall near z = 0 and the camera at z > 0, x along the grid's
+    columns (``grid_pos[:, r, c]`` with c growing) and y = z cross x, against the rows: the
+    camera's image axes, so a depth MIP (y up) is upright as the camera sees the wall. (The
+    plane's principal axes are no frame: on a near-square grid they turn at random.)"""
     pts = grid_pos.reshape(-1, 3)
     origin = pts.mean(0)
-    _, _, vt = np.linalg.svd(pts - origin, full_matrices=False)
-    ex, ey, ez = vt[0], vt[1], vt[2]
+    ez = np.linalg.svd(pts - origin, full_matrices=False)[2][2]
     if ez @ (camera - origin) < 0:
         ez = -ez
-    if np.cross(ex, ey) @ ez < 0:
-        ey = -ey
-    return origin, np.stack([ex, ey, ez])
+    ex = (grid_pos[:, -1] - grid_pos[:, 0]).mean(0)
+    ex = ex - (ex @ ez) * ez
+    ex /= np.linalg.norm(ex)
+    return origin, np.stack([ex, np.cross(ez, ex), ez])
+
+
+def crop_to_grid(frames: np.ndarray, g: int) -> np.ndarray:
+    """The authors' crop of the N x N wall frames to the square inscribed in the LIFT disc:
+    half-width round(N / (2 sqrt 2)) about pixel round((N + 1) / 2) (1-based), so 125 of 174;
+    ``grid_pos`` holds the wall points of that crop (a resampling to G would stretch the
+    wall by N / G). (T, N, N) -> (T, G, G)."""
+    n = frames.shape[-1]
+    half, centre = round(n / math.sqrt(2) / 2), round((n + 1) / 2) - 1
+    if 2 * half + 1 != g:
+        raise ValueError(f"the wall grid of {g} x {g} points does not match the {2 * half + 1}-pixel crop "
+                         f"of the {n} x {n} reconstruction")
+    return frames[..., centre - half:centre + half + 1, centre - half:centre + half + 1]
 
 
 def wall_cube(cap: NlosCapture, *, method: str = "fista", weight: float = 0.02, iterations: int = 50,
@@ -148,9 +165,7 @@ def wall_cube(cap: NlosCapture, *, method: str = "fista", weight: float = 0.02, 
     options = dict(reg="tv", weight=weight, iterations=iterations) if method == "fista" else {}
     rec = make_reconstructor(method, layout.geometry, measured=layout.measured, support="disc",
                              progress=progress, chunk=64, **options)
-    frames = torch.from_numpy(rec(sino))                                    # (T, N, N)
-    g = cap.grid_pos.shape[0]
-    frames = torch.nn.functional.interpolate(frames[:, None], size=(g, g), mode="area")[:, 0]
+    frames = torch.from_numpy(crop_to_grid(rec(sino), cap.grid_pos.shape[0]))   # (T, G, G)
     cube = frames.permute(1, 2, 0).contiguous()                             # (G, G, T), [r, c] -> grid_pos[:, r, c]
     return unwarp(cube, cap.grid_pos, cap.camera, cap.laser, cap.dt).numpy()
 
