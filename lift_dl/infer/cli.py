@@ -36,8 +36,6 @@ LEARNED = ("onnx", "torch")
 FIT_THRESHOLD = 0.3
 
 
-_read_geometry = read_geometry   # the name lift_dl/lightfield/cli.py imports
-
 
 def check_args(args) -> None:
     """Every argument checked before any work: one clear error naming the option."""

@@ -246,14 +246,19 @@ def correct_distortion(streak: np.ndarray, tform: np.ndarray) -> np.ndarray:
 
     Shape: (T, L) -> (T, L).
     """
-    from scipy.ndimage import map_coordinates
     tform = np.asarray(tform, dtype=np.float64)
     if tform.shape != (3, 3) or not np.all(np.isfinite(tform)):
         raise ValueError(f"streak_tform must be a finite 3x3 matrix, got shape {tform.shape}")
     rows, cols = streak.shape
     v, u = np.mgrid[1:rows + 1, 1:cols + 1].astype(np.float64)        # 1-based, MATLAB intrinsic
     uvw = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(tform)  # row-vector convention
-    x, y = uvw[..., 0] / uvw[..., 2], uvw[..., 1] / uvw[..., 2]
+    return sample_bilinear(streak, uvw[..., 0] / uvw[..., 2], uvw[..., 1] / uvw[..., 2])
+
+
+def sample_bilinear(streak: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``streak`` read bilinearly at 1-based MATLAB (column x, row y); outside reads 0.
+    The last step of every ``imwarp`` here. (T, L) at (H, W) points -> (H, W)."""
+    from scipy.ndimage import map_coordinates
     return map_coordinates(np.asarray(streak, dtype=np.float64), [y - 1.0, x - 1.0], order=1,
                            mode="constant", cval=0.0)
 

@@ -116,7 +116,7 @@ def _inputs(args):
         opts["iterations"] = args.iterations
     path = Path(args.input)
     if path.suffix.lower() == ".mat":
-        from ..infer.cli import parse_rows
+        from ..infer.flow import parse_rows
         from ..io import load_capture
         from .calibration import calibration_shears, check_in_range
         if args.dof or args.mode:
@@ -140,17 +140,15 @@ def _inputs(args):
     frames = read_frames(path)
     geometry = None
     attrs = {"source": str(path)}
+    from ..infer.flow import file_geometry, read_geometry
     if args.geometry:
-        from ..infer.cli import _read_geometry
-        geometry = _read_geometry(args.geometry)
-    elif hasattr(frames, "file") and "geometry" in frames.file.attrs:
-        from ..geometry import LiftGeometry
-        geometry = LiftGeometry.from_json(frames.file.attrs["geometry"])
+        geometry = read_geometry(args.geometry)
+    elif (geometry := file_geometry(path)) is not None:
         attrs["scene"] = str(frames.file.attrs.get("scene", ""))
     if geometry is None and args.method not in ("onnx", "torch"):
         raise ValueError(f"{path} carries no geometry: give --geometry")
     if args.rows or args.every != 1:
-        from ..infer.cli import parse_rows
+        from ..infer.flow import parse_rows
         frames = frames[parse_rows(args.rows, frames.shape[0])][::_stride(args.every)]
     frames = np.asarray(frames, dtype=np.float32)
     shears = parse_shears(args.shears or "-3:3:1")

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..io.capture import CameraCalibration, CaptureLayout, _calibration_from_struct, _field, _load_mat, minmax_normalize
+from ..io.capture import (CameraCalibration, CaptureLayout, _calibration_from_struct, _field, _load_mat,
+                          minmax_normalize, sample_bilinear)
 from .phasor import PhasorSetup, VolumeGrid, backprojection, phasor_spectrum, rsd, _max_delay_bins
 from .wall import unwarp
 
@@ -76,15 +77,12 @@ def correct_polynomial(streak: np.ndarray, poly) -> np.ndarray:
     ``PolynomialTransformation2D``: output pixel (x, y) (1-based column, row) reads the input
     bilinearly at (u, v) = ``transformPointsInverse(x, y)``: normalise (x, y), evaluate
     ``[1 x y xy x^2 y^2] @ A`` (``B`` for v), de-normalise. (T, L) -> (T, L)."""
-    from scipy.ndimage import map_coordinates
     a, b, (sxy, cx, cy), (suv, cu, cv) = poly
     rows, cols = streak.shape
     y, x = np.mgrid[1:rows + 1, 1:cols + 1].astype(np.float64)
     xn, yn = (x - cx) / sxy, (y - cy) / sxy
     basis = np.stack([np.ones_like(xn), xn, yn, xn * yn, xn ** 2, yn ** 2], -1)
-    u, v = basis @ a * suv + cu, basis @ b * suv + cv
-    return map_coordinates(np.asarray(streak, dtype=np.float64), [v - 1.0, u - 1.0], order=1,
-                           mode="constant", cval=0.0)
+    return sample_bilinear(streak, basis @ a * suv + cu, basis @ b * suv + cv)
 
 
 def load_nlos_capture(path, dt: float = DT_LETTERS) -> NlosCapture:
