@@ -119,6 +119,16 @@ def _frames_last(x2d: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
     return out
 
 
+def frames_last(x: torch.Tensor) -> torch.Tensor:
+    """``x`` (F, ...) with the frame index innermost in memory: the layout in which ``A`` and
+    ``A_adjoint`` return their batched results and read their input without a copy.
+    ``x`` itself when it already is (or F == 1), else one copy; shape unchanged."""
+    flat = x.reshape(x.shape[0], -1)
+    if flat.t().is_contiguous():
+        return x
+    return _frames_last(flat, x.new_empty(flat.shape[1], flat.shape[0])).t().reshape(x.shape)
+
+
 _spare: list[torch.Tensor] = []
 _spare_lock = threading.RLock()  # reentrant: a finalizer may run inside the lock (GC)
 

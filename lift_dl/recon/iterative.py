@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import torch
 from ..progress import tqdm
 
-from ..operator import LiftOperator
+from ..operator import LiftOperator, frames_last
 from ._checks import as_float_tensor, check_finite, check_tail
 from .regularizers import l1_norm, prox_l1, prox_tv, tv_norm
 
@@ -133,7 +133,7 @@ def fista(op: LiftOperator, y: torch.Tensor, reg: str | None = "tv", weight: flo
     converged = torch.zeros(n_frames, dtype=torch.bool)
     objectives, times = [], torch.zeros(int(max_iter), dtype=torch.float64)
     blocks = range(0, n_frames, _FRAME_BLOCK)
-    with tqdm(total=len(blocks) * int(max_iter), desc="fista", disable=not progress, leave=False) as bar:
+    with torch.no_grad(), tqdm(total=len(blocks) * int(max_iter), desc="fista", disable=not progress, leave=False) as bar:
         for i in blocks:
             sl = slice(i, i + _FRAME_BLOCK)
             out[sl], iters[sl], converged[sl], obj, dt = _solve_block(
@@ -151,46 +151,53 @@ def fista(op: LiftOperator, y: torch.Tensor, reg: str | None = "tv", weight: flo
 def _solve_block(op, y, x, lip, prox, value, tau, max_iter, tol, restart, bar):
     """FISTA on one block of normalised frames (F, V, B) from x (F, N, N).
 
-    Only the frames still running are computed; the others keep their values.
-    Returns (x, iterations, converged, objective (F, K), seconds per iteration).
+    Every tensor of the loop is frames-last (:func:`~lift_dl.operator.frames_last`), the
+    layout the operator reads and writes without a copy, so no iteration transposes. Frames
+    that meet ``tol`` leave the working set (one compaction when some stop, no gather per
+    iteration) and keep their last x.
+    Returns (x (F, N, N), iterations, converged, objective (F, K), seconds per iteration).
     """
     n_frames, dev = x.shape[0], x.device
+    result = x.clone()
+    y, x = frames_last(y), frames_last(x)
     ax = op.A(x)
-    x_prev, ax_prev = x.clone(), ax.clone()
-    dual = None
+    x_prev, ax_prev, dual = x, ax, None                  # never written in place: no copies
+    live = torch.arange(n_frames, device=dev)            # the working set's frames of the block
     t = torch.ones(n_frames, dtype=torch.float64, device=dev)
     obj_now = (0.5 / lip * (ax - y).pow(2).sum((-1, -2)) + tau * value(x)).double()
-    active = torch.ones(n_frames, dtype=torch.bool, device=dev)
+    obj_all = obj_now.clone()
     iters = torch.zeros(n_frames, dtype=torch.int64, device=dev)
+    converged = torch.zeros(n_frames, dtype=torch.bool, device=dev)
     objective, times = [], []
     for _ in range(max_iter):
         start = time.perf_counter()
-        idx = active.nonzero().squeeze(1)
-        pick = (lambda v: v) if len(idx) == n_frames else (lambda v: v.index_select(0, idx))
-        xa, axa = pick(x), pick(ax)
-        t_next = (1.0 + torch.sqrt(1.0 + 4.0 * t[idx] ** 2)) / 2.0
-        beta = ((t[idx] - 1.0) / t_next).to(x.dtype)[:, None, None]
-        z = torch.lerp(xa, pick(x_prev), -beta)              # x + beta (x - x_prev)
-        az = torch.lerp(axa, pick(ax_prev), -beta)           # A z, by linearity
-        x_new, d = prox(z - op.A_adjoint(az - pick(y)) / lip, tau, None if dual is None else pick(dual))
+        t_next = (1.0 + torch.sqrt(1.0 + 4.0 * t ** 2)) / 2.0
+        beta = ((t - 1.0) / t_next).to(x.dtype)[:, None, None]
+        z = torch.lerp(x, x_prev, -beta)                 # x + beta (x - x_prev)
+        az = torch.lerp(ax, ax_prev, -beta)              # A z, by linearity
+        z.sub_(op.A_adjoint(az.sub_(y)), alpha=1.0 / lip)  # gradient step on the data term
+        x_new, dual = prox(z, tau, dual)
         ax_new = op.A(x_new)
-        obj = (0.5 / lip * (ax_new - pick(y)).pow(2).sum((-1, -2)) + tau * value(x_new)).double()
+        obj = (0.5 / lip * (ax_new - y).pow(2).sum((-1, -2)) + tau * value(x_new)).double()
         if restart:
-            t_next = torch.where(obj > obj_now[idx], torch.ones_like(t_next), t_next)
-        done = (x_new - xa).flatten(1).norm(dim=1) <= tol * x_new.flatten(1).norm(dim=1)
-        if len(idx) == n_frames:
-            x_prev, ax_prev, x, ax, dual = xa, axa, x_new, ax_new, d
-        else:
-            for full, part in ((x_prev, xa), (ax_prev, axa), (x, x_new), (ax, ax_new), (dual, d)):
-                if full is not None:
-                    full.index_copy_(0, idx, part)
-        t[idx], obj_now[idx] = t_next, obj
-        iters[idx] += 1
-        active[idx[done]] = False
-        objective.append(obj_now.clone())
+            t_next = torch.where(obj > obj_now, torch.ones_like(t_next), t_next)
+        change = torch.linalg.vector_norm(x_new - x, dim=(-2, -1))
+        done = change <= tol * torch.linalg.vector_norm(x_new, dim=(-2, -1))
+        x_prev, ax_prev, x, ax, t, obj_now = x, ax, x_new, ax_new, t_next, obj
+        iters[live] += 1
+        obj_all[live] = obj
+        objective.append(obj_all.clone())
         times.append(time.perf_counter() - start)
         bar.update(1)
-        if not bool(active.any()):
-            bar.update(max_iter - len(times))
-            break
-    return x, iters.cpu(), (~active).cpu(), torch.stack(objective, 1).cpu(), times
+        if bool(done.any()):
+            result[live[done]] = x[done]
+            converged[live[done]] = True
+            if bool(done.all()):
+                bar.update(max_iter - len(times))
+                break
+            keep = (~done).nonzero().squeeze(1)
+            live, t, obj_now = live[keep], t[keep], obj_now[keep]
+            y, x, x_prev, ax, ax_prev = (frames_last(v[keep]) for v in (y, x, x_prev, ax, ax_prev))
+            dual = None if dual is None else frames_last(dual[keep])
+    result[live] = x
+    return result, iters.cpu(), converged.cpu(), torch.stack(objective, 1).cpu(), times

@@ -2,18 +2,29 @@
 and L1, with an optional nonnegativity constraint folded into the prox.
 
 All functions act on the last two dims (..., N, N) and batch over the rest. The
-FGP loop works in preallocated buffers (no temporaries per iteration): on CPU it is
-memory bound, so callers should hand it cache-sized blocks of frames.
+FGP loop works in preallocated buffers (no temporaries per iteration) and folds its
+scalings into the additions: on CPU it is memory bound, so every pass over the images
+counts, and callers should hand it cache-sized blocks of frames. The fields
+(..., 2, N, N) it allocates follow the layout of the images: a frames-last block
+(:func:`lift_dl.operator.frames_last`) stays frames-last throughout.
 """
 from __future__ import annotations
 
 import torch
 
 
+def _new_field(x: torch.Tensor) -> torch.Tensor:
+    """An uninitialised (..., 2, N, N) field for images ``x`` (..., N, N): frames-last
+    (frame index innermost in memory) when ``x`` is a frames-last (F, N, N), else contiguous."""
+    if x.dim() == 3 and x.shape[0] > 1 and x.stride(0) == 1:
+        return x.new_empty(2, *x.shape[-2:], x.shape[0]).permute(3, 0, 1, 2)
+    return x.new_empty(*x.shape[:-2], 2, *x.shape[-2:])
+
+
 def gradient(x: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
     """Forward differences with Neumann boundary. (..., N, N) -> (..., 2, N, N)
     (rows, then columns; the last difference along each axis is 0)."""
-    g = x.new_empty(*x.shape[:-2], 2, *x.shape[-2:]) if out is None else out
+    g = _new_field(x) if out is None else out
     torch.sub(x[..., 1:, :], x[..., :-1, :], out=g[..., 0, :-1, :])
     g[..., 0, -1, :] = 0
     torch.sub(x[..., :, 1:], x[..., :, :-1], out=g[..., 1, :, :-1])
@@ -23,20 +34,32 @@ def gradient(x: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
 
 def gradient_adjoint(p: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
     """Exact transpose of :func:`gradient` (minus the divergence). (..., 2, N, N) -> (..., N, N)."""
-    pr, pc = p[..., 0, :, :], p[..., 1, :, :]
-    o = torch.neg(pr, out=out) if out is not None else torch.neg(pr)
-    o[..., -1, :] = 0
-    o[..., 1:, :] += pr[..., :-1, :]
-    o -= pc
-    o[..., :, -1] += pc[..., :, -1]
-    o[..., :, 1:] += pc[..., :, :-1]
+    o = p.new_zeros(p.shape[:-3] + p.shape[-2:]) if out is None else out.zero_()
+    return _add_gradient_adjoint(o, p, 1.0)
+
+
+def _add_gradient_adjoint(o: torch.Tensor, p: torch.Tensor, alpha: float) -> torch.Tensor:
+    """``o += alpha * gradient_adjoint(p)`` in place, four passes (the last row of p's row
+    component and the last column of its column component do not enter)."""
+    pr, pc = p[..., 0, :-1, :], p[..., 1, :, :-1]
+    o[..., :-1, :].add_(pr, alpha=-alpha)
+    o[..., 1:, :].add_(pr, alpha=alpha)
+    o[..., :, :-1].add_(pc, alpha=-alpha)
+    o[..., :, 1:].add_(pc, alpha=alpha)
     return o
+
+
+def _magnitude(g: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
+    """Pixel-wise |g| of a field, (..., 2, N, N) -> (..., N, N), as sqrt(a*a + b*b): about 20 %
+    faster than torch.hypot, and the fields here (unit-ball duals plus bounded gradient
+    steps, differences of finite images) are far from overflow."""
+    a, b = g[..., 0, :, :], g[..., 1, :, :]
+    return (torch.mul(a, a) if out is None else torch.mul(a, a, out=out)).addcmul_(b, b).sqrt_()
 
 
 def tv_norm(x: torch.Tensor) -> torch.Tensor:
     """Isotropic TV, sum over pixels of |grad x|. (..., N, N) -> (...)."""
-    g = gradient(x)
-    return torch.hypot(g[..., 0, :, :], g[..., 1, :, :]).sum((-1, -2))
+    return _magnitude(gradient(x)).sum((-1, -2))
 
 
 def l1_norm(x: torch.Tensor) -> torch.Tensor:
@@ -71,23 +94,21 @@ def prox_tv(z: torch.Tensor, tau: float, n_iter: int = 10, nonneg: bool = True,
     if dual is not None and tuple(dual.shape) != shape:
         raise ValueError(f"dual must have shape {shape}, got {tuple(dual.shape)}")
     if tau <= 0:
-        return (z.clamp_min(0) if nonneg else z.clone()), (z.new_zeros(shape) if dual is None else dual)
-    p = z.new_zeros(shape) if dual is None else dual.clone()
+        return (z.clamp_min(0) if nonneg else z.clone()), (_new_field(z).zero_() if dual is None else dual)
+    p = _new_field(z).zero_() if dual is None else dual    # read, never written: the caller's dual
     r, scratch = p.clone(), torch.empty_like(p)
     u, radius = torch.empty_like(z), torch.empty_like(z)
     step, t = 1.0 / (8.0 * tau), 1.0                      # |grad|^2 <= 8 in 2D
 
     def primal(dual_field, out):                          # clip(z - tau * grad^T dual)
-        gradient_adjoint(dual_field, out=out).mul_(-tau).add_(z)
+        _add_gradient_adjoint(out.copy_(z), dual_field, -tau)
         return out.clamp_(min=0) if nonneg else out
 
     for _ in range(n_iter):
-        q = gradient(primal(r, u), out=scratch).mul_(step).add_(r)
-        # |q| as sqrt(a*a + b*b): about 20 % faster than torch.hypot, and q (a unit-ball field plus a
-        # bounded gradient step) is far from overflow
-        torch.mul(q[..., 0, :, :], q[..., 0, :, :], out=radius).addcmul_(q[..., 1, :, :], q[..., 1, :, :]).sqrt_()
-        q.div_(radius.clamp_(min=1.0).unsqueeze(-3))
+        q = gradient(primal(r, u), out=scratch)
+        torch.add(r, q, alpha=step, out=q)                # q = r + step * grad(u)
+        q.div_(_magnitude(q, out=radius).clamp_(min=1.0).unsqueeze(-3))
         t_next = (1.0 + (1.0 + 4.0 * t * t) ** 0.5) / 2.0
         torch.lerp(q, p, -(t - 1.0) / t_next, out=r)      # r = q + (t-1)/t_next (q - p)
-        p, scratch, t = q, p, t_next
+        p, scratch, t = q, (torch.empty_like(r) if p is dual else p), t_next
     return primal(p, u), p
