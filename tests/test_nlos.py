@@ -309,17 +309,20 @@ def test_authors_nlos_capture_reads_and_runs_end_to_end():
     cols = (moved * np.arange(1344)).sum(1) / moved.sum(1)
     assert np.all(np.abs(cols[100:900] - 700) < 25)
     cube = wall_cube(cap, iterations=5, rows=(280, 296))
-    assert cube.shape == (125, 125, 16) and np.isfinite(cube).all() and cube.max() > 0
+    # the whole streak window: rows 280:296 unwarped, each wall point's series moved by its own delay
+    assert cube.shape == (125, 125, 1016) and np.isfinite(cube).all() and cube.max() > 0
+    assert np.all(cube[..., 296 + 340:] == 0) and np.any(cube[..., :280] > 0) and np.any(cube[..., 296:] > 0)
     vol, grid, notes = reconstruct_capture(cap, method="rsd", voxel=0.03, shape=(6, 8, 8), depth_start=0.2,
-                                           cube=np.pad(cube, ((0, 0), (0, 0), (280, 720))))
+                                           cube=cube)
     assert vol.shape == (6, 8, 8) and np.isfinite(vol).all() and notes["plane_rms_m"] < 0.05
     with pytest.raises(ValueError, match="does not match the wall cube"):
         reconstruct_capture(cap, cube=cube[:100], voxel=0.03, shape=(6, 8, 8))
 
 
-def test_capture_wall_frame_follows_the_grid_columns():
-    """The wall frame of a capture is pinned to the grid (x along columns, y against rows, z to
-    the camera), not to the plane's principal axes, which turn at random on a square grid."""
+def test_capture_wall_frame_follows_the_grid():
+    """The wall frame of a capture is pinned to the grid (y against the rows, z away from the
+    camera, as the authors' voxels, x = y cross z against the columns), not to the plane's
+    principal axes, which turn at random on a square grid."""
     from lift_dl.nlos.capture import wall_frame
     angle = math.radians(25.0)
     ax, ay = np.array([math.cos(angle), math.sin(angle), 0.0]), np.array([-math.sin(angle), math.cos(angle), 0.0])
@@ -327,10 +330,10 @@ def test_capture_wall_frame_follows_the_grid_columns():
     grid = c[..., None] * ax + r[..., None] * ay + np.array([0.1, 0.0, 0.0])      # (11, 11, 3) on z = 0
     origin, rot = wall_frame(grid, np.array([0.3, 0.2, -1.5]))                 # camera at z < 0
     assert np.allclose(rot @ rot.T, np.eye(3)) and np.isclose(np.linalg.det(rot), 1.0)
-    assert np.allclose(rot[0], ax) and np.allclose(rot[2], [0, 0, -1]) and np.allclose(rot[1], np.cross(rot[2], ax))
+    assert np.allclose(rot[2], [0, 0, 1]) and np.allclose(rot[1], -ay) and np.allclose(rot[0], -ax)
     local = (grid - origin) @ rot.T
-    assert np.allclose(local[..., 2], 0.0) and np.all(np.diff(local[..., 0], axis=1) > 0)
-    assert np.all(np.diff(local[..., 1], axis=0) < 0)                           # rows run down the image
+    assert np.allclose(local[..., 2], 0.0) and np.all(np.diff(local[..., 1], axis=0) < 0)   # rows run down
+    assert np.all(np.diff(local[..., 0], axis=1) < 0)
 
 
 def test_wall_frames_are_cropped_to_the_grid_as_the_authors_do():
@@ -362,3 +365,33 @@ def test_authors_letter_v_shows_a_v():
     mip = vol.max(0)
     own, other = template_correlation(mip, "V"), template_correlation(mip, "N")
     assert own["correlation"] > other["correlation"] + 0.05, (own, other)
+
+
+def test_capture_rsd_on_a_curved_wall_matches_the_exact_backprojection():
+    """The letters' walls curve off their plane by a good part of the wavelength; fast RSD moves
+    each series by its height (paraxial) and then agrees with the backprojection, which uses
+    the exact 3D wall points: a point in front of a wall that sags 2.4 cm from centre to corner
+    (lambda 4 cm)."""
+    from lift_dl.nlos.capture import NlosCapture, reconstruct_capture, wall_frame
+    g, dt = 32, 4.6e-12
+    u = (np.arange(g) - (g - 1) / 2) * 0.01
+    r, c = np.meshgrid(u, u, indexing="ij")
+    # grid_pos[:, r, c]: x against the columns, y against the rows, the camera at z < 0, sag towards it
+    grid_pos = np.stack([-c, -r, -0.5 * (r ** 2 + c ** 2)], -1)
+    point, laser, camera = np.array([0.03, -0.02, 0.15]), np.zeros(3), np.array([0.3, 0.0, -1.5])
+    delay = 20.0
+    tau = (np.linalg.norm(point - laser) + np.linalg.norm(grid_pos - point, axis=-1)) / (C * dt) - delay
+    cube = np.exp(-0.5 * ((np.arange(500) - tau[..., None]) / 3.0) ** 2).astype(np.float32)   # unwarped
+    cap = NlosCapture(streak=np.zeros((500, 1)), calibration=None, grid_pos=grid_pos, camera=camera, laser=laser,
+                      receive_delay=delay, poly=None, dt=dt)
+    vols = {m: reconstruct_capture(cap, cube=cube, method=m, voxel=0.01, shape=(10, 16, 16), depth_start=0.1,
+                                   wavelength_voxels=4.0) for m in ("rsd", "backprojection")}
+    origin, rot = wall_frame(grid_pos, camera)
+    local = (point - origin) @ rot.T
+    for vol, grid, notes in vols.values():
+        z, y, x = grid.axes()
+        k = np.unravel_index(int(np.argmax(vol)), vol.shape)
+        assert notes["plane_rms_m"] > 0.003
+        assert np.allclose([x[k[2]], y[k[1]], z[k[0]]], local, atol=0.01), ([x[k[2]], y[k[1]], z[k[0]]], local)
+    a, b = (vols[m][0].ravel() for m in ("rsd", "backprojection"))
+    assert np.corrcoef(a, b)[0, 1] >= 0.95

@@ -27,8 +27,8 @@ import torch
 
 from ..io.capture import (CameraCalibration, CaptureLayout, _calibration_from_struct, _field, _load_mat,
                           minmax_normalize, sample_bilinear)
-from .phasor import PhasorSetup, VolumeGrid, backprojection, phasor_spectrum, rsd, _max_delay_bins
-from .wall import unwarp
+from .phasor import C, PhasorSetup, VolumeGrid, backprojection, phasor_spectrum, rsd, _max_delay_bins
+from .wall import advance, unwarp
 
 DT_LETTERS = 4.6e-12  # s, the time bin of the authors' scripts for the letters
 NLOS_FIELDS = ("grid_pos", "camera_pos", "laser_pos", "ReceiveDelay")
@@ -122,19 +122,21 @@ def load_nlos_capture(path, dt: float = DT_LETTERS) -> NlosCapture:
 
 def wall_frame(grid_pos: np.ndarray, camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares plane of the wall points: (origin (3,), rotation R (3, 3)) so that
-    ``(p - origin) @ R.T`` has the wall near z = 0 and the camera at z > 0, x along the grid's
-    columns (``grid_pos[:, r, c]`` with c growing) and y = z cross x, against the rows: the
-    camera's image axes, so a depth MIP (y up) is upright as the camera sees the wall. (The
-    plane's principal axes are no frame: on a near-square grid they turn at random.)"""
+    ``(p - origin) @ R.T`` has the wall near z = 0, y against the grid's rows (``grid_pos[:, r, c]``
+    with r growing; a depth MIP with y up is upright), z > 0 on the side away from ``camera_pos``
+    and x = y cross z (against the columns). The hidden volume lies at z > 0: the authors'
+    ``PhasorField.cu`` puts its voxels there (their camera at z < 0, voxels at z > 0), and on
+    both letters' curved walls the data agree (see :func:`reconstruct_capture`). (The plane's
+    principal axes are no frame: on a near-square grid they turn at random.)"""
     pts = grid_pos.reshape(-1, 3)
     origin = pts.mean(0)
     ez = np.linalg.svd(pts - origin, full_matrices=False)[2][2]
-    if ez @ (camera - origin) < 0:
+    if ez @ (camera - origin) > 0:
         ez = -ez
-    ex = (grid_pos[:, -1] - grid_pos[:, 0]).mean(0)
-    ex = ex - (ex @ ez) * ez
-    ex /= np.linalg.norm(ex)
-    return origin, np.stack([ex, np.cross(ez, ex), ez])
+    ey = (grid_pos[0] - grid_pos[-1]).mean(0)
+    ey = ey - (ey @ ez) * ez
+    ey /= np.linalg.norm(ey)
+    return origin, np.stack([np.cross(ey, ez), ey, ez])
 
 
 def crop_to_grid(frames: np.ndarray, g: int) -> np.ndarray:
@@ -150,21 +152,34 @@ def crop_to_grid(frames: np.ndarray, g: int) -> np.ndarray:
     return frames[..., centre - half:centre + half + 1, centre - half:centre + half + 1]
 
 
+def lit_rows(image: np.ndarray) -> tuple[int, int]:
+    """First and last + 1 of the streak rows that hold any light (the authors' files are zero
+    outside a window of about 300 rows: their reconstruction is exactly zero there)."""
+    lit = np.flatnonzero(np.abs(image).sum(1) > 0)
+    return (0, 0) if lit.size == 0 else (int(lit[0]), int(lit[-1]) + 1)
+
+
 def wall_cube(cap: NlosCapture, *, method: str = "fista", weight: float = 0.02, iterations: int = 50,
               rows: tuple[int, int] | None = None, progress: bool = False) -> np.ndarray:
-    """The unwarped wall cube (G, G, T) on ``grid_pos`` (index [r, c] of the grid) from the streak image."""
+    """The unwarped wall cube (G, G, T) on ``grid_pos`` (index [r, c] of the grid) from the streak
+    image, over all T streak rows: only the lit rows (``rows``, default :func:`lit_rows`) are
+    reconstructed, the others are zero, and the unwarp then moves each wall point's series by
+    up to a few hundred bins within the whole window (a cube of the lit rows alone would lose
+    what moves past its ends)."""
     from ..infer import make_reconstructor
     image = cap.streak if cap.poly is None else correct_polynomial(cap.streak, cap.poly)
     image = minmax_normalize(image)
-    if rows is not None:
-        image = image[rows[0]:rows[1]]
+    r0, r1 = lit_rows(image) if rows is None else rows
+    if not 0 <= r0 < r1 <= image.shape[0]:
+        raise ValueError(f"time rows {r0}:{r1} are empty or outside the streak image's {image.shape[0]} rows")
     layout = CaptureLayout(cap.calibration, image.shape[1])
-    sino = layout.sinograms(image)
+    sino = layout.sinograms(image[r0:r1])
     options = dict(reg="tv", weight=weight, iterations=iterations) if method == "fista" else {}
     rec = make_reconstructor(method, layout.geometry, measured=layout.measured, support="disc",
                              progress=progress, chunk=64, **options)
-    frames = torch.from_numpy(crop_to_grid(rec(sino), cap.grid_pos.shape[0]))   # (T, G, G)
-    cube = frames.permute(1, 2, 0).contiguous()                             # (G, G, T), [r, c] -> grid_pos[:, r, c]
+    g = cap.grid_pos.shape[0]
+    cube = torch.zeros(g, g, image.shape[0])
+    cube[..., r0:r1] = torch.from_numpy(crop_to_grid(rec(sino), g)).permute(1, 2, 0)  # [r, c] -> grid_pos[:, r, c]
     return unwarp(cube, cap.grid_pos, cap.camera, cap.laser, cap.dt).numpy()
 
 
@@ -175,18 +190,17 @@ def reconstruct_capture(cap: NlosCapture, *, wall: str = "fista", method: str = 
                         cube: np.ndarray | None = None, t0: float | None = None, progress: bool = False):
     """Hidden volume (Z, Y, X), its :class:`VolumeGrid` (wall frame, see :func:`wall_frame`) and notes.
 
-    ``cube``: an already reconstructed unwarped wall cube (G, G, T) (skips :func:`wall_cube`).
+    ``cube``: an already reconstructed unwarped wall cube (G, G, T) over all streak rows, as
+    :func:`wall_cube` returns it (skips it); ``rows`` then plays no part.
     ``depth_start``: nearest plane (m from the wall), default one voxel.
     ``t0``: the bin of time zero in the unwarped cube; default ``-ReceiveDelay`` (the streak
     window opens ReceiveDelay bins after the laser hits the wall): a fit of the three-bounce
     arrival times of the letters puts time zero before the first row (about -211 bins for
     LetterN), which rules out ``+ReceiveDelay``.
     """
-    first_row = 0
     if cube is None:
         cube = wall_cube(cap, method=wall, weight=weight, iterations=iterations, rows=rows, progress=progress)
-        first_row = rows[0] if rows else 0
-    t0 = (-cap.receive_delay if t0 is None else float(t0)) - first_row
+    t0 = -cap.receive_delay if t0 is None else float(t0)
     if cube.shape[:2] != cap.grid_pos.shape[:2]:
         raise ValueError(f"the wall grid {cap.grid_pos.shape[:2]} does not match the wall cube {cube.shape[:2]}")
     origin, rot = wall_frame(cap.grid_pos, cap.camera)
@@ -210,6 +224,10 @@ def reconstruct_capture(cap: NlosCapture, *, wall: str = "fista", method: str = 
         raise ValueError("the coherence factor is a backprojection option (method='backprojection')")
     from scipy.interpolate import LinearNDInterpolator
     pad = max(0, _max_delay_bins(grid.points(), pos, setup) - cube.shape[-1])
+    # fast RSD needs a plane: the walls of the letters curve 2 cm RMS (up to 8 cm) off theirs, a
+    # good part of the 48 mm wavelength; each series moves later by its point's height h towards
+    # the hidden side, as if measured at its foot on the plane (paraxial: the path there is h longer)
+    wall_t = advance(wall_t, -pos[..., 2] / (cap.dt * C))
     spec, k, length = phasor_spectrum(wall_t.reshape(-1, wall_t.shape[-1]), setup, pad)
     lo, hi = pos[..., :2].reshape(-1, 2).min(0), pos[..., :2].reshape(-1, 2).max(0)
     # lattice of voxel spacing in the wall plane, aligned with the volume's x, y

@@ -91,7 +91,6 @@ def unwarp(wall, positions, camera, laser, dt: float) -> torch.Tensor:
     Shape: wall (..., T), positions (..., 3) metres -> (..., T).
     """
     wall = torch.as_tensor(wall)
-    wall = wall if wall.is_floating_point() else wall.float()
     pos = np.asarray(positions, dtype=np.float64)
     if pos.shape != (*wall.shape[:-1], 3):
         raise ValueError(f"the wall grid {pos.shape[:-1]} does not match the wall cube {tuple(wall.shape[:-1])}")
@@ -99,6 +98,14 @@ def unwarp(wall, positions, camera, laser, dt: float) -> torch.Tensor:
         raise ValueError(f"dt must be a positive number of seconds, got {dt}")
     cam = np.asarray(camera, dtype=np.float64).reshape(3)
     shift = (np.linalg.norm(pos - cam, axis=-1) - np.linalg.norm(np.asarray(laser, float).reshape(3) - cam)) / (C * dt)
+    return advance(wall, shift)
+
+
+def advance(wall, shift) -> torch.Tensor:
+    """Each series earlier by its own ``shift`` bins: ``out[..., n] = wall[..., n + shift]``
+    (linear interpolation, zero past either end). wall (..., T), shift (...) -> (..., T)."""
+    wall = torch.as_tensor(wall)
+    wall = wall if wall.is_floating_point() else wall.float()
     t_len = wall.shape[-1]
     src = torch.arange(t_len, dtype=torch.float64) + torch.as_tensor(shift, dtype=torch.float64)[..., None]
     i0 = src.floor()

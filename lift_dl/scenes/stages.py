@@ -12,7 +12,7 @@ cube, ``hidden`` (path of ``hidden.h5``, (Z, Y, X)) with ``grid``.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 import numpy as np
 
@@ -206,8 +206,6 @@ def phasor(ctx: Context) -> None:
     from ..nlos.capture import reconstruct_capture
     from ..nlos.hidden import write_hidden
     p, cap, rows = ctx.cfg["phasor"], ctx.data["capture"], ctx.data["rows"]
-    # the wall cube starts at row rows.start: time zero moves with it
-    cap = replace(cap, receive_delay=cap.receive_delay - rows.start)
     vol, grid, notes = reconstruct_capture(
         cap, cube=ctx.data.pop("wall"), method=p["method"], coherence=bool(p["coherence"]),
         voxel=float(p["voxel_mm"]) * 1e-3, shape=tuple(int(v) for v in p["shape"]), depth_start=p["depth_start"],
