@@ -348,23 +348,23 @@ def test_wall_frames_are_cropped_to_the_grid_as_the_authors_do():
         crop_to_grid(frames, 124)
 
 
-LETTER_V = DATA / "NLOS" / "raw_data_LetterV.mat"
-
-
 @pytest.mark.slow
-@pytest.mark.skipif(not LETTER_V.is_file(), reason=f"the NLOS captures are not at {DATA} (set LIFT_DATA)")
-def test_authors_letter_v_shows_a_v():
-    """LetterV end to end on its lit rows (FISTA-TV, cropped frames, unwarp, fast RSD at 8 mm):
-    the depth MIP correlates better with a V than with an N."""
+@pytest.mark.parametrize("letter, other, rows", [("V", "N", (130, 410)), ("N", "V", (200, 480))])
+def test_authors_letters_show_their_letter(letter, other, rows):
+    """The authors' LetterV and LetterN end to end on their brightest rows (FISTA-TV, cropped
+    frames, unwarp over the whole window, fast RSD at 8 mm): each depth MIP correlates better
+    with its own letter than with the other, by 0.05 or more."""
     from lift_dl.nlos.capture import load_nlos_capture, reconstruct_capture
     from lift_dl.nlos.hidden import template_correlation
+    path = DATA / "NLOS" / f"raw_data_Letter{letter}.mat"
+    if not path.is_file():
+        pytest.skip(f"the NLOS captures are not at {DATA} (set LIFT_DATA)")
     torch.set_num_threads(1)
-    cap = load_nlos_capture(LETTER_V)
-    vol, grid, notes = reconstruct_capture(cap, method="rsd", voxel=0.008, shape=(36, 90, 90), depth_start=0.1,
-                                           iterations=30, rows=(130, 410))
+    vol, grid, notes = reconstruct_capture(load_nlos_capture(path), method="rsd", voxel=0.008, shape=(36, 90, 90),
+                                           depth_start=0.1, iterations=30, rows=rows)
     mip = vol.max(0)
-    own, other = template_correlation(mip, "V"), template_correlation(mip, "N")
-    assert own["correlation"] > other["correlation"] + 0.05, (own, other)
+    own, wrong = template_correlation(mip, letter), template_correlation(mip, other)
+    assert own["correlation"] > wrong["correlation"] + 0.05, (own, wrong)
 
 
 def test_capture_rsd_on_a_curved_wall_matches_the_exact_backprojection():
