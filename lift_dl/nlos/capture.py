@@ -9,13 +9,15 @@ plus the NLOS fields ``grid_pos`` (3 x G x G wall points, metres), ``camera_pos`
 
 Steps (:func:`reconstruct_capture`): distortion correction and min-max normalisation of the
 streak image; sinograms cut by :class:`lift_dl.io.CaptureLayout`; FISTA-TV per time bin on
-the N x N grid of the calibration (N = 2 round(Reg_Size / 2)); each frame cropped to the
-G x G square inscribed in the disc (:func:`crop_to_grid`, as the authors' code); frame pixel
-[r, c] is wall point ``grid_pos[:, r, c]``; the
-unwarp; the wall frame fitted to ``grid_pos`` (plane by least squares, z towards the
-camera, the hidden side); phasor field on a ``shape`` volume of ``voxel`` metres centred
-laterally on the wall: backprojection on the measured wall points, or fast RSD after
-interpolating the phasor spectrum onto a regular lattice of voxel spacing in the plane.
+the N x N grid of the calibration (N = 2 round(Reg_Size / 2)), for the lit rows only (the
+files are zero outside about 300 rows); each frame cropped to the G x G square inscribed in
+the disc (:func:`crop_to_grid`, as the authors' code); frame pixel [r, c] is wall point
+``grid_pos[:, r, c]``; the unwarp over the whole streak window; the wall frame fitted to
+``grid_pos`` (plane by least squares, z away from the camera, where the authors' kernel puts
+the hidden volume); phasor field on a ``shape`` volume of ``voxel`` metres centred laterally
+on the laser spot: backprojection on the measured 3D wall points, or fast RSD after moving
+each series by its point's height off the plane and interpolating the phasor spectrum onto a
+regular lattice of voxel spacing in the plane.
 """
 from __future__ import annotations
 

@@ -246,10 +246,11 @@ def estimate(name: str, cfg: dict, s: dict) -> tuple[str, float, float | None]:
     if name == "wall":
         g = s["G"]
         wall_frame = RATES["wall_s_per_frame_iter"] * int(cfg["wall"]["iterations"]) * (n / 180) ** 2
-        return f"wall ({g}, {g}, {t})", operator + (16 * t * (n * n + 3 * g * g)) * mb, wall_frame * t
+        # the wall cube spans all r streak rows (the unwarp moves series across the window)
+        return f"wall ({g}, {g}, {r})", operator + (16 * t * n * n + 44 * g * g * r) * mb, wall_frame * t
     if name == "phasor":
         vox = s["Z"] * s["Y"] * s["X"]
-        return (f"hidden ({s['Z']}, {s['Y']}, {s['X']}) -> hidden.h5", (16 * vox + 80 * s["G"] ** 2 * t) * mb,
+        return (f"hidden ({s['Z']}, {s['Y']}, {s['X']}) -> hidden.h5", (16 * vox + 80 * s["G"] ** 2 * r) * mb,
                 RATES["phasor_s_per_voxel_row"] * vox * t if cfg["phasor"]["method"] == "backprojection" else None)
     return "PNG", 30.0, RATES["pictures_s"]
 
