@@ -317,6 +317,8 @@ def test_authors_nlos_capture_reads_and_runs_end_to_end():
     assert vol.shape == (6, 8, 8) and np.isfinite(vol).all() and notes["plane_rms_m"] < 0.05
     with pytest.raises(ValueError, match="does not match the wall cube"):
         reconstruct_capture(cap, cube=cube[:100], voxel=0.03, shape=(6, 8, 8))
+    with pytest.raises(ValueError, match="time rows 900:2000 are empty or outside"):
+        wall_cube(cap, rows=(900, 2000))
 
 
 def test_capture_wall_frame_follows_the_grid():

@@ -172,6 +172,8 @@ def wall_cube(cap: NlosCapture, *, method: str = "fista", weight: float = 0.02, 
     image = cap.streak if cap.poly is None else correct_polynomial(cap.streak, cap.poly)
     image = minmax_normalize(image)
     r0, r1 = lit_rows(image) if rows is None else rows
+    if rows is None and r0 == r1:
+        raise ValueError(f"the streak image of {cap.path} is dark: no row holds any light")
     if not 0 <= r0 < r1 <= image.shape[0]:
         raise ValueError(f"time rows {r0}:{r1} are empty or outside the streak image's {image.shape[0]} rows")
     layout = CaptureLayout(cap.calibration, image.shape[1])
@@ -189,15 +191,14 @@ def reconstruct_capture(cap: NlosCapture, *, wall: str = "fista", method: str = 
                         voxel: float = 6e-3, shape: tuple[int, int, int] = (100, 100, 100),
                         depth_start: float | None = None, wavelength_voxels: float = 8.0, cycles: float = 3.0,
                         weight: float = 0.02, iterations: int = 50, rows: tuple[int, int] | None = None,
-                        cube: np.ndarray | None = None, t0: float | None = None, centre_on_laser: bool = True,
-                        progress: bool = False):
+                        cube: np.ndarray | None = None, t0: float | None = None, progress: bool = False):
     """Hidden volume (Z, Y, X), its :class:`VolumeGrid` (wall frame, see :func:`wall_frame`) and notes.
 
     ``cube``: an already reconstructed unwarped wall cube (G, G, T) over all streak rows, as
     :func:`wall_cube` returns it (skips it); ``rows`` then plays no part.
     ``depth_start``: nearest plane (m from the wall), default one voxel.
-    ``centre_on_laser``: the volume centred laterally on the laser spot, as the authors' kernel
-    (their ``laser_pos`` is the origin, the lit patch surrounds it); else on the wall's centroid.
+    The volume is centred laterally on the laser spot, as the authors' kernel (their
+    ``laser_pos`` is its origin; the lit patch of the wall surrounds it).
     ``t0``: the bin of time zero in the unwarped cube; default ``-ReceiveDelay`` (the streak
     window opens ReceiveDelay bins after the laser hits the wall): a fit of the three-bounce
     arrival times of the letters puts time zero before the first row (about -211 bins for
@@ -213,8 +214,7 @@ def reconstruct_capture(cap: NlosCapture, *, wall: str = "fista", method: str = 
     laser = (cap.laser - origin) @ rot.T
     nz, ny, nx = shape
     z0 = voxel if depth_start is None else float(depth_start)
-    centre = laser if centre_on_laser else pos.reshape(-1, 3).mean(0)
-    grid = VolumeGrid(shape, (centre[0] - voxel * (nx - 1) / 2, centre[1] - voxel * (ny - 1) / 2, z0), voxel)
+    grid = VolumeGrid(shape, (laser[0] - voxel * (nx - 1) / 2, laser[1] - voxel * (ny - 1) / 2, z0), voxel)
     setup = PhasorSetup(dt=cap.dt, t0=t0, laser=tuple(laser), wavelength=wavelength_voxels * voxel, cycles=cycles)
     spacing = float(np.median(np.linalg.norm(np.diff(pos, axis=1), axis=-1)))
     setup.check_wall(spacing)
