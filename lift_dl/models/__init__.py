@@ -1,5 +1,5 @@
 """Learned reconstruction: the deep adjoint neural network (DANN), the learned primal-dual
-network (LPD) and their parts."""
+network (LPD), the unrolled proximal-gradient model and their parts."""
 from typing import Any, Mapping
 
 from .adjoint import AdjointLayer
@@ -7,8 +7,9 @@ from .base import LiftModel
 from .dann import DANN
 from .lpd import LPD
 from .unet import UNet
+from .unrolled import Unrolled
 
-MODELS = {"dann": DANN, "lpd": LPD}
+MODELS = {"dann": DANN, "lpd": LPD, "unrolled": Unrolled}
 
 
 def model_from_config(cfg: Mapping[str, Any]) -> LiftModel:
@@ -19,4 +20,4 @@ def model_from_config(cfg: Mapping[str, Any]) -> LiftModel:
     return MODELS[name].from_config(cfg)
 
 
-__all__ = ["AdjointLayer", "DANN", "LPD", "LiftModel", "MODELS", "UNet", "model_from_config"]
+__all__ = ["AdjointLayer", "DANN", "LPD", "LiftModel", "MODELS", "UNet", "Unrolled", "model_from_config"]

@@ -24,7 +24,7 @@ from ..geometry import LiftGeometry
 from ..files import atomic_savefig, atomic_write_text
 
 METHODS = ("dann", "fista", "fbp")
-LEARNED = ("dann", "lpd")   # a job reports the one learned model it trained (metrics.json key)
+LEARNED = ("dann", "lpd", "unrolled")   # a job reports the one learned model it trained (metrics.json key)
 FIELDS = ("job", "n_views", "angular_range", "photons", "image_size", "compression", "method",
           "psnr", "ssim", "ms_per_frame", "status")
 
@@ -164,8 +164,8 @@ def write_ablation(rows: list[dict], output: str | Path) -> dict[str, Path]:
 
     done = [r for r in rows if r["status"] == "complete" and r["n_views"]]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
-    styles = {"dann": "o-", "lpd": "D-", "fista": "s--", "fbp": "^:"}
-    colours = {"dann": "C0", "lpd": "C3", "fista": "C1", "fbp": "C2"}            # one colour per method,
+    styles = {"dann": "o-", "lpd": "D-", "unrolled": "v-", "fista": "s--", "fbp": "^:"}
+    colours = {"dann": "C0", "lpd": "C3", "unrolled": "C4", "fista": "C1", "fbp": "C2"}  # one colour per method,
     dashes = {"full": "-", "limited": "--", "dove": ":", "rot3": "-."}  # one line style per range
     for (method, label), group in itertools.groupby(
             sorted(done, key=lambda r: (r["method"], r["angular_range"], r["photons"] or 0, r["n_views"])),

@@ -1,4 +1,4 @@
-"""Training of a learned model (``model=dann`` or ``model=lpd``) driven by the Hydra config of ``train.py`` (see ``configs/train.yaml``).
+"""Training of a learned model (``model=dann``, ``lpd`` or ``unrolled``) driven by the Hydra config of ``train.py`` (see ``configs/train.yaml``).
 
 One call of :func:`run` trains (or continues) the run in ``cfg.run_dir``:
 
@@ -8,13 +8,14 @@ One call of :func:`run` trains (or continues) the run in ``cfg.run_dir``:
   ends with the same weights as an uninterrupted run (the data order is a function of
   seed and epoch, and the position inside the epoch is saved with the RNG states);
 * ``metrics.csv`` (one row per epoch; TensorBoard events too if it is installed);
-* ``metrics.json``: the model (under its kind, ``dann`` or ``lpd``), tuned FISTA-TV and
+* ``metrics.json``: the model (under its kind: ``dann``, ``lpd``, ``unrolled``), tuned FISTA-TV and
   FBP on the test split.
 
 ``trainer.loss=measurement_only`` trains from the measurements alone (see
 :mod:`lift_dl.train.losses`; the images of the data are then used only to report PSNR,
 and ``best.ckpt`` is the last epoch); ``trainer.init_from=PATH`` starts a fresh run from
-the weights of another run's checkpoint (fine-tuning).
+the weights of another run's checkpoint (fine-tuning; a DANN checkpoint initialises an
+unrolled model's DANN part).
 """
 from __future__ import annotations
 
@@ -132,11 +133,30 @@ def _checkpoint_to_resume(cfg: DictConfig, ckpt_dir: Path) -> Path | None:
 
 
 def build_model(cfg: DictConfig, geometry: LiftGeometry) -> LiftModel:
-    """The model ``cfg.model`` describes (``name``: dann (default) or lpd) for ``geometry``."""
+    """The model ``cfg.model`` describes (``name``: dann (default), lpd or unrolled) for ``geometry``."""
     return model_from_config({**OmegaConf.to_container(cfg.model, resolve=True), "geometry": geometry.to_dict()})
 
 
-def _check_compatible(state: dict[str, Any], model: LiftModel, path: Path) -> None:
+def _init_weights(state: dict[str, Any], model: LiftModel, path: Path) -> None:
+    """``trainer.init_from``: the checkpoint's weights into ``model``. A checkpoint of another
+    kind (a DANN for ``model=unrolled``) fills the parts it has; every one of its tensors must
+    exist in the model with the same shape."""
+    if state["model_config"].get("name", "dann") == model.config().get("name", "dann"):
+        _check_compatible(state, model, path)
+        model.load_state_dict(state["model"])
+        return
+    _check_compatible(state, model, path, same_model=False)
+    ours = model.state_dict()
+    bad = [k for k, v in state["model"].items() if k not in ours or ours[k].shape != v.shape]
+    if bad:
+        raise CheckpointError(f"checkpoint {path} holds a {state['model_config'].get('name', 'dann')} whose "
+                              f"weights {bad[:3]}{'...' if len(bad) > 3 else ''} do not fit this run's "
+                              f"{model.kind} (another U-net or camera size?)")
+    missing = model.load_state_dict(state["model"], strict=False).missing_keys
+    log.info("%s: %d tensors from the checkpoint, %d start fresh", path, len(state["model"]), len(missing))
+
+
+def _check_compatible(state: dict[str, Any], model: LiftModel, path: Path, same_model: bool = True) -> None:
     theirs, ours = dict(state["model_config"]), model.config()
     if theirs.get("name", "dann") == "dann":
         theirs["unet"] = unet_config(theirs.get("unet"))      # options added later take their defaults
@@ -145,7 +165,8 @@ def _check_compatible(state: dict[str, Any], model: LiftModel, path: Path) -> No
         raise CheckpointError(f"checkpoint {path} was trained for geometry {theirs['geometry'].get('name')} ({fp}); "
                               f"this run's camera is {model.geometry.name} ({model.geometry.fingerprint()}): "
                               f"{LiftGeometry.from_dict(theirs['geometry']).differences(model.geometry)}")
-    if {k: v for k, v in theirs.items() if k != "geometry"} != {k: v for k, v in ours.items() if k != "geometry"}:
+    if same_model and ({k: v for k, v in theirs.items() if k != "geometry"}
+                       != {k: v for k, v in ours.items() if k != "geometry"}):
         show = lambda c: {k: v for k, v in c.items() if k != "geometry"}  # noqa: E731
         raise CheckpointError(f"checkpoint {path} holds a different model ({show(theirs)}) than this run's "
                               f"({show(ours)})")
@@ -236,9 +257,7 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
     resume_from = _checkpoint_to_resume(cfg, ckpt_dir)
     init = cfg.trainer.get("init_from")
     if resume_from is None and init is not None:
-        start = load_checkpoint(Path(str(init)), map_location=ctx.device)
-        _check_compatible(start, model, Path(str(init)))
-        model.load_state_dict(start["model"])
+        _init_weights(load_checkpoint(Path(str(init)), map_location=ctx.device), model, Path(str(init)))
         if ctx.is_main:
             log.info("initialised the weights from %s", init)
     if resume_from is not None:

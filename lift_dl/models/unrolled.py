@@ -1,0 +1,125 @@
+"""Unrolled proximal-gradient reconstruction for LIFT: a DANN initialiser, then K
+data-consistent refinement stages.
+
+``x0`` is the output of a :class:`~lift_dl.models.DANN`'s U-net on the normalised
+back-projection (the same parts under the same names, so a DANN checkpoint initialises
+it: ``trainer.init_from``); each stage k then takes one learned gradient step
+
+    x <- x + CNN_k([x, c A^T (A x - y)])
+
+with the camera's exact A (:class:`~lift_dl.operator.TiledForward`) and calibrated A^T
+(:class:`~lift_dl.operator.TiledAdjoint`), so the model exports to ONNX with dense ops
+only. The stage CNNs have no biases: each is positively homogeneous, so the stages act
+the same whatever the intensity of the scene (dim or bright, sparse or dense), and a
+stage starts near the identity (its last layer is scaled down at initialisation).
+"""
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import torch
+from torch import nn
+
+from ..geometry import LiftGeometry
+from ..operator import TiledForward
+from .adjoint import AdjointLayer
+from .base import LiftModel
+from .dann import unet_config
+from .unet import UNet
+
+UNROLLED_OPTIONS = {"stages": 3, "width": 24, "layers": 3, "fold": 2}
+
+
+def unrolled_config(options: Mapping[str, Any] | None) -> dict[str, int]:
+    """Every stage option, the given ones over the defaults; raises on unknown or bad values."""
+    options = dict(options or {})
+    unknown = sorted(set(options) - set(UNROLLED_OPTIONS))
+    if unknown:
+        raise ValueError(f"unknown unrolled option(s) {unknown}; known: {list(UNROLLED_OPTIONS)}")
+    out = {**UNROLLED_OPTIONS, **options}
+    for k, v in out.items():
+        low = {"layers": 2, "stages": 0}.get(k, 1)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or int(v) != v or v < low:
+            raise ValueError(f"unrolled {k} must be an integer >= {low}, got {v!r}")
+    return {k: int(v) for k, v in out.items()}
+
+
+def _stage(width: int, layers: int, fold: int) -> nn.Sequential:
+    """Bias-free 3 x 3 conv - ReLU stack on pixel-unshuffled ``[x, gradient]``:
+    (M, 2, N, N) -> the update (M, 1, N, N)."""
+    chans = [2 * fold * fold] + [width] * (layers - 1) + [fold * fold]
+    mods: list[nn.Module] = []
+    for k in range(layers):
+        mods.append(nn.Conv2d(chans[k], chans[k + 1], 3, padding=1, bias=False))
+        if k < layers - 1:
+            mods.append(nn.ReLU(inplace=True))
+    with torch.no_grad():
+        mods[-1].weight.mul_(0.1)
+    if fold > 1:
+        mods = [nn.PixelUnshuffle(fold), *mods, nn.PixelShuffle(fold)]
+    return nn.Sequential(*mods)
+
+
+class Unrolled(LiftModel):
+    """LIFT data -> DANN initialiser -> K learned gradient steps with the matched A / A^T -> image.
+
+    Args:
+        geometry: the camera; ``image_size`` must be divisible by the U-net's ``multiple``.
+        unet: the initialiser's U-net options (as :class:`~lift_dl.models.DANN`'s).
+        stages: number of refinement stages K (0: the DANN alone).
+        width: hidden channels of every stage CNN.
+        layers: convolutions per stage CNN.
+        fold: the stage CNNs run at 1/fold resolution on pixel-unshuffled channels (1: full
+            resolution); ``image_size`` must be divisible by it.
+
+    Shape:
+        sinogram ``(..., V, B)`` or sensor line ``(..., sensor_length)`` -> ``(..., N, N)``.
+    """
+
+    kind = "unrolled"
+
+    def __init__(self, geometry: LiftGeometry, unet: Mapping[str, Any] | None = None, **options: Any):
+        super().__init__()
+        self._unet_cfg, self._cfg = unet_config(unet), unrolled_config(options)
+        net = UNet(**self._unet_cfg)
+        net.check_size(geometry.image_size, geometry.image_size)
+        if geometry.image_size % self._cfg["fold"]:
+            raise ValueError(f"image_size {geometry.image_size} of geometry {geometry.name} is not divisible by "
+                             f"model.unrolled.fold={self._cfg['fold']}")
+        # the DANN's parts under the DANN's names: its checkpoint loads into them
+        self.adjoint = AdjointLayer(geometry, fold=net.downscale)
+        self.unet = net
+        self.project = TiledForward(geometry)
+        self.stages = nn.ModuleList([_stage(self._cfg["width"], self._cfg["layers"], self._cfg["fold"])
+                                     for _ in range(self._cfg["stages"])])
+        self._keep_geometry()
+
+    def config(self) -> dict[str, Any]:
+        """Everything needed to rebuild the model: ``Unrolled.from_config(model.config())``."""
+        return {"name": self.kind, "geometry": self.geometry.to_dict(), "unet": dict(self._unet_cfg),
+                "unrolled": dict(self._cfg)}
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any]) -> "Unrolled":
+        return cls(LiftGeometry.from_dict(cfg["geometry"]), unet=cfg.get("unet"), **dict(cfg.get("unrolled") or {}))
+
+    def _image(self, b: torch.Tensor) -> torch.Tensor:
+        """(M, 1, N, N) from a calibrated back-projection in the adjoint layer's layout."""
+        f = self.adjoint.fold
+        return nn.functional.pixel_shuffle(b, f) if f > 1 else b.unsqueeze(1)
+
+    def _forward(self, data: torch.Tensor) -> torch.Tensor:
+        y = self.adjoint.to_sinogram(data)                               # (M, V, B)
+        b = self.adjoint.back_project(y)                                 # c A^T y, folded when f > 1
+        b = b.unsqueeze(1) if self.adjoint.fold == 1 else b
+        scale = b.abs().mean(dim=(-3, -2, -1), keepdim=True)             # (M, 1, 1, 1); 0: all-zero data
+        s = torch.where(scale > 0, scale, torch.ones_like(scale))
+        x = self.unet(b / s, folded=self.adjoint.fold > 1)               # (M, 1, N, N), normalised units
+        y = y / s[..., 0]
+        for stage in self.stages:
+            grad = self._image(self.adjoint.back_project(self.project(x[:, 0]) - y))
+            x = x + stage(torch.cat([x, grad], dim=1))
+        return x[:, 0] * scale[:, 0]
+
+    def extra_repr(self) -> str:
+        return ", ".join(f"{k}={v}" for k, v in {**self._cfg, "unet": self._unet_cfg}.items())

@@ -1,0 +1,118 @@
+"""Unrolled model: DANN initialiser + data-consistent gradient stages; warm start from a DANN."""
+import json
+
+import numpy as np
+import onnx
+import pytest
+import torch
+
+from lift_dl.export import OnnxModel, export_onnx
+from lift_dl.geometry import LiftGeometry
+from lift_dl.models import DANN, Unrolled, model_from_config
+from lift_dl.operator import LiftOperator
+from lift_dl.train import load_model, run
+from lift_dl.train.checkpoints import CheckpointError
+
+from test_lpd import DENSE_OPS
+from test_train import make_cfg as dann_cfg
+
+G32 = LiftGeometry.preset("lift7_limited", image_size=32)
+UNET = {"depth": 2, "base_width": 4, "downscale": 2}
+SMALL = {"stages": 2, "width": 8, "fold": 2}
+
+
+def _perturbed(model, amount=0.05):
+    torch.manual_seed(1)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(amount * torch.randn_like(p))
+    return model.eval()
+
+
+def test_shapes_homogeneity_inputs_and_gradients():
+    torch.manual_seed(0)
+    m = Unrolled(G32, UNET, **SMALL)
+    y = LiftOperator(G32).A(torch.rand(2, 3, 32, 32))
+    out = m(y)
+    assert out.shape == (2, 3, 32, 32)
+    tol = 1e-4 * float(out.detach().abs().max())
+    torch.testing.assert_close(m(3.5 * y), 3.5 * out, rtol=1e-4, atol=tol)           # photon level free
+    torch.testing.assert_close(m(G32.sinogram_to_sensor(y)), out, rtol=1e-4, atol=tol)  # sensor lines
+    assert torch.equal(m(torch.zeros(1, 7, G32.n_bins)), torch.zeros(1, 32, 32))
+    out.square().mean().backward()
+    assert all(float(p.grad.abs().sum()) > 0 for p in m.stages.parameters())      # the stages are used
+    with pytest.raises(ValueError, match="NaN or Inf"):
+        m(torch.full((1, 7, G32.n_bins), float("nan")))
+
+
+def test_a_stage_is_a_gradient_step_with_the_exact_operator():
+    """Stage weights that output -alpha * gradient give x0 - alpha * c A^T (A x0 - y) (float64 frames)."""
+    m = Unrolled(G32, UNET, stages=1, width=8, layers=3, fold=2).double().eval()
+    alpha = 0.3
+    with torch.no_grad():
+        conv = [c for c in m.stages[0] if isinstance(c, torch.nn.Conv2d)]
+        for c in conv:
+            c.weight.zero_()
+        for j in range(4):                      # folded channels: x 0-3, gradient 4-7
+            conv[0].weight[j, 4 + j, 1, 1], conv[0].weight[4 + j, 4 + j, 1, 1] = 1.0, -1.0
+            conv[1].weight[j, j, 1, 1], conv[1].weight[4 + j, 4 + j, 1, 1] = 1.0, 1.0
+            conv[2].weight[j, j, 1, 1], conv[2].weight[j, 4 + j, 1, 1] = -alpha, alpha   # relu(g) - relu(-g) = g
+    op = LiftOperator(G32)
+    y = op.A(torch.rand(3, 32, 32, dtype=torch.float64))
+    dann = DANN(G32, UNET).double().eval()
+    dann.load_state_dict({k: v for k, v in m.state_dict().items() if not k.startswith(("stages", "project"))})
+    x0 = dann(y)
+    want = x0 - alpha * m.adjoint.calibration * op.A_adjoint(op.A(x0) - y)
+    torch.testing.assert_close(m(y), want, rtol=1e-6, atol=1e-9)   # float32 operator blocks
+
+
+def test_config_round_trip_and_bad_options():
+    m = _perturbed(Unrolled(G32, UNET, **SMALL))
+    again = model_from_config(json.loads(json.dumps(m.config())))
+    assert isinstance(again, Unrolled) and again.config() == m.config()
+    again.load_state_dict(m.state_dict())
+    y = torch.rand(2, 7, G32.n_bins)
+    torch.testing.assert_close(again.eval()(y), m(y))
+    with pytest.raises(ValueError, match="unknown unrolled option"):
+        Unrolled(G32, UNET, widht=3)
+    with pytest.raises(ValueError, match="layers must be an integer >= 2"):
+        Unrolled(G32, UNET, layers=1)
+    with pytest.raises(ValueError, match="not divisible by model.unrolled.fold=3"):
+        Unrolled(G32, UNET, fold=3)
+    with pytest.raises(ValueError, match="needs H and W divisible by 64"):
+        Unrolled(G32, {"depth": 4, "downscale": 4})
+
+
+def test_exports_with_dense_ops_only_and_matches_torch(tmp_path):
+    m = _perturbed(Unrolled(G32, UNET, **SMALL))
+    path = tmp_path / "unrolled.onnx"
+    frames = LiftOperator(G32).A(torch.rand(9, 32, 32))
+    assert export_onnx(m, path, verify_frames=frames)["max_abs_diff"] <= 1e-4
+    ops = {n.op_type for n in onnx.load(str(path)).graph.node}
+    allowed = DENSE_OPS | {"BatchNormalization", "MaxPool", "ConvTranspose", "SpaceToDepth", "Sub", "Squeeze"}
+    assert ops <= allowed, ops - allowed
+    more = LiftOperator(G32).A(torch.rand(5, 32, 32)) * 2.0
+    with torch.no_grad():
+        want = m(more).numpy()
+    np.testing.assert_allclose(OnnxModel(str(path))(more.numpy()), want, rtol=1e-4,
+                               atol=1e-4 * float(np.abs(want).max()))
+
+
+def test_trains_from_a_dann_checkpoint(tmp_path):
+    """trainer.init_from=DANN: the run starts from the DANN's weights (stages near identity)."""
+    data = tmp_path / "data"
+    run(dann_cfg(tmp_path / "dann", f"data.dir={data}", "model.unet.downscale=2", "trainer.max_epochs=1",
+                 "eval.baselines=false", "eval.bar_widths=[]"))
+    start = tmp_path / "dann" / "checkpoints" / "best.ckpt"
+    tiny = [f"data.dir={data}", "model=unrolled", "model.unet.base_width=4", "model.unet.downscale=2",
+            "model.unrolled.stages=2", "model.unrolled.width=8", "eval.baselines=false", "eval.bar_widths=[]"]
+    frozen = run(dann_cfg(tmp_path / "lr0", *tiny, f"trainer.init_from={start}", "optim.optimizer.lr=0",
+                          "trainer.max_epochs=1"))
+    dann, unrolled = load_model(start), load_model(tmp_path / "lr0" / "checkpoints" / "best.ckpt")
+    assert isinstance(unrolled, Unrolled) and "unrolled" in frozen and "dann" not in frozen
+    ours = dict(unrolled.named_parameters())    # (lr 0 leaves the weights; batch norm's statistics move)
+    assert all(torch.equal(v, ours[k]) for k, v in dann.named_parameters())
+    trained = run(dann_cfg(tmp_path / "ft", *tiny, f"trainer.init_from={start}"))
+    assert 0 < trained["unrolled"]["psnr"] < 60
+    with pytest.raises(CheckpointError, match="do not fit this run's unrolled"):
+        run(dann_cfg(tmp_path / "bad", *tiny, "model.unet.base_width=8", f"trainer.init_from={start}"))
