@@ -29,6 +29,13 @@ def test_sets_are_images_in_range_seeded_and_distinct(name):
     assert not np.allclose(a[0], a[1])                     # frames differ
 
 
+def test_natural_crops_inside_the_disc_and_filling_the_frame():
+    r = np.hypot(*np.meshgrid(np.arange(32) - 15.5, np.arange(32) - 15.5, indexing="ij"))
+    disc, full = make_set("natural", 32, 6, seed=0), make_set("natural_full", 32, 6, seed=0)
+    assert (disc[:, r >= 0.45 * 32] == 0).all() and (disc[:, r < 0.4 * 32] > 0).mean() > 0.5
+    assert (full[:, r >= 0.45 * 32] > 0).mean() > 0.5
+
+
 def test_small_scale_and_low_contrast_digits():
     small = make_set("digits_small_dim", 64, 8, seed=0)
     assert small.max() <= 0.7 + 1e-6                       # dimmer than the training digits

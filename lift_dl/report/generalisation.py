@@ -4,7 +4,12 @@ Test sets (N x N, values in [0, 1], measured through the models' camera with Poi
 noise at ``photons``):
 
 * ``natural``: random crops of scikit-image's bundled photographs (camera, astronaut,
-  coins, brick, grass, gravel, moon, clock, coffee, chelsea), each crop resized to N;
+  coins, brick, grass, gravel, moon, clock, coffee, chelsea), each crop resized to N and
+  kept inside the centred disc of radius 0.45 N (zero outside), the part of the frame the
+  training scenes light;
+* ``natural_full``: crops of the same photographs filling the whole frame: a model
+  trained on centred scenes has never seen light there, so this set measures that
+  prior rather than texture (listed last: the other sets keep their seeds);
 * ``shepp_logan``: the Shepp-Logan phantom at random scales, rotations and shifts;
 * ``ellipses``: random ellipse phantoms;
 * ``digits_small_dim``: synthetic digits at 0.35-0.55 of the training display size
@@ -37,9 +42,14 @@ from ..phantoms import random_ellipses, rasterize_ellipses, shepp_logan_ellipses
 from ..recon import fista
 from ..train.evaluation import score, timed_batches, tune_fista
 
-SETS = ("natural", "shepp_logan", "ellipses", "digits_small_dim", "garments_large_dim")
+SETS = ("natural", "shepp_logan", "ellipses", "digits_small_dim", "garments_large_dim", "natural_full")
 NATURAL = ("camera", "astronaut", "coins", "brick", "grass", "gravel", "moon", "clock", "coffee", "chelsea")
 FIELDS = ("set", "method", "psnr", "ssim", "ms_per_frame")
+
+
+def _natural_disc(n: int, count: int, rng: np.random.Generator) -> np.ndarray:
+    r = np.hypot(*np.meshgrid(np.arange(n) - (n - 1) / 2, np.arange(n) - (n - 1) / 2, indexing="ij"))
+    return _natural(n, count, rng) * (r < 0.45 * n).astype(np.float32)
 
 
 def _natural(n: int, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -87,7 +97,7 @@ def _canvas(name: str, scale: tuple[float, float], contrast: tuple[float, float]
     return make
 
 
-MAKERS = {"natural": _natural, "shepp_logan": _shepp_logan, "ellipses": _ellipses,
+MAKERS = {"natural": _natural_disc, "natural_full": _natural, "shepp_logan": _shepp_logan, "ellipses": _ellipses,
           "digits_small_dim": _canvas("mnist_style", (0.35, 0.55), (0.3, 0.7)),
           "garments_large_dim": _canvas("fashion_style", (1.0, 1.25), (0.4, 0.8))}
 
