@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import warnings
-from typing import Any
+from typing import Any, Mapping
 
 import torch
 from torch import nn
@@ -76,6 +76,23 @@ class LiftModel(nn.Module):
             raise ValueError(f"these weights carry no {self.kind.upper()} geometry record; they were not saved by "
                              f"a LIFT-DL {self.kind.upper()}")
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, *args)
+
+
+def integer_options(kind: str, options: Mapping[str, Any] | None, defaults: Mapping[str, int],
+                    minimum: Mapping[str, int] | None = None) -> dict[str, int]:
+    """``defaults`` overridden by ``options``, every value an integer at least its ``minimum``
+    (default 1); raises ValueError naming an unknown option or a bad value."""
+    options = dict(options or {})
+    unknown = sorted(set(options) - set(defaults))
+    if unknown:
+        raise ValueError(f"unknown {kind} option(s) {unknown}; known: {list(defaults)}")
+    out = {**defaults, **options}
+    for k, v in out.items():
+        low = (minimum or {}).get(k, 1)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or int(v) != v or v < low:
+            need = "a positive integer" if low == 1 else f"an integer >= {low}"
+            raise ValueError(f"{kind} {k} must be {need}, got {v!r}")
+    return {k: int(v) for k, v in out.items()}
 
 
 def read_geometry_record(record: torch.Tensor) -> dict[str, Any]:

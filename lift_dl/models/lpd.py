@@ -21,24 +21,17 @@ from torch import nn
 from ..geometry import LiftGeometry
 from ..operator import LiftOperator, TiledForward
 from .adjoint import AdjointLayer
-from .base import LiftModel
+from .base import LiftModel, integer_options
 
 LPD_OPTIONS = {"stages": 5, "width": 32, "primal_channels": 1, "dual_channels": 4, "fold": 4, "dual_kernel": 5}
 
 
 def lpd_config(options: Mapping[str, Any] | None) -> dict[str, int]:
     """Every LPD option, the given ones over the defaults; raises on unknown or bad values."""
-    options = dict(options or {})
-    unknown = sorted(set(options) - set(LPD_OPTIONS))
-    if unknown:
-        raise ValueError(f"unknown LPD option(s) {unknown}; known: {list(LPD_OPTIONS)}")
-    out = {**LPD_OPTIONS, **options}
-    for k, v in out.items():
-        if isinstance(v, bool) or int(v) != v or v < 1:
-            raise ValueError(f"LPD {k} must be a positive integer, got {v!r}")
+    out = integer_options("LPD", options, LPD_OPTIONS)
     if out["dual_kernel"] % 2 == 0:
         raise ValueError(f"LPD dual_kernel must be odd, got {out['dual_kernel']}")
-    return {k: int(v) for k, v in out.items()}
+    return out
 
 
 def _cnn(conv, c_in: int, width: int, c_out: int, kernel) -> nn.Sequential:

@@ -23,7 +23,7 @@ from torch import nn
 from ..geometry import LiftGeometry
 from ..operator import TiledForward
 from .adjoint import AdjointLayer
-from .base import LiftModel
+from .base import LiftModel, integer_options
 from .dann import unet_config
 from .unet import UNet
 
@@ -32,16 +32,7 @@ UNROLLED_OPTIONS = {"stages": 3, "width": 24, "layers": 3, "fold": 2}
 
 def unrolled_config(options: Mapping[str, Any] | None) -> dict[str, int]:
     """Every stage option, the given ones over the defaults; raises on unknown or bad values."""
-    options = dict(options or {})
-    unknown = sorted(set(options) - set(UNROLLED_OPTIONS))
-    if unknown:
-        raise ValueError(f"unknown unrolled option(s) {unknown}; known: {list(UNROLLED_OPTIONS)}")
-    out = {**UNROLLED_OPTIONS, **options}
-    for k, v in out.items():
-        low = {"layers": 2, "stages": 0}.get(k, 1)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or int(v) != v or v < low:
-            raise ValueError(f"unrolled {k} must be an integer >= {low}, got {v!r}")
-    return {k: int(v) for k, v in out.items()}
+    return integer_options("unrolled", options, UNROLLED_OPTIONS, {"stages": 0, "layers": 2})
 
 
 def _stage(width: int, layers: int, fold: int) -> nn.Sequential:
