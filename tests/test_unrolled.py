@@ -116,3 +116,16 @@ def test_trains_from_a_dann_checkpoint(tmp_path):
     assert 0 < trained["unrolled"]["psnr"] < 60
     with pytest.raises(CheckpointError, match="do not fit this run's unrolled"):
         run(dann_cfg(tmp_path / "bad", *tiny, "model.unet.base_width=8", f"trainer.init_from={start}"))
+
+
+def test_ablation_collects_the_unrolled_model(tmp_path):
+    from lift_dl.report.ablation import collect
+    from test_report_ablation import fake_job
+
+    cam = {"preset": "lift7_limited", "image_size": 32}
+    fake_job(tmp_path / "sweep", "0", cam, 100, {m: {"psnr": 20.0 + k, "ssim": 0.5, "ms_per_frame": 1.0}
+                                                 for k, m in enumerate(("unrolled", "fista", "fbp"))})
+    rows = collect(tmp_path / "sweep")
+    assert [(r["method"], r["psnr"], r["status"]) for r in rows] == [("unrolled", 20.0, "complete"),
+                                                                      ("fista", 21.0, "complete"),
+                                                                      ("fbp", 22.0, "complete")]
