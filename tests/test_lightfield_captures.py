@@ -60,7 +60,7 @@ def test_b_opt_cross_check():
     assert np.all(np.diff(d) > 0) and 100 < d.min() < d.max() < 115       # the README's 103..113 mm
 
 
-def _spot_pattern(tmp_path, method):
+def _spot_pattern(tmp_path, method, focus="consistency"):
     import json
 
     import h5py
@@ -69,7 +69,7 @@ def _spot_pattern(tmp_path, method):
     out = tmp_path / f"spots_{method}.h5"
     assert lift(["depth", "--input", str(d / "SpotPattern" / "SpotPattern.mat"), "--calibration",
                  str(d / "Calib_Res.mat"), "--method", method, "--shears=-3.4:2.0:0.6", "--spots", "9",
-                 "--no-stack", "--output", str(out)]) == 0
+                 "--spot-focus", focus, "--no-stack", "--output", str(out)]) == 0
     with h5py.File(out, "r") as fh:
         return fh["spots"][0], json.loads(fh.attrs["spot_plane"])
 
@@ -83,3 +83,15 @@ def test_spot_pattern_spots_on_the_grid_and_closer_to_a_plane(tmp_path):
     assert np.all(np.ptp(rows, 1) < 8) and np.all(np.ptp(cols, 1) < 8)
     assert np.all(np.abs(np.diff(rows.mean(1)) - 31) < 6) and np.all(np.abs(np.diff(cols.mean(1)) - 31) < 6)
     assert fit["rms_fraction"] <= 0.21
+
+
+@pytest.mark.slow
+def test_spot_pattern_fitted_depths_lie_on_a_slanted_plane(tmp_path):
+    """Issue 13's check with ``--spot-focus fit`` (position and shear fitted to all views,
+    with the views' offsets self-calibrated): RMS residual of a plane <= 15 % of the spots'
+    depth range, and a tilt several times that residual (README: 13.3 %, tilt 0.73)."""
+    spots, fit = _spot_pattern(tmp_path, "fista", "fit")
+    rows, cols = (np.sort(spots[:, a]).reshape(3, 3) for a in (0, 1))
+    assert np.all(np.ptp(rows, 1) < 8) and np.all(np.ptp(cols, 1) < 8)
+    assert fit["rms_fraction"] <= 0.15 and fit["tilt"] > 4 * fit["rms"]
+    assert np.all(spots[:, 2] > -3.4 + 0.2) and np.all(spots[:, 2] < 2.0)     # none at the range end

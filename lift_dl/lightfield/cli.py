@@ -95,8 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spots", type=int, default=0, help="also find this many bright spots per frame and their "
                                                         "depths (dataset 'spots', plane fit in attrs)")
     p.add_argument("--spot-focus", default="consistency", choices=SPOT_FOCUS,
-                   help="per-spot focus: data consistency of the spot's re-projected window (default) "
-                        "or the image focus measure")
+                   help="per-spot depth: data consistency of the spot's re-projected window (default), "
+                        "the image focus measure, or fit: position and shear fitted to all views' data "
+                        "(dataset spot_fit: depth_std, residual)")
     p.add_argument("--spot-window", type=int, default=9, help="spot window side, pixels (odd)")
     p.add_argument("--no-stack", action="store_true", help="do not store the focal stack")
     p.add_argument("--chunk", type=int, default=16, help="frames per block")

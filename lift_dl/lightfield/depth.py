@@ -21,7 +21,7 @@ from .refocus import Plane, focal_stack, layered_reconstruction, lenslet_offsets
 
 FUSIONS = ("argmax", "graphcut", "layered")
 COREGISTRATIONS = ("none", "predicted", "measured")
-SPOT_FOCUS = ("consistency", "image")
+SPOT_FOCUS = ("consistency", "image", "fit")
 
 
 @dataclass
@@ -174,7 +174,7 @@ def run_depth(planes: list[Plane], frames, options: DepthOptions, output, *, geo
             out = depth_block(stack, planes, options, geometry=geometry,
                               frames=block if options.fusion == "layered" else None, dof=dof)
             if options.spots:
-                spots += [frame_spots(planes, f, s, sh, options) for f, s, sh in
+                spots += [frame_spots(planes, f, s, sh, options, dof=dof) for f, s, sh in
                           zip(np.asarray(block), out["stack"], out["shifts"])]
             writer.write(out)
             confident += int(np.isfinite(out["depth"]).sum())
@@ -182,26 +182,49 @@ def run_depth(planes: list[Plane], frames, options: DepthOptions, output, *, geo
         summary = {"frames": len(frames), "planes": shears.tolist(),
                    "confident_fraction": confident / max(total, 1), "output": str(output)}
         if spots:
-            writer.fh.create_dataset("spots", data=np.stack(spots).astype(np.float32))
+            table = np.stack([t for t, _ in spots]).astype(np.float32)
+            writer.fh.create_dataset("spots", data=table)
             writer.fh["spots"].attrs["columns"] = "row, col, depth"
+            if options.spot_focus == "fit":
+                writer.fh.create_dataset("spot_fit", data=np.stack([f.table()[:, 3:] for _, f in spots])
+                                         .astype(np.float32))
+                writer.fh["spot_fit"].attrs["columns"] = "depth_std, residual"
+                writer.fh.attrs["spot_view_offsets"] = json.dumps(spots[0][1].offsets.round(4).tolist())
+                writer.fh.attrs["spot_view_sigma"] = json.dumps(spots[0][1].sigma.round(4).tolist())
             if options.spots >= 3:                             # a plane needs three spots
-                fit = fit_plane(spots[0][:, :2], spots[0][:, 2], n)
+                fit = fit_plane(table[0][:, :2], table[0][:, 2], n)
                 writer.fh.attrs["spot_plane"] = json.dumps(fit)
                 summary["spot_plane"] = fit
     return summary
 
 
-def frame_spots(planes, frame, stack, shifts, options: DepthOptions) -> np.ndarray:
+def frame_spots(planes, frame, stack, shifts, options: DepthOptions, dof: bool = False):
     """The ``options.spots`` bright spots of one frame's co-registered stack (D, N, N) and
-    their depths by ``options.spot_focus``: (K, 3) (row, col, depth)."""
+    their depths by ``options.spot_focus``: ((K, 3) (row, col, depth), the
+    :class:`~lift_dl.lightfield.spotfit.SpotFit` for ``fit``, else None).
+
+    ``fit`` fits each spot's position and shear to the data of the plane nearest shear 0
+    (:func:`~lift_dl.lightfield.spotfit.fit_spots`) over the planes' range widened by half
+    its width on either side: no slice enters the depth."""
     shears = np.array([p.shear for p in planes])
     spots = find_spots(np.asarray(stack).max(0), options.spots)        # each spot where it is sharpest
+    if options.spot_focus == "fit":
+        from .spotfit import fit_spots
+        k = int(np.argmin(np.abs(shears)))
+        g = planes[k].reconstructor.geometry
+        y = np.asarray(planes[k].cut(np.asarray(frame)[None]))[0]
+        pos = spots + np.asarray(shifts)[k]                                 # the raw slice's frame
+        half = np.ptp(shears) / 2
+        fit = fit_spots(g, y, pos[:, 0], pos[:, 1], (shears.min() - half, shears.max() + half),
+                        measured=g.measured_mask(), ref_shear=shears[k], dof=dof)
+        rows, cols = fit.rows - np.asarray(shifts)[k, 0], fit.cols - np.asarray(shifts)[k, 1]
+        return np.column_stack([rows, cols, fit.shear]), fit
     if options.spot_focus == "image":
         _, depth = spot_depths(stack, shears, options.spots, window=options.spot_window, spots=spots)
     else:
         f = spot_consistency(planes, frame, stack, spots, shifts, window=options.spot_window)
         depth = fm.depth_from_focus(f[:, None, :], shears, min_confidence=0.0)[0][0]
-    return np.column_stack([spots, depth])
+    return np.column_stack([spots, depth]), None
 
 
 def find_spots(image, n_spots: int, *, sigma: float = 2.0, spacing: int = 21) -> np.ndarray:
