@@ -98,3 +98,20 @@ def test_bad_spot_fit_input():
         fit_spots(g, np.zeros((7, 3)), [10], [10], (-3, 3))
     with pytest.raises(ValueError, match="shear range must be"):
         fit_spots(g, np.zeros((g.n_views, g.n_bins)), [10], [10], (3, -3))
+
+
+def test_moving_point_track_and_montage(tmp_path, capsys):
+    """A point moving in depth over 3 frames (frames file + geometry): the fitted track
+    follows it, the summary reports its smoothness, the montage draws z against t."""
+    g = LiftGeometry.preset("lift7_depth", 32)
+    frames = np.concatenate([simulate("point", g, depth=z)["frames"] for z in (-1.0, -0.6, -0.2)])
+    np.save(tmp_path / "f.npy", frames)
+    (tmp_path / "g.json").write_text(g.to_json())
+    assert lift(["depth", "--input", str(tmp_path / "f.npy"), "--geometry", str(tmp_path / "g.json"),
+                 "--method", "fbp", "--shears=-2:2:1", "--fusion", "argmax", "--spots", "1", "--spot-focus",
+                 "fit", "--no-stack", "--output", str(tmp_path / "d.h5"), "--montage", str(tmp_path / "m.png")]) == 0
+    track = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["spot_track"]
+    assert track["sure"] == 3 and track["median_abs_dz"] == pytest.approx(0.4, abs=0.05)
+    assert track["range_end_fraction"] == 0 and (tmp_path / "m.png").stat().st_size > 0
+    with h5py.File(tmp_path / "d.h5", "r") as fh:
+        assert fh["spots"][:, 0, 2] == pytest.approx([-1.0, -0.6, -0.2], abs=0.05)

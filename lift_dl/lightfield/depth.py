@@ -191,6 +191,12 @@ def run_depth(planes: list[Plane], frames, options: DepthOptions, output, *, geo
                 writer.fh["spot_fit"].attrs["columns"] = "depth_std, residual"
                 writer.fh.attrs["spot_view_offsets"] = json.dumps(spots[0][1].offsets.round(4).tolist())
                 writer.fh.attrs["spot_view_sigma"] = json.dumps(spots[0][1].sigma.round(4).tolist())
+                if len(spots) > 1:                             # the brightest spot over time
+                    from .spotfit import track_smoothness
+                    fits = [f for _, f in spots]
+                    summary["spot_track"] = track_smoothness([f.shear[0] for f in fits],
+                                                             [f.shear_std[0] for f in fits], spot_range(shears))
+                    writer.fh.attrs["spot_track"] = json.dumps(summary["spot_track"])
             if options.spots >= 3:                             # a plane needs three spots
                 fit = fit_plane(table[0][:, :2], table[0][:, 2], n)
                 writer.fh.attrs["spot_plane"] = json.dumps(fit)
@@ -214,8 +220,7 @@ def frame_spots(planes, frame, stack, shifts, options: DepthOptions, dof: bool =
         g = planes[k].reconstructor.geometry
         y = np.asarray(planes[k].cut(np.asarray(frame)[None]))[0]
         pos = spots + np.asarray(shifts)[k]                                 # the raw slice's frame
-        half = np.ptp(shears) / 2
-        fit = fit_spots(g, y, pos[:, 0], pos[:, 1], (shears.min() - half, shears.max() + half),
+        fit = fit_spots(g, y, pos[:, 0], pos[:, 1], spot_range(shears),
                         measured=g.measured_mask(), ref_shear=shears[k], dof=dof)
         rows, cols = fit.rows - np.asarray(shifts)[k, 0], fit.cols - np.asarray(shifts)[k, 1]
         return np.column_stack([rows, cols, fit.shear]), fit
@@ -225,6 +230,12 @@ def frame_spots(planes, frame, stack, shifts, options: DepthOptions, dof: bool =
         f = spot_consistency(planes, frame, stack, spots, shifts, window=options.spot_window)
         depth = fm.depth_from_focus(f[:, None, :], shears, min_confidence=0.0)[0][0]
     return np.column_stack([spots, depth]), None
+
+
+def spot_range(shears) -> tuple[float, float]:
+    """The shears ``--spot-focus fit`` searches: the planes' range widened by half its width each side."""
+    half = float(np.ptp(shears)) / 2
+    return float(np.min(shears)) - half, float(np.max(shears)) + half
 
 
 def find_spots(image, n_spots: int, *, sigma: float = 2.0, spacing: int = 21) -> np.ndarray:

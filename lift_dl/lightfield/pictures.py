@@ -12,6 +12,7 @@ import numpy as np
 
 from ..files import atomic_savefig
 from ..report.montage import summarize
+from .spotfit import SURE_STD
 
 
 def save_depth_montage(depth_file, path) -> Path:
@@ -33,6 +34,7 @@ def save_depth_montage(depth_file, path) -> Path:
         a, d, c = np.asarray(aif[k]), np.asarray(depth[k]), np.asarray(conf[k])
         transient = aif.shape[0] > 1
         spots = np.asarray(fh["spots"]) if "spots" in fh else None           # (T, K, 3) row, col, depth
+        spot_std = np.asarray(fh["spot_fit"])[:, 0, 0] if "spot_fit" in fh else None   # --spot-focus fit
         if transient:
             rows = np.arange(aif.shape[0])
             zt = np.full(aif.shape[0], np.nan)
@@ -83,7 +85,14 @@ def save_depth_montage(depth_file, path) -> Path:
         ax = next(it)
         ax.axis("on")
         ax.plot(rows, zt, ".", ms=2, label="brightest pixel")
-        if spots is not None:
+        if spot_std is not None:
+            sure = spot_std <= SURE_STD
+            ax.errorbar(rows[sure], spots[sure, 0, 2], spot_std[sure], fmt=".-", ms=3, lw=0.6, elinewidth=0.6,
+                        label=f"brightest spot, fit (+-std <= {SURE_STD})")
+            ax.plot(rows[~sure], np.clip(spots[~sure, 0, 2], planes.min(), planes.max()), "x", ms=3,
+                    color="gray", label="fit, std > {:g} (unsure)".format(SURE_STD))
+            ax.legend(fontsize=6)
+        elif spots is not None:
             ax.plot(rows, spots[:, 0, 2], ".-", ms=3, lw=0.6, label="brightest spot (--spots)")
             ax.legend(fontsize=6)
         ax.set_xlabel("time row", fontsize=8)

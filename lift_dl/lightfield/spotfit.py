@@ -31,6 +31,9 @@ import numpy as np
 from ..geometry import LiftGeometry
 from .refocus import lenslet_offsets
 
+#: a fitted depth whose standard error exceeds this (shear units) is reported as unsure
+SURE_STD = 0.3
+
 
 @dataclass
 class SpotFit:
@@ -236,3 +239,17 @@ def fit_spots(geometry: LiftGeometry, y, rows, cols, shear_range, *, measured=No
     starts = [lo + (hi - lo) / 4, (lo + hi) / 2, hi - (hi - lo) / 4] if starts is None else starts
     return refine_spots(geometry, y, (n - 1) / 2 - Y, X + (n - 1) / 2, s, measured=measured,
                         ref_shear=ref_shear, dof=dof, bounds=(lo, hi), starts=starts, per_view=per_view)
+
+
+def track_smoothness(depth, std, bounds) -> dict:
+    """How smoothly a spot's fitted depth (T,) moves over time: the median and largest
+    |dz| between consecutive sure samples (std <= :data:`SURE_STD`), the fraction of
+    samples that are unsure, and the fraction within 0.05 of a ``bounds`` (lo, hi) end."""
+    z, e = np.asarray(depth, dtype=np.float64), np.asarray(std, dtype=np.float64)
+    sure = e <= SURE_STD
+    dz = np.abs(np.diff(z[sure]))
+    at_end = (z < bounds[0] + 0.05) | (z > bounds[1] - 0.05)
+    return {"samples": int(z.size), "sure": int(sure.sum()),
+            "median_abs_dz": float(np.median(dz)) if dz.size else float("nan"),
+            "max_abs_dz": float(dz.max()) if dz.size else float("nan"),
+            "unsure_fraction": float(1 - sure.mean()), "range_end_fraction": float(at_end.mean())}
