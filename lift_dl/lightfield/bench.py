@@ -7,6 +7,13 @@ exported for timing only: its speed is that of a trained one, its depth maps are
 Frames are a simulated slanted_dots snapshot repeated with Poisson noise, as a transient
 capture of that many time rows. Times are best-of-``repeats`` for one frame (after a
 warm-up) and one run for all frames.
+
+``--capture X.mat --calibration C.mat --model camera.onnx`` times the capture path of
+``lift depth`` instead: the capture's lit rows (cycled to ``--frames``), 7 planes over the
+calibrated range, FISTA as ``lift depth`` runs it on a transient capture (L1, 30
+iterations, disc support, tolerance 1e-4) against the camera's trained ONNX DANN (shifted
+data, all planes of a block in one session call), with the time split into stages
+(data cut, reconstruction, depth).
 """
 from __future__ import annotations
 
@@ -25,13 +32,76 @@ from .refocus import sinogram_planes
 from .simulate import simulate
 
 
-def _time(planes, frames, out, repeats: int, options: DepthOptions) -> float:
+def _time(planes, frames, out, repeats: int, options: DepthOptions, chunk: int = 64) -> float:
     best = float("inf")
     for _ in range(repeats):
         t0 = time.perf_counter()
-        run_depth(planes, frames, options, out, keep_stack=False, chunk=64, progress=False)
+        run_depth(planes, frames, options, out, keep_stack=False, chunk=chunk, progress=False)
         best = min(best, time.perf_counter() - t0)
     return best
+
+
+def _stages(planes, frames, options: DepthOptions, chunk: int) -> dict:
+    """Seconds of each stage of the depth pipeline over ``frames``: cutting the planes' data,
+    reconstructing them (one call per block where the planes share a reconstructor) and the
+    depth stage (focus measure, depth, fusion)."""
+    from .depth import depth_block
+    out = {"cut_s": 0.0, "reconstruct_s": 0.0, "depth_s": 0.0}
+    rec = planes[0].reconstructor
+    shared = all(p.reconstructor is rec for p in planes)
+    n = rec.geometry.image_size
+    for start in range(0, len(frames), chunk):
+        block = np.asarray(frames[start:start + chunk])
+        t0 = time.perf_counter()
+        sino = [p.cut(block) for p in planes]
+        t1 = time.perf_counter()
+        if shared:
+            sino = np.stack(sino, 1)
+            stack = rec(sino.reshape(-1, *sino.shape[2:])).reshape(*sino.shape[:2], n, n)
+        else:
+            stack = np.stack([p.reconstructor(y) for p, y in zip(planes, sino)], 1)
+        t2 = time.perf_counter()
+        depth_block(stack, planes, options)
+        t3 = time.perf_counter()
+        for k, dt in zip(out, (t1 - t0, t2 - t1, t3 - t2)):
+            out[k] += dt
+    return {k: round(v, 3) for k, v in out.items()}
+
+
+def capture_bench(args) -> dict:
+    """The capture path (see module doc): per method, one row (best of repeats after a
+    warm-up) and ``args.frames`` rows, with the stage split of the latter."""
+    from ..io import load_capture
+    from .calibration import calibration_shears
+    from .refocus import capture_planes
+    capture = load_capture(args.capture, args.calibration)
+    lines = capture.corrected()
+    energy = lines.sum(1)
+    lit = lines[energy >= 0.1 * energy.max()]                 # rows with light (FISTA stops early on dark ones)
+    rows = lit[np.arange(args.frames) % len(lit)]
+    cal = calibration_shears(capture.calibration)
+    shears = np.linspace(cal.min(), cal.max(), 7)
+    options = DepthOptions(fusion="argmax")
+    methods = {"fista": dict(iterations=args.iterations, support="disc", chunk=args.chunk),
+               "onnx": dict(model=args.model, threads=args.threads, chunk=7 * args.chunk)}
+    res = {"capture": str(args.capture), "capture_rows": len(lines), "lit_rows": len(lit),
+           "frames": args.frames, "planes": 7,
+           "threads": args.threads, "model": args.model, "fista_iterations": args.iterations,
+           "chunk_rows": args.chunk}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, opts in methods.items():
+            planes = capture_planes(name, capture.calibration, lines.shape[1], shears, **opts)
+            out = Path(tmp) / f"{name}.h5"
+            one = rows[:1]
+            _time(planes, one, out, 1, options, args.chunk)                    # warm-up
+            res[f"{name}_1_frame_s"] = round(_time(planes, one, out, args.repeats, options, args.chunk), 4)
+            t0 = time.perf_counter()
+            res[f"{name}_{args.frames}_frames_stages"] = _stages(planes, rows, options, args.chunk)
+            res[f"{name}_{args.frames}_frames_s"] = round(time.perf_counter() - t0, 2)
+    res["speedup_1_frame"] = round(res["fista_1_frame_s"] / res["onnx_1_frame_s"], 1)
+    res[f"speedup_{args.frames}_frames"] = round(res[f"fista_{args.frames}_frames_s"]
+                                                 / res[f"onnx_{args.frames}_frames_s"], 1)
+    return res
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,8 +112,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--iterations", type=int, default=30)
     p.add_argument("--model", help="exported DANN .onnx for lift7_depth at --size (default: untrained)")
+    p.add_argument("--capture", help="time the capture path on this .mat (needs --model, the camera's ONNX DANN)")
+    p.add_argument("--calibration", help="the capture's Calib_Res .mat (default: its own)")
+    p.add_argument("--chunk", type=int, default=16, help="capture rows per block (the ONNX runs 7x as many)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.capture:
+        if not args.model:
+            p.error("--capture needs --model (the capture camera's exported DANN)")
+        print(json.dumps(capture_bench(args)))
+        return 0
     g = LiftGeometry.preset("lift7_depth", args.size)
     shears = np.arange(-3.0, 3.5, 1.0)
     one = simulate("slanted_dots", g)["frames"]

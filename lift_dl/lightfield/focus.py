@@ -25,7 +25,7 @@ def _stack(x, name: str = "stack") -> torch.Tensor:
         raise ValueError(f"{name} must be (..., D, N, N), got shape {tuple(t.shape)}")
     if t.shape[-3] < 2:
         raise ValueError(f"{name} has {t.shape[-3]} plane: depth from focus needs at least 2 planes")
-    if not bool(torch.isfinite(t).all()):
+    if not bool(torch.isfinite(t.sum())) and not bool(torch.isfinite(t).all()):     # one pass when finite
         raise ValueError(f"{name} contains NaN or Inf")
     return t
 
@@ -35,8 +35,8 @@ def _box(x: torch.Tensor, window: int) -> torch.Tensor:
     if window == 1:
         return x
     flat = x.reshape(-1, 1, *x.shape[-2:])
-    k = torch.ones(1, 1, window, window, dtype=x.dtype)
-    return F.conv2d(flat, k, padding=window // 2).reshape(x.shape)
+    mean = F.avg_pool2d(flat, window, stride=1, padding=window // 2, count_include_pad=True)
+    return (mean * float(window * window)).reshape(x.shape)
 
 
 def focus_measure(stack, measure: str = "sml", window: int = 9, step: int = 1,

@@ -128,20 +128,23 @@ def capture_planes(method: str, calibration, sensor_length: int, shears, *, dept
                    resample_windows: bool = False, **options) -> list[Plane]:
     """Planes for capture sensor lines (T, L): each shear moves the lenslet windows
     (:class:`CaptureLayout`), and the reconstruction leaves unmeasured bins out. A learned
-    backend (fixed to the shear-0 camera) gets the shear-0 windows' sinograms shifted by
-    ``s * u_i`` instead (:func:`shift_sinogram`)."""
-    from ..io.capture import CaptureLayout
+    backend is fixed to its model's camera (this calibration at the shear s_m it was
+    trained at, :func:`layout_for`): it gets that camera's sinograms shifted by
+    ``(s - s_m) * u_i`` instead (:func:`shift_sinogram`)."""
+    from ..io.capture import CaptureLayout, layout_for
     shears = check_shears(shears)
     options.setdefault("progress", False)
     widths = calibration.window_widths()
     planes = []
     if method in LEARNED:
-        lay = CaptureLayout(calibration, sensor_length, depth=depth, resample_windows=resample_windows)
+        if depth is not None or resample_windows:
+            raise ValueError(f"a {method} model fixes the capture's windows: depth and resample_windows do not apply")
         options.pop("support", None)
-        rec = make_reconstructor(method, lay.geometry, **options)
+        rec = make_reconstructor(method, None, **options)
+        lay = layout_for(rec.geometry, calibration, sensor_length)
 
         def cutter(s):
-            off = lenslet_offsets(lay.geometry, s)
+            off = lenslet_offsets(lay.geometry, s - lay.shear)
             return lambda f: shift_sinogram(torch.from_numpy(lay.sinograms(f)), off).numpy()
         return [Plane(s, rec, cutter(s)) for s in shears]
     for s in shears:
