@@ -25,6 +25,7 @@ data:
 trainer:
   max_epochs: 6
   checkpoint_every_n_steps: 100
+  mc_weight: 1.0         # + |g A (f(y) - x)|^2: the output must explain its data (README captures)
 optim:
   optimizer:
     lr: 2.0e-3

@@ -4,7 +4,7 @@ name: mix
 components:
   - name: transient
     weight: 0.7
-    weights: {curved: 0.3, straight: 0.2, spots: 0.12, pulse: 0.2, blobs: 0.1, empty: 0.08}
+    weights: {curved: 0.28, straight: 0.2, spots: 0.1, pulse: 0.2, blobs: 0.08, empty: 0.14}
     width: [0.8, 4.0]
   - name: mnist_style
     weight: 0.15

@@ -6,6 +6,7 @@ deterministic: true             # torch deterministic algorithms (warn-only)
 progress: true                  # tqdm bars
 tensorboard: true               # write TensorBoard events when the package is importable
 loss: supervised                # supervised (MSE to the images) | measurement_only (lift_dl/train/losses.py)
+mc_weight: 0.0                  # supervised: + mc_weight * |g A (f(y) - x)|^2, the error the camera sees
 init_from: null                 # a checkpoint whose weights start a fresh run (fine-tuning); null: random
 measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus equivariance to rotations/shifts
   mc_weight: 1.0                # |g (A f(y) - y)|^2, g = 1 / mean(A 1)

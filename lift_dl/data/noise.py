@@ -11,6 +11,15 @@ noiseless. With a range ``(lo, hi)`` each sample draws its own K log-uniformly
 (every octave equally likely). ``view_gain`` g > 0 first multiplies every view of every
 sample (sinograms (n, V, B)) by its own gain, uniform in [1 - g, 1 + g]: the unequal
 lenslet throughputs of a real camera (the shared captures' views differ by up to 25 %).
+
+Three more departures of a real camera from its model, each drawn per sample (off at 0):
+``offset`` o: background photons per bin that the dark frame did not remove, uniform in
+[0, o] per frame and the same on every bin (the shared straight-fibre capture's dark rows
+hold about 6 photons per bin against 100 in its lit rows); ``view_shift`` d: each view's
+bins moved by a sub-pixel shift uniform in [-d, d] bins (calibration error of the
+sub-image centres); ``sensor_blur`` b: each view blurred along its bins by a Gaussian of
+sigma uniform in [0, b] bins (optics and streak tube). Shift and blur act on the clean
+sinogram before the gains and the noise, as one 7-tap kernel per view.
 """
 from __future__ import annotations
 
@@ -38,7 +47,8 @@ class NoiseModel:
     """
 
     def __init__(self, photons: float | tuple[float, float] | None = None, read_noise: float = 0.0,
-                 background: float = 0.0, view_gain: float = 0.0):
+                 background: float = 0.0, view_gain: float = 0.0, offset: float = 0.0,
+                 view_shift: float = 0.0, sensor_blur: float = 0.0):
         if photons is not None:
             lo, hi = (photons, photons) if np.isscalar(photons) else tuple(photons)
             lo, hi = float(lo), float(hi)
@@ -46,7 +56,8 @@ class NoiseModel:
                 raise ValueError(f"photons must be None, a number > 0 or a range (lo, hi) with "
                                  f"0 < lo <= hi, got {photons!r}")
             photons = lo if lo == hi else (lo, hi)
-        for k, v in (("read_noise", read_noise), ("background", background), ("view_gain", view_gain)):
+        for k, v in (("read_noise", read_noise), ("background", background), ("view_gain", view_gain),
+                     ("offset", offset), ("view_shift", view_shift), ("sensor_blur", sensor_blur)):
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{k} must be a finite number >= 0, got {v!r}")
             if photons is None and v > 0:
@@ -54,22 +65,26 @@ class NoiseModel:
         if not (math.isfinite(view_gain) and 0 <= view_gain < 1):
             raise ValueError(f"view_gain must be in [0, 1), got {view_gain!r}")
         self.photons, self.read_noise, self.background = photons, float(read_noise), float(background)
+        if view_shift > 2 or sensor_blur > 1.5:
+            raise ValueError(f"view_shift must be <= 2 and sensor_blur <= 1.5 bins (a 7-tap kernel), got "
+                             f"{view_shift!r} and {sensor_blur!r}")
         self.view_gain = float(view_gain)
+        self.offset, self.view_shift, self.sensor_blur = float(offset), float(view_shift), float(sensor_blur)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "NoiseModel":
         """From ``{photons, read_noise, background}`` (a Hydra noise config); None = noiseless."""
         d = dict(d or {})
-        unknown = set(d) - {"photons", "read_noise", "background", "view_gain"}
+        unknown = set(d) - set(_OPTIONS)
         if unknown:
-            raise ValueError(f"unknown noise option(s) {sorted(unknown)}; known: photons, read_noise, background, "
-                             "view_gain")
+            raise ValueError(f"unknown noise option(s) {sorted(unknown)}; known: {', '.join(_OPTIONS)}")
         return cls(**d)
 
     def to_dict(self) -> dict[str, Any]:
+        """The options; those added after the first three only when set (older files compare equal)."""
         p = list(self.photons) if isinstance(self.photons, tuple) else self.photons
         out = {"photons": p, "read_noise": self.read_noise, "background": self.background}
-        return {**out, "view_gain": self.view_gain} if self.view_gain else out
+        return {**out, **{k: getattr(self, k) for k in _OPTIONS[3:] if getattr(self, k)}}
 
     @property
     def noiseless(self) -> bool:
@@ -90,9 +105,12 @@ class NoiseModel:
         if not all_finite(clean):
             raise ValueError("clean measurements contain NaN or Inf")
         n = clean.shape[0]
+        per_view = [k for k in ("view_shift", "sensor_blur", "view_gain") if getattr(self, k)]
+        if per_view and clean.dim() != 3:
+            raise ValueError(f"{per_view[0]} needs sinograms (n, views, bins), got shape {tuple(clean.shape)}")
+        if self.view_shift or self.sensor_blur:
+            clean = _shift_blur(clean, self.view_shift, self.sensor_blur, generator)
         if self.view_gain:
-            if clean.dim() != 3:
-                raise ValueError(f"view_gain needs sinograms (n, views, bins), got shape {tuple(clean.shape)}")
             u = torch.rand(n, clean.shape[1], 1, generator=generator, dtype=torch.float64)
             clean = clean * (1 + self.view_gain * (2 * u - 1)).to(clean.dtype)
         if self.noiseless:
@@ -102,6 +120,8 @@ class NoiseModel:
         shape = (n,) + (1,) * (clean.dim() - 1)
         scale = (self.photon_levels(n, generator) / mean).to(clean.dtype).reshape(shape)
         rate = (clean * scale).clamp(min=0) + self.background
+        if self.offset:
+            rate = rate + (self.offset * torch.rand(shape, generator=generator, dtype=torch.float64)).to(rate.dtype)
         counts = torch.poisson(rate, generator=generator)
         if self.read_noise > 0:
             counts = counts + self.read_noise * torch.randn(clean.shape, generator=generator, dtype=clean.dtype)
@@ -110,8 +130,27 @@ class NoiseModel:
     __call__ = apply
 
     def __repr__(self) -> str:
-        return (f"NoiseModel(photons={self.photons!r}, read_noise={self.read_noise}, "
-                f"background={self.background}, view_gain={self.view_gain})")
+        return f"NoiseModel({', '.join(f'{k}={getattr(self, k)!r}' for k in _OPTIONS)})"
+
+
+_OPTIONS = ("photons", "read_noise", "background", "view_gain", "offset", "view_shift", "sensor_blur")
+_TAPS = torch.arange(-3, 4, dtype=torch.float64)
+
+
+def _shift_blur(clean: torch.Tensor, shift: float, blur: float, generator: torch.Generator) -> torch.Tensor:
+    """Each view of sinograms (n, V, B) moved by a shift uniform in [-shift, shift] bins and
+    blurred by a Gaussian of sigma uniform in [0, blur] bins: one normalised 7-tap kernel per
+    view (linear interpolation blended into the Gaussian, so sigma 0 is a pure shift)."""
+    n, v, _ = clean.shape
+    d = (2 * torch.rand(n, v, 1, generator=generator, dtype=torch.float64) - 1) * shift
+    sigma = torch.rand(n, v, 1, generator=generator, dtype=torch.float64) * blur
+    linear = (1 - (_TAPS - d).abs()).clamp_min(0)                     # exact sub-pixel shift at sigma 0
+    gauss = torch.exp(-0.5 * ((_TAPS - d) / sigma.clamp_min(1e-6)) ** 2)
+    mix = (sigma / 0.5).clamp(max=1)                                  # Gaussian from sigma 0.5 on
+    w = (1 - mix) * linear / linear.sum(-1, keepdim=True) + mix * gauss / gauss.sum(-1, keepdim=True).clamp_min(1e-300)
+    padded = torch.nn.functional.pad(clean, (3, 3))
+    windows = padded.unfold(-1, 7, 1)                                  # (n, V, B, 7): bins b-3 .. b+3
+    return (windows * w.flip(-1)[:, :, None, :].to(clean.dtype)).sum(-1)
 
 
 def simulate(op: LiftOperator, images, noise: NoiseModel | None, generator: torch.Generator,

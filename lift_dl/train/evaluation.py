@@ -48,15 +48,52 @@ def wedge_error(pred: torch.Tensor, target: torch.Tensor, wedge: torch.Tensor) -
     return float(err / ref.clamp_min(1e-30))
 
 
-def score(pred: torch.Tensor, target: torch.Tensor, wedge: torch.Tensor | None = None) -> dict[str, float]:
+def score(pred: torch.Tensor, target: torch.Tensor, wedge: torch.Tensor | None = None,
+          groups: Sequence[str] | None = None) -> dict[str, Any]:
     """Mean PSNR (dB) and SSIM of ``pred`` clamped to [0, 1] against ``target``, (M, N, N) each,
-    and the :func:`wedge_error` when a ``wedge`` mask is given."""
+    over the frames whose target holds light, and the :func:`wedge_error` when a ``wedge``
+    mask is given.
+
+    A blank target (all zero) has no signal to score: its PSNR is the output's darkness
+    (an output of 1e-10 gives 200 dB), and a few such frames in a mean of dB would swamp
+    the split; ``blank_frames`` counts them. (Their output says little on synthetic data:
+    a blank frame's measurement is noise at no photon level of its own, and a homogeneous
+    model, the DANN or FISTA, answers at that level. The captures report scores dark frames
+    on real data.) With only blank frames PSNR and SSIM are NaN. ``groups`` (one name per
+    frame, e.g. from :func:`split_groups`) adds ``by_group``: {name: {frames, psnr}}, so a
+    split's families are seen apart.
+    """
     pred = pred.detach().to(torch.float64).cpu().clamp(0.0, 1.0)
     target = target.detach().to(torch.float64).cpu()
-    out = {"psnr": float(psnr(pred, target).mean()), "ssim": float(ssim(pred, target).mean())}
+    blank = target.flatten(1).amax(1) <= 0
+    lit = ~blank
+    nan = float("nan")
+    out = {"psnr": float(psnr(pred[lit], target[lit]).mean()) if lit.any() else nan,
+           "ssim": float(ssim(pred[lit], target[lit]).mean()) if lit.any() else nan,
+           "blank_frames": int(blank.sum())}
     if wedge is not None:
         out["wedge_error"] = wedge_error(pred, target, wedge)
+    if groups is not None:
+        if len(groups) != pred.shape[0]:
+            raise ValueError(f"groups name {len(groups)} frames, the split has {pred.shape[0]}")
+        out["by_group"] = {}
+        for name in sorted(set(groups)):
+            sel = torch.tensor([g == name for g in groups])
+            part = score(pred[sel], target[sel])
+            out["by_group"][name] = {"frames": int(sel.sum()), "psnr": part["psnr"]}
     return out
+
+
+def split_groups(labels: torch.Tensor, class_names: Sequence[str]) -> list[str]:
+    """One group name per frame from its label: the family of a ``transient`` frame
+    (``transient:curved``), the component for other mixed sources (``mnist_style``), the
+    class name otherwise; ``unknown`` for label -1."""
+    def group(k: int) -> str:
+        if k < 0 or k >= len(class_names):
+            return "unknown"
+        name = class_names[k]
+        return name if name.startswith("transient:") or ":" not in name else name.split(":")[0]
+    return [group(int(k)) for k in labels]
 
 
 def _sync(device: torch.device) -> None:
@@ -90,7 +127,7 @@ def timed_batches(fn: Callable[[torch.Tensor], torch.Tensor], y: torch.Tensor, b
 
 def evaluate_model(model: torch.nn.Module, y: torch.Tensor, x: torch.Tensor, batch_size: int = 64,
                    device: torch.device | str = "cpu", progress: bool = False,
-                   wedge: torch.Tensor | None = None) -> dict[str, float]:
+                   wedge: torch.Tensor | None = None, groups: Sequence[str] | None = None) -> dict[str, Any]:
     """PSNR, SSIM (and wedge error) and ms per frame of a model (eval mode) on measurements
     ``y`` with truth ``x``."""
     device = torch.device(device)
@@ -100,18 +137,19 @@ def evaluate_model(model: torch.nn.Module, y: torch.Tensor, x: torch.Tensor, bat
         pred, ms = timed_batches(model, y, batch_size, device, "dann", progress)
     finally:
         model.train(was_training)
-    return {**score(pred, x, wedge), "ms_per_frame": ms}
+    return {**score(pred, x, wedge, groups), "ms_per_frame": ms}
 
 
 def evaluate_fbp(op: LiftOperator, y: torch.Tensor, x: torch.Tensor, batch_size: int = 64,
-                 progress: bool = False, wedge: torch.Tensor | None = None) -> dict[str, float]:
+                 progress: bool = False, wedge: torch.Tensor | None = None,
+                 groups: Sequence[str] | None = None) -> dict[str, Any]:
     pred, ms = timed_batches(lambda b: fbp(op, b), y, batch_size, torch.device("cpu"), "fbp", progress, warmup=1)
-    return {**score(pred, x, wedge), "ms_per_frame": ms}
+    return {**score(pred, x, wedge, groups), "ms_per_frame": ms}
 
 
 def evaluate_fista(op: LiftOperator, y: torch.Tensor, x: torch.Tensor, weight: float, max_iter: int = 500,
                    tol: float = 1e-4, batch_size: int = 64, progress: bool = False,
-                   wedge: torch.Tensor | None = None) -> dict[str, float]:
+                   wedge: torch.Tensor | None = None, groups: Sequence[str] | None = None) -> dict[str, Any]:
     """FISTA-TV at ``weight``, each frame iterated until its relative change is below ``tol``."""
     iters: list[torch.Tensor] = []
 
@@ -122,7 +160,7 @@ def evaluate_fista(op: LiftOperator, y: torch.Tensor, x: torch.Tensor, weight: f
 
     pred, ms = timed_batches(run, y, batch_size, torch.device("cpu"), "fista", progress, warmup=1)
     counted = torch.cat(iters[1:]).double()  # the first entry is the warm-up batch
-    return {**score(pred, x, wedge), "ms_per_frame": ms, "weight": float(weight),
+    return {**score(pred, x, wedge, groups), "ms_per_frame": ms, "weight": float(weight),
             "mean_iterations": float(counted.mean()), "max_iterations": int(counted.max())}
 
 

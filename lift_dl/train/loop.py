@@ -40,18 +40,20 @@ from ..progress import tqdm
 
 from ..errors import ExpectedError
 from ..geometry import LiftGeometry
+from ..data import LiftDataset
 from ..data.noise import NoiseModel
+from ..data.sources import make_source
 from ..models import LiftModel, model_from_config
 from ..models.dann import unet_config
 from ..operator import LiftOperator
 from . import distributed as D
 from .checkpoints import CheckpointError, atomic_write, capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from .data import build_splits
-from .losses import LOSSES, MeasurementOnlyLoss
+from .losses import LOSSES, MeasurementOnlyLoss, SupervisedLoss
 from .record import check_same_config, config_hash, save_hydra_record
 from ..recon import fbp, fista
 from .evaluation import (bar_resolution, evaluate_fbp, evaluate_fista, evaluate_model, missing_wedge, score,
-                         timed_batches, tune_fista)
+                         split_groups, timed_batches, tune_fista)
 
 log = logging.getLogger(__name__)
 
@@ -187,14 +189,16 @@ class _Writers:
 
 def validate(model: LiftModel, y: torch.Tensor, x: torch.Tensor, batch_size: int,
              device: torch.device) -> dict[str, float]:
-    """Validation loss (MSE), PSNR and SSIM of ``model`` (left in train mode)."""
+    """Validation loss (MSE), PSNR and SSIM (frames with light, see
+    :func:`~lift_dl.train.evaluation.score`) of ``model`` (left in train mode)."""
     model.eval()
     try:
         pred, _ = timed_batches(model, y, batch_size, device, warmup=0)
     finally:
         model.train()
+    scored = score(pred, x)
     return {"val_loss": float(torch.nn.functional.mse_loss(pred, x)),
-            **{f"val_{k}": v for k, v in score(pred, x).items()}}
+            **{f"val_{k}": scored[k] for k in ("psnr", "ssim")}}
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
@@ -278,6 +282,8 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
         mo_loss = MeasurementOnlyLoss(LiftOperator(geometry), NoiseModel.from_dict(
             OmegaConf.to_container(cfg.noise, resolve=True)), OmegaConf.to_container(
             cfg.trainer.get("measurement") or {}, resolve=True))
+    else:
+        sup_loss = SupervisedLoss(LiftOperator(geometry), float(cfg.trainer.get("mc_weight", 0.0)))
 
     def checkpoint(path: Path) -> None:
         save_checkpoint(path, {"model_config": model.config(), "model": model.state_dict(),
@@ -308,7 +314,7 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
                 group["lr"] = lr
             if measurement_only:        # transforms and noise draws: a function of seed and step (resume)
                 mo_loss.generator.manual_seed(int(cfg.seed) * 1_000_003 + progress.global_step)
-            loss = mo_loss(net, y)[0] if measurement_only else torch.nn.functional.mse_loss(net(y), x)
+            loss = mo_loss(net, y)[0] if measurement_only else sup_loss(net(y), x)
             if not D.all_finite(loss, ctx):
                 raise diverged("the training loss")
             optimizer.zero_grad(set_to_none=True)
@@ -373,15 +379,16 @@ def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits
     model = load_model(best, map_location=device)
     wedge = missing_wedge(geometry)
     op = LiftOperator(geometry)
+    groups = _test_groups(cfg, splits.dir / "test.h5", geometry)
     out: dict[str, Any] = {model.kind: evaluate_model(model, y_test, x_test, int(ev.batch_size), device, show,
-                                                      wedge)}
+                                                      wedge, groups)}
     if ev.baselines:
         k = min(int(ev.tune_frames), y_val.shape[0])
         weight, table = tune_fista(op, y_val[:k], x_val[:k], list(ev.fista_weights), int(ev.fista_max_iter),
                                    float(ev.fista_tol), show)
         out["fista"] = {**evaluate_fista(op, y_test, x_test, weight, int(ev.fista_max_iter), float(ev.fista_tol),
-                                         int(ev.batch_size), show, wedge), "tuning_psnr": table}
-        out["fbp"] = evaluate_fbp(op, y_test, x_test, int(ev.batch_size), show, wedge)
+                                         int(ev.batch_size), show, wedge, groups), "tuning_psnr": table}
+        out["fbp"] = evaluate_fbp(op, y_test, x_test, int(ev.batch_size), show, wedge, groups)
     widths = [int(w) for w in ev.bar_widths if int(w) <= geometry.image_size // 10]
     if widths:
         recons = {model.kind: lambda y: model(y.to(device))}
@@ -394,11 +401,28 @@ def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits
     out["geometry"] = geometry.name
     out["image_size"] = geometry.image_size
     out["n_test"] = int(y_test.shape[0])
+    if groups is not None:
+        out["test_split"] = {g: groups.count(g) for g in sorted(set(groups))}
     return out
 
 
+def _test_groups(cfg: DictConfig, path: Path, geometry: LiftGeometry) -> list[str] | None:
+    """The family of every test frame (:func:`split_groups`), from the file's labels and the
+    run's source; None for a captured source (its labels name no family)."""
+    if cfg.source.name == "captured":
+        return None
+    opts = OmegaConf.to_container(cfg.source, resolve=True)
+    source = make_source(opts.pop("name"), geometry.image_size, **opts)
+    ds = LiftDataset(path, geometry=geometry, with_labels=True)
+    try:
+        labels = ds.batch(range(len(ds)))[2]
+    finally:
+        ds.close()
+    return split_groups(labels, source.class_names)
+
+
 def summary(metrics: dict[str, Any]) -> str:
-    """One line per method: PSNR, SSIM, ms per frame."""
+    """One line per method: PSNR, SSIM (frames with light), ms per frame."""
     rows = [f"{name:>6}: PSNR {m['psnr']:6.2f} dB  SSIM {m['ssim']:.4f}  {m['ms_per_frame']:8.2f} ms/frame"
             for name, m in metrics.items() if isinstance(m, dict) and "psnr" in m]
     return "\n" + "\n".join(rows)

@@ -88,3 +88,31 @@ class MeasurementOnlyLoss:
             parts["poisson"] = (rate - counts * torch.log(rate)).mean() / k.mean()
         total = sum(o[f"{k}_weight"] * v for k, v in parts.items())
         return total, {k: float(v.detach()) for k, v in parts.items()}
+
+
+class SupervisedLoss:
+    """``loss(pred, x)``: MSE to the images plus ``mc_weight * |g A (pred - x)|^2``.
+
+    The second term is the error as the camera sees it (``g`` as above, so both terms are on
+    the image's scale): it weighs what the data determine, so the model's output explains
+    its measurement (a low data residual on real captures) instead of trading it for the
+    image prior. It compares with the clean ``A x``, not the noisy data: it never asks the
+    model to fit noise or offsets. ``mc_weight=0`` is plain MSE (no operator call).
+
+    Shape: pred, x ``(M, N, N)``.
+    """
+
+    def __init__(self, op: LiftOperator, mc_weight: float = 0.0):
+        if not (isinstance(mc_weight, (int, float)) and not isinstance(mc_weight, bool)
+                and math.isfinite(mc_weight) and mc_weight >= 0):
+            raise ValueError(f"trainer.mc_weight must be a finite number >= 0, got {mc_weight!r}")
+        self.op, self.mc_weight = op, float(mc_weight)
+        ones = torch.ones(op.geometry.image_size, op.geometry.image_size, dtype=torch.float64)
+        self.data_scale = float(1.0 / op.A(ones).mean())
+
+    def __call__(self, pred: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        loss = nn.functional.mse_loss(pred, x)
+        if self.mc_weight > 0:
+            diff = self.op.A(pred - x) * self.data_scale
+            loss = loss + self.mc_weight * diff.pow(2).mean()
+        return loss

@@ -1,0 +1,127 @@
+"""Issue 12, second round: the held-out score without blank frames swamping it, the
+camera's departures from its model in the noise (offset, view shift, sensor blur), the
+measurement-consistency term of the supervised loss."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from lift_dl.data.noise import NoiseModel
+from lift_dl.geometry import LiftGeometry
+from lift_dl.operator import LiftOperator
+from lift_dl.train.evaluation import score, split_groups
+from lift_dl.train.losses import SupervisedLoss
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_blank_frames_are_scored_apart_not_averaged_in_db():
+    target = torch.zeros(4, 16, 16, dtype=torch.float64)
+    target[:2, 4:12, 4:12] = 0.5
+    pred = target.clone()
+    pred[:2] += 0.1                        # MSE 0.01 on the lit frames: PSNR 20 dB exactly
+    pred[2] = 1e-10                        # a blank frame left nearly dark: 200 dB on its own
+    pred[3, 0, 0] = 0.16                   # a blank frame with one invented pixel
+    out = score(pred, target)
+    assert out["psnr"] == pytest.approx(20.0, abs=1e-9)       # the mean of dB without blank frames
+    assert out["blank_frames"] == 2
+    groups = ["a", "b", "a", "b"]
+    by = score(pred, target, groups=groups)["by_group"]
+    assert by["a"]["frames"] == 2 and by["a"]["psnr"] == pytest.approx(20.0) and by["b"]["frames"] == 2
+    assert math.isnan(score(pred[2:], target[2:])["psnr"])      # nothing lit: no PSNR, not inf
+    with pytest.raises(ValueError, match="groups name 3 frames"):
+        score(pred, target, groups=groups[:3])
+
+
+def test_split_groups_name_transient_families_and_mixed_sources():
+    names = ("transient:curved", "transient:empty", "mnist_style:0", "mnist_style:1", "fashion_style:bag")
+    assert split_groups(torch.tensor([0, 1, 3, 2, 4, -1]), names) == [
+        "transient:curved", "transient:empty", "mnist_style", "mnist_style", "fashion_style", "unknown"]
+
+
+def test_view_shift_moves_each_view_by_a_sub_bin_amount_and_keeps_its_light():
+    clean = torch.zeros(64, 3, 41, dtype=torch.float64)
+    clean[..., 20] = 1.0
+    noisy = NoiseModel(photons=1e9, view_shift=0.8).apply(clean, torch.Generator().manual_seed(0))
+    bins = torch.arange(41, dtype=torch.float64)
+    centre = (noisy * bins).sum(-1) / noisy.sum(-1)
+    assert torch.allclose(noisy.sum(-1), torch.ones(64, 3, dtype=torch.float64), atol=1e-3)        # light kept
+    moved = centre - 20
+    assert moved.abs().max() <= 0.8 + 1e-3 and moved.abs().max() > 0.6        # within [-0.8, 0.8], spread
+    assert moved.std() > 0.3 and (moved[:, 0] - moved[:, 1]).abs().max() > 0.1  # each view its own
+    # a pure shift (no blur) of a delta splits it linearly between two bins
+    assert bool(((noisy > 1e-3).sum(-1) <= 2).all())
+
+
+def test_sensor_blur_widens_views_up_to_its_sigma():
+    clean = torch.zeros(200, 2, 41, dtype=torch.float64)
+    clean[..., 20] = 1.0
+    noisy = NoiseModel(photons=1e9, sensor_blur=1.2).apply(clean, torch.Generator().manual_seed(1))
+    bins = torch.arange(41, dtype=torch.float64)
+    var = (noisy * (bins - 20) ** 2).sum(-1) / noisy.sum(-1)
+    assert var.max() <= 1.2 ** 2 + 0.05 and var.max() > 1.0 and var.min() < 0.1
+    assert torch.allclose(noisy.sum(-1), torch.ones(200, 2, dtype=torch.float64), atol=1e-3)
+
+
+def test_offset_adds_undarkened_background_photons_per_frame():
+    clean = torch.full((4000, 2, 300), 1.0, dtype=torch.float64)
+    photons = 100.0
+    noisy = NoiseModel(photons=photons, offset=10.0).apply(clean, torch.Generator().manual_seed(2))
+    level = noisy.mean((1, 2)) * photons - photons        # the offset of each frame, photons per bin
+    assert level.min() > -2.5 and level.max() < 12.5 and abs(float(level.mean()) - 5.0) < 0.2
+    assert float(((level - level.mean()) / 10).pow(2).mean()) == pytest.approx(1 / 12 + 105 / 600 / 100, rel=0.1)
+    # a blank frame gets offset photons too: its data are noise and offset, no image
+    blank = NoiseModel(photons=photons, offset=10.0).apply(torch.zeros(3, 2, 30), torch.Generator().manual_seed(3))
+    assert bool((blank.mean((1, 2)) > 0).all())
+
+
+def test_new_noise_options_validate_and_round_trip():
+    m = NoiseModel(photons=(5, 150), read_noise=1.5, view_gain=0.25, offset=8, view_shift=0.75, sensor_blur=0.7)
+    assert NoiseModel.from_dict(m.to_dict()).to_dict() == m.to_dict()
+    assert NoiseModel(photons=10).to_dict() == {"photons": 10.0, "read_noise": 0.0, "background": 0.0}
+    with pytest.raises(ValueError, match="offset=1.0 needs a photon level"):
+        NoiseModel(offset=1.0)
+    with pytest.raises(ValueError, match="view_shift must be <= 2"):
+        NoiseModel(photons=10, view_shift=3)
+    with pytest.raises(ValueError, match="view_shift needs sinograms"):
+        NoiseModel(photons=10, view_shift=0.5).apply(torch.ones(2, 50), torch.Generator())
+    with pytest.raises(ValueError, match="unknown noise option"):
+        NoiseModel.from_dict({"photons": 10, "shift": 1})
+
+
+def test_options_off_leave_the_random_stream_unchanged():
+    clean = torch.rand(3, 4, 20, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    a = NoiseModel(photons=50, view_gain=0.2).apply(clean, torch.Generator().manual_seed(5))
+    b = NoiseModel(photons=50, view_gain=0.2, offset=0.0, view_shift=0.0).apply(clean, torch.Generator().manual_seed(5))
+    assert torch.equal(a, b)
+
+
+def test_supervised_mc_term_is_the_error_the_camera_sees():
+    g = LiftGeometry.preset("lift7_limited", image_size=24)
+    op = LiftOperator(g)
+    x = torch.rand(2, 24, 24, dtype=torch.float64)
+    pred = x + 0.1 * torch.randn(2, 24, 24, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    plain = float(SupervisedLoss(op)(pred, x))
+    assert plain == pytest.approx(float(torch.nn.functional.mse_loss(pred, x)))
+    loss = SupervisedLoss(op, mc_weight=2.0)
+    scale = 1.0 / float(op.A(torch.ones(24, 24, dtype=torch.float64)).mean())
+    want = plain + 2.0 * float((op.A(pred - x) * scale).pow(2).mean())
+    assert float(loss(pred, x)) == pytest.approx(want, rel=1e-10)
+    # a uniform error of 0.1: the term is of the order of 0.1^2 (both terms on the image's scale;
+    # the mean square of the chord lengths exceeds the square of their mean)
+    dc = loss(x + 0.1, x) - SupervisedLoss(op)(x + 0.1, x)
+    assert 2 * 0.01 <= float(dc) < 2.5 * 2 * 0.01
+    pred.requires_grad_(True)
+    loss(pred, x).backward()
+    assert torch.isfinite(pred.grad).all() and pred.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="trainer.mc_weight must be"):
+        SupervisedLoss(op, mc_weight=-1)
