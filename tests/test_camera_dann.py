@@ -125,3 +125,59 @@ def test_supervised_mc_term_is_the_error_the_camera_sees():
     assert torch.isfinite(pred.grad).all() and pred.grad.abs().sum() > 0
     with pytest.raises(ValueError, match="trainer.mc_weight must be"):
         SupervisedLoss(op, mc_weight=-1)
+
+
+def test_deconvolve_pairs_measure_the_blurred_scene_and_keep_it_sharp():
+    from lift_dl.data import SyntheticPairs
+    from lift_dl.recon.deconv import blur
+    g = LiftGeometry.preset("lift7_limited", image_size=32)
+    psf = np.outer(np.hanning(7), np.hanning(5)) + 1e-3
+    sharp = SyntheticPairs(g, "transient", None, length=4, seed=3)
+    blurred = SyntheticPairs(g, "transient", None, length=4, seed=3, psf=psf)
+    y0, x0 = sharp.batch(range(4))
+    y1, x1 = blurred.batch(range(4))
+    assert torch.equal(x0, x1)                                          # the targets stay sharp
+    want = LiftOperator(g).A(blur(x1, psf.astype(np.float32)))
+    assert torch.allclose(y1, want, atol=1e-6) and not torch.allclose(y0, y1, atol=1e-3)
+
+
+def test_deconvolve_needs_a_calibrated_camera_and_is_part_of_a_files_provenance(tmp_path):
+    from lift_dl.data import generate_splits, read_info
+    from lift_dl.data.generate import camera_psf
+    with pytest.raises(ValueError, match="deconvolve needs a capture camera with a calibration"):
+        camera_psf({"preset": "lift7_limited", "image_size": 32})
+    cfg = {"source": {"name": "transient"}, "camera": {"preset": "lift7_limited", "image_size": 32},
+           "noise": None, "n_val": 2, "splits": ["val"], "output": str(tmp_path / "d"), "workers": 0,
+           "progress": False}
+    generate_splits(cfg)
+    assert "deconvolve" not in read_info(tmp_path / "d" / "val.h5")    # files without it read as before
+    from omegaconf import OmegaConf
+    from lift_dl.train.data import check_provenance
+    run_cfg = OmegaConf.create({"noise": {"photons": None}, "seed": 0, "source": {"name": "transient"},
+                                "data": {"deconvolve": True}})
+    with pytest.raises(ValueError, match="deconvolve=False"):
+        check_provenance(tmp_path / "d" / "val.h5", read_info(tmp_path / "d" / "val.h5"), run_cfg)
+
+
+def test_refine_pulls_a_learned_output_towards_its_data():
+    from lift_dl.infer.reconstructor import Reconstructor
+    g = LiftGeometry.preset("lift7_limited", image_size=32)
+    op = LiftOperator(g)
+    truth = torch.zeros(3, 32, 32)
+    truth[:, 10:20, 12:16] = 1.0
+    y = op.A(truth)
+
+    class Blurry(Reconstructor):        # a backend whose output is too smooth and too dim
+        def solve(self, y):
+            return torch.full((y.shape[0], 32, 32), float(truth.mean()))
+
+    def residual(cube):
+        return float((op.A(torch.from_numpy(cube)) - y).norm() / y.norm())
+
+    plain = residual(Blurry(g, progress=False)(y.numpy()))
+    refined = [residual(Blurry(g, progress=False, refine=k)(y.numpy())) for k in (3, 20)]
+    assert refined[0] < 0.8 * plain and refined[1] < refined[0]
+    with pytest.raises(ValueError, match="refine must be a nonnegative integer"):
+        Blurry(g, refine=-1)
+    with pytest.raises(ValueError, match="refine_weight must be finite"):
+        Blurry(g, refine=2, refine_weight=float("nan"))

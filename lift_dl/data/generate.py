@@ -7,6 +7,9 @@ The config is a mapping (a Hydra DictConfig or a dict) with:
   ``geometry`` defaults to the camera config; pairs are split by a seeded shuffle).
 * ``camera``: a camera config (``LiftGeometry.from_dict`` form).
 * ``noise``: ``{photons, read_noise, background}``; ``photons: null`` is noiseless.
+* ``deconvolve`` (default false): scenes are blurred by the capture camera's calibrated
+  PSF (:func:`lift_dl.io.capture.calibration_psf`) before they are measured; the images
+  stored stay sharp. Needs ``camera.calibration``.
 * ``n_train``, ``n_val``, ``n_test``: sample counts of the splits named in ``splits``
   (default all three); each must be >= 1.
 * ``seed``, ``output`` (folder: ``<output>/<split>.h5``), ``batch_size`` (samples per
@@ -38,12 +41,13 @@ from ..progress import tqdm
 from ..geometry import LiftGeometry
 from ..operator import LiftOperator
 from .monitor import read_capture, write_capture
+from ..recon.deconv import blur
 from .noise import NoiseModel, simulate
 from .sources import SPLITS, make_source
 from .store import DatasetWriter
 
 _KEYS = {"source", "camera", "noise", "n_train", "n_val", "n_test", "seed", "output", "splits",
-         "batch_size", "workers", "sensor_lines", "progress"}
+         "batch_size", "workers", "sensor_lines", "progress", "deconvolve"}
 
 
 def _plain(cfg) -> dict[str, Any]:
@@ -70,9 +74,9 @@ class _Blocks(Dataset):
     """Block b of a split: (images, sinograms, labels[, sensor lines]) tensors."""
 
     def __init__(self, source, geometry: LiftGeometry, noise: NoiseModel, n: int, batch: int, seed: int,
-                 split: int, sensor: bool):
+                 split: int, sensor: bool, psf=None):
         self.source, self.geometry, self.noise, self.n, self.batch = source, geometry, noise, n, batch
-        self.seed, self.split, self.sensor = seed, split, sensor
+        self.seed, self.split, self.sensor, self.psf = seed, split, sensor, psf
         self._op = None
 
     def __len__(self) -> int:
@@ -84,12 +88,23 @@ class _Blocks(Dataset):
         rng, gen = block_seeds(self.seed, self.split, b)
         images, labels = self.source.sample(min(self.batch, self.n - b * self.batch), rng)
         images = self.geometry.visible(images)
-        meas = simulate(self._op, images, self.noise, gen, sensor_lines=self.sensor)
+        seen = images if self.psf is None else blur(torch.from_numpy(images), self.psf).numpy()
+        meas = simulate(self._op, seen, self.noise, gen, sensor_lines=self.sensor)
         meas = meas if self.sensor else (meas,)
         return (torch.from_numpy(images), meas[0], torch.from_numpy(labels), *meas[1:])
 
     def __getstate__(self):
         return {**self.__dict__, "_op": None}
+
+
+def camera_psf(camera: Mapping) -> np.ndarray:
+    """The calibrated PSF (h, w) of a capture camera config (``camera.calibration``), for
+    ``deconvolve``: the time-resolved one, as the transient captures are deconvolved with."""
+    from ..io.capture import calibration_psf
+    if not camera.get("calibration"):
+        raise ValueError("deconvolve needs a capture camera with a calibration (camera=capture_dof, "
+                         "camera.calibration=PATH); this camera has no PSF")
+    return calibration_psf(camera["calibration"], transient=True, stage="deconvolve")
 
 
 def generate_splits(cfg: Mapping) -> dict[str, Path]:
@@ -141,13 +156,16 @@ def generate_splits(cfg: Mapping) -> dict[str, Path]:
             at += counts[s]
         return paths
 
+    psf = camera_psf(cfg["camera"]) if cfg.get("deconvolve") else None
+    if psf is not None:
+        extra["deconvolve"] = True
     source = make_source(name, geometry.image_size, **src_cfg)
     per_split = {s: source.for_split(s) for s in splits}
     sensor = bool(cfg.get("sensor_lines", False))
     for s in splits:
         src, n = per_split[s], counts[s]
         attrs = {"noise": noise.to_dict(), "source": src.describe(), **extra}
-        blocks = _Blocks(src, geometry, noise, n, batch, seed, SPLITS.index(s), sensor)
+        blocks = _Blocks(src, geometry, noise, n, batch, seed, SPLITS.index(s), sensor, psf)
         loader = DataLoader(blocks, batch_size=None, num_workers=min(workers, len(blocks)))
         with DatasetWriter(paths[s], n, geometry, attrs, s, sensor) as w, \
                 tqdm(total=n, desc=f"{s} ({name})", unit="samples", disable=not progress) as bar:

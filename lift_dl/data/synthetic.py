@@ -22,6 +22,7 @@ from torch.utils.data import Dataset
 
 from ..geometry import LiftGeometry
 from ..operator import LiftOperator
+from ..recon.deconv import blur
 from .noise import NoiseModel
 from .sources import ImageSource, make_source
 
@@ -36,11 +37,13 @@ class SyntheticPairs(Dataset):
         length: number of items per epoch.
         seed: base seed.
         with_labels: items are (measurement, image, label).
+        psf: a 2D PSF (h, w) that blurs each scene before it is measured while the image
+            stays sharp (a model trained on such pairs outputs the deconvolved image), or None.
     """
 
     def __init__(self, geometry: LiftGeometry, source: ImageSource | str | dict[str, Any],
                  noise: NoiseModel | dict | None = None, length: int = 10000, seed: int = 0,
-                 with_labels: bool = False):
+                 with_labels: bool = False, psf=None):
         if not isinstance(geometry, LiftGeometry):
             raise TypeError(f"geometry must be a LiftGeometry, got {type(geometry).__name__}")
         if isinstance(source, str):
@@ -60,6 +63,7 @@ class SyntheticPairs(Dataset):
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
         self.geometry, self.source, self.length, self.seed = geometry, source, int(length), int(seed)
         self.with_labels, self.epoch = bool(with_labels), 0
+        self.psf = None if psf is None else torch.as_tensor(np.asarray(psf, dtype=np.float32))
         self._op: LiftOperator | None = None
 
     @property
@@ -89,7 +93,7 @@ class SyntheticPairs(Dataset):
         images = self.geometry.visible(images)
         x = torch.from_numpy(images)
         with torch.no_grad():
-            clean = self.op.A(x)
+            clean = self.op.A(x if self.psf is None else blur(x, self.psf))
             if self.noise.noiseless:
                 meas = clean
             else:   # one noise stream per item, so item i never depends on its batch mates

@@ -9,9 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..geometry import LiftGeometry
-
-#: The authors crop their time-resolved PSF to its centre before Richardson-Lucy.
-TD_PSF_MARGIN = 19
+from ..io.capture import TD_PSF_MARGIN, calibration_psf  # noqa: F401  (TD_PSF_MARGIN: re-exported)
 
 
 def parse_rows(text: str | None, total: int, flag: str = "--rows") -> slice:
@@ -75,12 +73,7 @@ def file_geometry(path: str | Path) -> LiftGeometry | None:
 def capture_psf(capture, stage: str = "--deconvolve") -> np.ndarray:
     """The PSF (H, W) to deconvolve a capture's cube with: the time-resolved one (cropped by
     :data:`TD_PSF_MARGIN`, as the authors) for a transient capture that has it, else ``psf``."""
-    calib = capture.calibration
-    if capture.transient and calib.td_psf is not None:
-        return calib.td_psf[TD_PSF_MARGIN:-TD_PSF_MARGIN, TD_PSF_MARGIN:-TD_PSF_MARGIN]
-    if calib.psf is None:
-        raise ValueError(f"calibration {calib.source} has no PSF for {stage}")
-    return calib.psf
+    return calibration_psf(capture.calibration, capture.transient, stage)
 
 
 def close(data) -> None:

@@ -106,6 +106,10 @@ class Reconstructor:
             or None for all.
         psf: 2D PSF for Richardson-Lucy after the reconstruction, or None.
         rl_iterations: Richardson-Lucy iterations (the authors use 10).
+        refine: data-consistency iterations after the backend (before Richardson-Lucy):
+            FISTA-L1 at ``refine_weight``, x >= 0, warm-started from the backend's images,
+            so a learned output is pulled towards what its data say (0: none).
+        refine_weight: the L1 weight of those iterations (relative to each frame's data scale).
         dtype: float32 or float64.
         progress: show a tqdm bar over frames.
 
@@ -116,13 +120,19 @@ class Reconstructor:
     name = "base"
 
     def __init__(self, geometry: LiftGeometry, *, chunk: int = 32, support=None, measured=None, psf=None,
-                 rl_iterations: int = 10, dtype=torch.float32, progress: bool = True):
+                 rl_iterations: int = 10, dtype=torch.float32, progress: bool = True, refine: int = 0,
+                 refine_weight: float = 1e-3):
         if not isinstance(geometry, LiftGeometry):
             raise TypeError(f"a Reconstructor needs a LiftGeometry, got {type(geometry).__name__}")
         if isinstance(chunk, bool) or int(chunk) != chunk or chunk < 1:
             raise ValueError(f"chunk must be a positive integer, got {chunk}")
         if int(rl_iterations) != rl_iterations or rl_iterations < 0:
             raise ValueError(f"rl_iterations must be a nonnegative integer, got {rl_iterations}")
+        if isinstance(refine, bool) or int(refine) != refine or refine < 0:
+            raise ValueError(f"refine must be a nonnegative integer (iterations), got {refine!r}")
+        if not (math.isfinite(refine_weight) and refine_weight >= 0):
+            raise ValueError(f"refine_weight must be finite and >= 0, got {refine_weight!r}")
+        self.refine, self.refine_weight = int(refine), float(refine_weight)
         if dtype not in (torch.float32, torch.float64):
             raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
         self.geometry, self.chunk, self.dtype = geometry, int(chunk), dtype
@@ -190,6 +200,9 @@ class Reconstructor:
                 t0 = time.perf_counter()
                 with torch.no_grad():
                     x = self.solve(y)
+                    if self.refine:
+                        x = fista(self.op, y, reg="l1", weight=self.refine_weight, max_iter=self.refine, tol=0.0,
+                                  x0=x.to(y.dtype))[0]
                     if self.psf is not None and self.rl_iterations:
                         x = richardson_lucy(x, self.psf, n_iter=self.rl_iterations)
                 stats.solve_seconds += time.perf_counter() - t0

@@ -443,6 +443,22 @@ def capture_geometry(calibration, shear: float = 0.0, sensor_length: int = 1344,
                          resample_windows=resample_windows).geometry
 
 
+#: The authors crop their time-resolved PSF to its centre before Richardson-Lucy.
+TD_PSF_MARGIN = 19
+
+
+def calibration_psf(calibration, transient: bool = True, stage: str = "--deconvolve") -> np.ndarray:
+    """The PSF (H, W) of a calibration (a path or :class:`CameraCalibration`): the time-resolved
+    one cropped by :data:`TD_PSF_MARGIN` (as the authors) for transient data when it has one,
+    else ``PSF``; raises, naming ``stage``, when it has none."""
+    calib = load_calibration(calibration) if isinstance(calibration, (str, Path)) else calibration
+    if transient and calib.td_psf is not None:
+        return calib.td_psf[TD_PSF_MARGIN:-TD_PSF_MARGIN, TD_PSF_MARGIN:-TD_PSF_MARGIN]
+    if calib.psf is None:
+        raise ValueError(f"calibration {calib.source} has no PSF for {stage}")
+    return calib.psf
+
+
 def layout_for(geometry: LiftGeometry, calibration: CameraCalibration, sensor_length: int) -> CaptureLayout:
     """The :class:`CaptureLayout` of ``calibration`` that builds ``geometry`` (a model's camera),
     its shear recovered from the sub-image centres (raw-pixel windows, ``cntx_depth`` unused);

@@ -10,6 +10,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import Dataset
 
 from ..data import LiftDataset, NoiseModel, SyntheticPairs, generate_splits, read_info
+from ..data.generate import camera_psf
 from ..geometry import LiftGeometry
 from .distributed import DistContext, barrier
 
@@ -42,8 +43,10 @@ def check_provenance(path: Path, info: dict, cfg: DictConfig) -> None:
     if source == "captured" or cfg.source.name == "captured":
         return  # a capture's file records how it was captured, not a noise model
     ours = {"noise": NoiseModel.from_dict(OmegaConf.to_container(cfg.noise, resolve=True)).to_dict(),
-            "seed": int(cfg.seed), "source": cfg.source.name}       # source=NAME picks the group
-    theirs = {"noise": info.get("noise"), "seed": info.get("seed"), "source": source}
+            "seed": int(cfg.seed), "source": cfg.source.name,       # source=NAME picks the group
+            "deconvolve": bool(cfg.data.get("deconvolve", False))}
+    theirs = {"noise": info.get("noise"), "seed": info.get("seed"), "source": source,
+              "deconvolve": bool(info.get("deconvolve", False))}
     diff = []
     for key in ours:
         if theirs[key] is None or theirs[key] == ours[key]:
@@ -80,6 +83,7 @@ def build_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path, ctx: Di
                          "noise": OmegaConf.to_container(cfg.noise, resolve=True),
                          "seed": int(cfg.seed), "output": str(folder), "splits": missing,
                          "progress": bool(cfg.trainer.progress), "workers": int(data.get("gen_workers", 2)),
+                         "deconvolve": bool(data.get("deconvolve", False)),
                          **{f"n_{s}": counts[s] for s in missing}})
     barrier(ctx)
     for s in splits:
@@ -93,7 +97,9 @@ def build_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path, ctx: Di
     if data.on_the_fly:
         train: Dataset = SyntheticPairs(geometry, OmegaConf.to_container(cfg.source, resolve=True),
                                         OmegaConf.to_container(cfg.noise, resolve=True),
-                                        length=int(data.n_train), seed=int(cfg.seed))
+                                        length=int(data.n_train), seed=int(cfg.seed),
+                                        psf=camera_psf(OmegaConf.to_container(cfg.camera, resolve=True))
+                                        if data.get("deconvolve") else None)
     else:
         train = LiftDataset(folder / "train.h5", geometry=geometry)
         train.check_finite(progress=ctx.is_main and bool(cfg.trainer.progress))  # every rank: none waits
