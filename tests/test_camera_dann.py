@@ -181,3 +181,25 @@ def test_refine_pulls_a_learned_output_towards_its_data():
         Blurry(g, refine=-1)
     with pytest.raises(ValueError, match="refine_weight must be finite"):
         Blurry(g, refine=2, refine_weight=float("nan"))
+
+
+def test_report_and_reconstruct_refine_the_dann_towards_its_data(tmp_path, capsys):
+    import csv
+    from lift_dl.cli import main as lift
+    from lift_dl.export import export_onnx
+    from test_camera import _synthetic_capture, tiny_model
+    calib, _, lay = _synthetic_capture(tmp_path)
+    export_onnx(tiny_model(lay.geometry), tmp_path / "m.onnx")
+    assert lift(["report", "captures", "--model", str(tmp_path / "m.onnx"), "--captures", str(tmp_path),
+                 "--output", str(tmp_path / "out"), "--threads", "1", "--refine", "5"]) == 0
+    rows = list(csv.DictReader(open(tmp_path / "out" / "captures.csv")))
+    got = {(r["method"], r["metric"]): float(r["value"]) for r in rows if r["capture"] == "LinearFiber"}
+    assert {m for m, _ in got} == {"fista", "fista_rl", "dann", "dann_rl", "dann_dc", "dann_dc_rl"}
+    assert got[("dann_dc", "data_residual")] < 0.9 * got[("dann", "data_residual")]   # an untrained DANN
+    assert "DANN + DC" in (tmp_path / "out" / "captures.md").read_text()
+    base = ["reconstruct", "--input", str(tmp_path / "LinearFiber.mat"), "--calibration", str(calib),
+            "--output", str(tmp_path / "c.h5"), "--quiet", "--refine", "2"]
+    with pytest.raises(SystemExit):
+        lift(base)                                     # fista
+    assert "--refine applies to the learned methods" in capsys.readouterr().err
+    assert lift(base + ["--method", "onnx", "--model", str(tmp_path / "m.onnx")]) == 0

@@ -40,7 +40,8 @@ FIT_THRESHOLD = 0.3
 def check_args(args) -> None:
     """Every argument checked before any work: one clear error naming the option."""
     for flag, value, low in (("--iterations", args.iterations, 1), ("--rl-iterations", args.rl_iterations, 1),
-                             ("--chunk", args.chunk, 1), ("--threads", args.threads, 1)):
+                             ("--chunk", args.chunk, 1), ("--threads", args.threads, 1),
+                             ("--refine", args.refine, 0)):
         if value is not None and value < low:
             raise ValueError(f"{flag} must be >= {low}, got {value}")
     if args.weight is not None and not (args.weight >= 0 and np.isfinite(args.weight)):
@@ -50,6 +51,8 @@ def check_args(args) -> None:
                  if v is not None]
         if given:
             raise ValueError(f"{', '.join(given)} apply to --method fista only, not {args.method}")
+    if args.refine and args.method not in LEARNED:
+        raise ValueError(f"--refine applies to the learned methods ({', '.join(sorted(LEARNED))}), not {args.method}")
     if args.shear not in (None, "auto"):
         try:
             float(args.shear)
@@ -182,6 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--deconvolve", action="store_true", help="Richardson-Lucy with the calibrated PSF")
     p.add_argument("--rl-iterations", type=int, default=10)
     p.add_argument("--psf", help="2D PSF .npy for --deconvolve on frame files")
+    p.add_argument("--refine", type=int, default=0, help="--method onnx/torch: K data-consistency iterations "
+                   "after the network (FISTA-L1 warm-started from its output; lowers the data residual)")
     p.add_argument("--montage", help="PNG montage of selected frames and the projections")
     p.add_argument("--chunk", type=int, default=64, help="time rows per reconstruction chunk")
     p.add_argument("--shear", help="captures: refocus shear in pixels per lenslet step, or 'auto' "
@@ -229,8 +234,9 @@ def _run(args) -> dict:
     options = dict(chunk=args.chunk, support=support, measured=job["measured"], psf=job["psf"],
                    rl_iterations=args.rl_iterations, progress=not args.quiet)
     if args.method in LEARNED:
-        options.update(model=args.model, **({"threads": args.threads} if args.method == "onnx" else {}))
-        notes.update(model=str(args.model))
+        options.update(model=args.model, refine=args.refine,
+                       **({"threads": args.threads} if args.method == "onnx" else {}))
+        notes.update(model=str(args.model), refine=args.refine)
     if args.method == "fista":
         reg = args.reg or ("l1" if is_capture else "tv")
         weight = 1e-3 if args.weight is None else args.weight

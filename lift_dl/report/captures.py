@@ -5,7 +5,9 @@ each file's own), reconstructed through the same capture pipeline as ``lift reco
 at the model's camera (:func:`lift_dl.io.layout_for`, so a model of another calibration
 is refused): FISTA-L1 with the authors' settings (30 iterations for a volume, 50 for a
 line, weight 1e-3), FISTA + Richardson-Lucy (10 iterations, the calibrated PSF), the
-DANN (onnxruntime) and DANN + Richardson-Lucy. Writes ``captures.csv`` (capture, method,
+DANN (onnxruntime) and DANN + Richardson-Lucy; with ``refine=K`` also DANN + K
+data-consistency iterations (``dann_dc``: FISTA-L1 warm-started from the DANN) and that
++ RL. Writes ``captures.csv`` (capture, method,
 metric, value), ``captures.md`` and one PNG per capture (selected frames, the maximum
 intensity projection, the time-of-peak map per method).
 
@@ -41,7 +43,9 @@ from ..recon import richardson_lucy
 from .montage import finish_figure, pick_frames, summarize
 
 METHODS = ("fista", "fista_rl", "dann", "dann_rl")
-LABELS = {"fista": "FISTA-L1", "fista_rl": "FISTA + RL", "dann": "DANN", "dann_rl": "DANN + RL"}
+REFINED = ("dann_dc", "dann_dc_rl")
+LABELS = {"fista": "FISTA-L1", "fista_rl": "FISTA + RL", "dann": "DANN", "dann_rl": "DANN + RL",
+          "dann_dc": "DANN + DC", "dann_dc_rl": "DANN + DC + RL"}
 
 
 # ------------------------------------------------------------------ figures
@@ -147,8 +151,9 @@ def capture_kind(path: Path) -> str:
 
 # ----------------------------------------------------------------- running
 def reconstruct_capture(path: Path, calibration, model: str, *, rows: slice | None = None,
-                        fista_iterations: int | None = None, threads: int = 2, progress: bool = False):
-    """Every method on one capture at the model's camera.
+                        fista_iterations: int | None = None, threads: int = 2, progress: bool = False,
+                        refine: int = 0):
+    """Every method on one capture at the model's camera (``refine`` > 0 adds :data:`REFINED`).
 
     Returns ``(cubes {method: (T, N, N)}, figures {method: {metric: value}}, info)``."""
     capture = load_capture(path, calibration)
@@ -171,6 +176,9 @@ def reconstruct_capture(path: Path, calibration, model: str, *, rows: slice | No
                                           chunk=chunk, progress=progress),
               "dann": make_reconstructor("onnx", lay.geometry, model=model, threads=threads, chunk=chunk,
                                          progress=progress)}
+    if refine:
+        recons["dann_dc"] = make_reconstructor("onnx", lay.geometry, model=model, threads=threads, chunk=chunk,
+                                               progress=progress, refine=refine)
     cubes, seconds = {}, {}
     before = torch.get_num_threads()
     torch.set_num_threads(1)             # small per-frame ops: one thread ran fastest on 2 busy cores
@@ -188,7 +196,7 @@ def reconstruct_capture(path: Path, calibration, model: str, *, rows: slice | No
             seconds[f"{name}_rl"] = seconds[name] + time.perf_counter() - t
         kind = capture_kind(Path(path))
         figures = {}
-        for m in METHODS:
+        for m in (m for m in METHODS + REFINED if m in cubes):
             cube = cubes[m]
             f = {"data_residual": data_residual(op, cube, sino), "ms_per_frame": 1e3 * seconds[m] / len(sino),
                  "s_per_capture": seconds[m]}
@@ -201,13 +209,14 @@ def reconstruct_capture(path: Path, calibration, model: str, *, rows: slice | No
             figures[m] = f
     finally:
         torch.set_num_threads(before)
-    info = {"rows": len(sino), "preprocess_s": prep, "shear": lay.shear, "kind": kind,
+    info = {"rows": len(sino), "preprocess_s": prep, "shear": lay.shear, "kind": kind, "refine": int(refine),
             "calibration": capture.calibration.source, "camera": lay.geometry.name}
     return cubes, figures, info
 
 
 def save_capture_png(cubes: dict[str, np.ndarray], path: Path, title: str, n_frames: int = 3) -> Path:
-    """Methods as rows; selected frames, the MIP and the time-of-peak map as columns."""
+    """Methods (those of :data:`METHODS` and :data:`REFINED` in ``cubes``) as rows; selected
+    frames, the MIP and the time-of-peak map as columns."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -215,8 +224,9 @@ def save_capture_png(cubes: dict[str, np.ndarray], path: Path, title: str, n_fra
     frames = pick_frames(energy, n_frames)
     transient = cubes["fista"].shape[0] > 1
     cols = len(frames) + (2 if transient else 0)
-    fig, axes = plt.subplots(len(METHODS), cols, figsize=(2.3 * cols, 2.4 * len(METHODS)), squeeze=False)
-    for i, m in enumerate(METHODS):
+    methods = [m for m in METHODS + REFINED if m in cubes]
+    fig, axes = plt.subplots(len(methods), cols, figsize=(2.3 * cols, 2.4 * len(methods)), squeeze=False)
+    for i, m in enumerate(methods):
         cube = cubes[m]
         _, mip, peak = summarize(cube)
         panels = [(cube[k], f"row {k}") for k in frames]
@@ -244,7 +254,7 @@ def find_captures(folder: Path) -> list[Path]:
 
 
 def run(model: str, captures: str, output: str, *, rows: str | None = None, every: int = 1, threads: int = 2,
-        progress: bool = True) -> list[dict]:
+        progress: bool = True, refine: int = 0) -> list[dict]:
     """Write captures.csv / .md / PNGs for every capture under ``captures``; returns the rows."""
     from tqdm.auto import tqdm
     from ..infer.flow import parse_rows
@@ -253,6 +263,8 @@ def run(model: str, captures: str, output: str, *, rows: str | None = None, ever
         raise ValueError(f"--model {model} does not exist")
     calib_path = folder / "Calib_Res.mat"
     calibration = load_calibration(calib_path) if calib_path.is_file() else None
+    if isinstance(refine, bool) or int(refine) != refine or refine < 0:
+        raise ValueError(f"--refine must be an integer >= 0, got {refine}")
     out.mkdir(parents=True, exist_ok=True)
     table, infos = [], {}
     for path in tqdm(find_captures(folder), desc="captures", unit="capture", disable=not progress):
@@ -261,7 +273,8 @@ def run(model: str, captures: str, output: str, *, rows: str | None = None, ever
             raise ValueError(f"--every must be a positive integer, got {every}")
         sel = parse_rows(rows, n_rows) if rows else slice(0, n_rows)
         sel = slice(sel.start, sel.stop, int(every))
-        cubes, figures, info = reconstruct_capture(path, calibration, model, rows=sel, threads=threads)
+        cubes, figures, info = reconstruct_capture(path, calibration, model, rows=sel, threads=threads,
+                                                   refine=refine)
         infos[path.stem] = info
         save_capture_png(cubes, out / f"{path.stem}.png",
                          f"{path.stem} ({info['rows']} rows, shear {info['shear']:g}): {Path(model).name}")
@@ -283,16 +296,19 @@ def markdown(table: list[dict], infos: dict, model: str) -> str:
              "Richardson-Lucy (10 iterations, calibrated PSF), the DANN (onnxruntime) and DANN + RL. The data "
              "residual of the + RL columns compares the deconvolved image's projection with the blurred data "
              "(RL removes the PSF on purpose): it is not a fit figure. ms per frame and seconds are for the "
-             "rows reconstructed (+ RL includes the reconstruction before it).", ""]
+             "rows reconstructed (+ RL includes the reconstruction before it). DANN + DC: the DANN followed "
+             "by K FISTA-L1 iterations warm-started from it (data consistency).", ""]
     for cap, info in infos.items():
+        methods = METHODS + (REFINED if info.get("refine") else ())
         lines += [f"## {cap}", "", f"{info['rows']} time rows, shear {info['shear']:g}, calibration "
-                  f"{info['calibration']}; preprocessing {info['preprocess_s']:.2f} s", "",
-                  "| metric | " + " | ".join(LABELS[m] for m in METHODS) + " |",
-                  "|---|" + "---|" * len(METHODS)]
+                  f"{info['calibration']}; preprocessing {info['preprocess_s']:.2f} s"
+                  + (f"; DANN + DC: {info['refine']} iterations" if info.get("refine") else ""), "",
+                  "| metric | " + " | ".join(LABELS[m] for m in methods) + " |",
+                  "|---|" + "---|" * len(methods)]
         metrics = list(dict.fromkeys(r["metric"] for r in table if r["capture"] == cap))
         for k in metrics:
             vals = {r["method"]: r["value"] for r in table if r["capture"] == cap and r["metric"] == k}
             lines.append(f"| {k} | " + " | ".join(f"{vals[m]:.4g}" if isinstance(vals[m], float)
-                                                  else str(vals[m]) for m in METHODS) + " |")
+                                                  else str(vals[m]) for m in methods) + " |")
         lines += ["", f"![{cap}]({cap}.png)", ""]
     return "\n".join(lines)

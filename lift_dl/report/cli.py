@@ -29,6 +29,8 @@ def main(argv: list[str]) -> int:
     cp.add_argument("--rows", help="time rows a:b of every capture (default all)")
     cp.add_argument("--every", type=int, default=1, help="reconstruct every k-th of those rows (default 1: all)")
     cp.add_argument("--threads", type=int, default=2, help="onnxruntime threads")
+    cp.add_argument("--refine", type=int, default=0, help="also DANN + K data-consistency iterations "
+                    "(FISTA-L1 warm-started from the DANN), with and without RL")
     ge = sub.add_parser("generalisation", help="learned models and tuned FISTA-TV on scenes no model trains on")
     ge.add_argument("--model", action="append", required=True, help="a training checkpoint (repeat for more)")
     ge.add_argument("--output", required=True, help="folder for generalisation.csv/.md/.png")
@@ -53,7 +55,7 @@ def main(argv: list[str]) -> int:
         elif args.what == "captures":
             from .captures import run as run_captures
             rows = run_captures(args.model, args.captures, args.output, rows=args.rows, every=args.every,
-                                threads=args.threads)
+                                threads=args.threads, refine=args.refine)
             print(f"{len({r['capture'] for r in rows})} captures, {len(rows)} figures -> {args.output}/captures.csv, "
                   "captures.md and one PNG per capture")
         elif args.what == "generalisation":
