@@ -14,14 +14,7 @@ from lift_dl.geometry import LiftGeometry
 from lift_dl.operator import LiftOperator
 from lift_dl.train.evaluation import score, split_groups
 from lift_dl.train.losses import SupervisedLoss
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+from test_camera import one_thread  # noqa: F401  (autouse: torch at one thread)
 
 
 def test_blank_frames_are_scored_apart_not_averaged_in_db():
