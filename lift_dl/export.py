@@ -192,6 +192,9 @@ class OnnxModel:
         options = ort.SessionOptions()
         if self.threads:
             options.intra_op_num_threads = int(self.threads)
+        # Worker threads sleep between ops instead of spinning: on a busy 2-core machine spinning
+        # burnt 1-2 of the 4-5 CPU-seconds of a 1016-row capture (README, real camera).
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         available = ort.get_available_providers()
         providers = list(self.providers or [q for q in ("CUDAExecutionProvider", "CPUExecutionProvider")
                                             if q in available])
