@@ -196,3 +196,15 @@ def test_report_and_reconstruct_refine_the_dann_towards_its_data(tmp_path, capsy
         lift(base)                                     # fista
     assert "--refine applies to the learned methods" in capsys.readouterr().err
     assert lift(base + ["--method", "onnx", "--model", str(tmp_path / "m.onnx")]) == 0
+
+
+def test_deconvolved_training_uses_the_psf_the_captures_are_deconvolved_with():
+    from test_camera import DOF, needs_data
+    if not (DOF / "Calib_Res.mat").is_file():
+        pytest.skip(needs_data.kwargs["reason"])
+    from lift_dl.data.generate import camera_psf
+    from lift_dl.infer.flow import capture_psf
+    from lift_dl.io import load_capture
+    cap = load_capture(DOF / "LinearFiber" / "LinearFiber.mat", DOF / "Calib_Res.mat")
+    np.testing.assert_array_equal(camera_psf({"calibration": str(DOF / "Calib_Res.mat"), "shear": 4.3}),
+                                  capture_psf(cap))
