@@ -208,7 +208,9 @@ class LiftGeometry:
         ``angle_range`` in degrees; a range spanning 180 deg is half-open; resampling
         off by default where views come too close to 90 deg, see :meth:`uniform`),
         ``lift7_dof`` and ``lift7_depth`` (the authors' calibrated arrangements,
-        mapped by :func:`author_angle_to_theta`). Extra keyword arguments are fields.
+        mapped by :func:`author_angle_to_theta`), ``nlos`` (``n_views`` = 7 k sampling [0, 180):
+        the 7 lenslets at 180 i / n_views deg, turned k times by 180 / k deg, the NLOS camera of
+        :func:`lift_dl.nlos.wall.nlos_geometry`). Extra keyword arguments are fields.
         """
         if name == "lift7_limited":
             return cls.uniform(7, (-45.0, 45.0), image_size, name=name, **kwargs)
@@ -221,6 +223,13 @@ class LiftGeometry:
         if name in AUTHOR_ANGLES:
             angles = tuple(author_angle_to_theta(a) for a in AUTHOR_ANGLES[name])
             return cls(image_size=image_size, angles_deg=angles, name=name, **kwargs)
+        if name == "nlos":     # Supplementary Note 6.2: a 7-lenslet camera turned n_views / 7 times
+            n = kwargs.pop("n_views", 14)
+            if isinstance(n, bool) or int(n) != n or n < 7 or n % 7:
+                raise ValueError(f"views must be a multiple of 7 (one 7-lenslet camera turned k times), got {n}")
+            base = cls(image_size=image_size, angles_deg=tuple(180.0 * i / n for i in range(7)), name="nlos7",
+                       **kwargs)
+            return base.with_rotations(int(n) // 7) if n > 7 else base
         raise ValueError(f"unknown geometry preset {name!r}; known: {sorted(PRESETS)}")
 
     @classmethod
@@ -470,7 +479,7 @@ ARRANGEMENTS = {
     "rot3": {"angle_range": (-45.0, 45.0), "rotations": 3},
 }
 
-PRESETS = ("lift7_limited", "lift7_full", "uniform", *AUTHOR_ANGLES)
+PRESETS = ("lift7_limited", "lift7_full", "uniform", *AUTHOR_ANGLES, "nlos")
 
 
 #: Fields that follow from the others when left unset (named only when nothing else differs).

@@ -13,6 +13,7 @@ in [0, 1] and labels int64 (n,), and is built by :func:`make_source`:
 ``cameraman``       scikit-image's cameraman photograph (evaluation image)
 ``captured``        displayed images of a monitor capture (:mod:`lift_dl.data.monitor`)
 ``transient``       light-in-flight-like frames: fibres, pulses, spots (:mod:`lift_dl.data.transient`)
+``nlos_wall``       instantaneous relay-wall images of hidden scenes (:mod:`lift_dl.data.nlos_wall`)
 ==================  ============================================================
 
 The 28 x 28 sources (digits, garments, MNIST, FashionMNIST) are shown in the N x N
@@ -295,6 +296,7 @@ class MixSource(ImageSource):
 
 def _registry() -> dict[str, tuple[type, dict]]:
     from .monitor import CapturedSource   # imported here: torch-free until a source is built
+    from .nlos_wall import NlosWallSource
     from .transient import TransientSource
     return {
         "mnist_style": (DigitSource, {}),
@@ -306,11 +308,12 @@ def _registry() -> dict[str, tuple[type, dict]]:
         "cameraman": (StaticSource, {"name": "cameraman"}),
         "captured": (CapturedSource, {}),
         "transient": (TransientSource, {}),
+        "nlos_wall": (NlosWallSource, {}),
     }
 
 
 SOURCE_NAMES = ("mnist_style", "fashion_style", "mnist", "fashion_mnist", "mix",
-                "shepp_logan", "cameraman", "captured", "transient")
+                "shepp_logan", "cameraman", "captured", "transient", "nlos_wall")
 
 
 def _options(cls: type, fixed: dict) -> set[str]:

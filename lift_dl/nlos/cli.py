@@ -10,7 +10,7 @@ import numpy as np
 
 from .phasor import METHODS
 
-WALL_METHODS = ("fista", "fbp", "truth")
+WALL_METHODS = ("fista", "fbp", "dann", "truth")
 
 
 def _floats(text: str) -> list[float]:
@@ -54,7 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("reconstruct", help="LIFT data -> wall cube -> unwarp -> hidden volume")
     r.add_argument("--input", required=True, help="a `lift nlos simulate` .h5 or the authors' NLOS .mat")
     r.add_argument("--wall", choices=WALL_METHODS, default="fista",
-                   help="wall cube from the LIFT data (fista: FISTA-TV; fbp) or the simulation's own (truth)")
+                   help="wall cube from the LIFT data (fista: FISTA-TV; fbp; dann: the wall-cube DANN of "
+                        "--model) or the simulation's own (truth)")
+    r.add_argument("--model", default=None, help="for --wall dann: an exported .onnx or a training checkpoint .ckpt")
     r.add_argument("--method", choices=METHODS, default="rsd", help="phasor-field reconstruction")
     r.add_argument("--coherence", action="store_true", help="coherence factor (backprojection)")
     r.add_argument("--wavelength", type=float, default=8.0, help="phasor wavelength, voxel sizes")
@@ -78,6 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--dt", type=float, default=10.0, help="time bin, ps")
     w.add_argument("--iterations", type=int, default=30)
     w.add_argument("--tv-weight", type=float, default=0.02)
+    w.add_argument("--wall", default="fista", help="wall methods for LIFT, comma-separated: fista, dann")
+    w.add_argument("--model", default=None,
+                   help="for dann: wall-cube DANN file(s) (.onnx/.ckpt), comma-separated; each view count "
+                        "uses the one made for its camera")
     w.add_argument("--seed", type=int, default=0)
     w.add_argument("--wavelength", type=float, default=4.0, help="phasor wavelength, voxel sizes (>= 2)")
     w.add_argument("--output", required=True, help="folder for nlos_sweep.csv, .md, .png")
@@ -100,9 +106,14 @@ def _reconstruct(args) -> dict:
     out = _output(args.output, (".h5", ".hdf5"))
     if args.montage is not None:
         _output(args.montage, (".png",))
+    if (args.model is not None) != (args.wall == "dann"):
+        raise ValueError("--model goes with --wall dann (and --wall dann needs --model)")
     src = Path(args.input)
     if src.suffix.lower() == ".mat":
         from .capture import load_nlos_capture, reconstruct_capture
+        if args.wall == "dann":
+            raise ValueError("--wall dann reads simulated files (`lift nlos simulate`); a capture's camera "
+                             "(its calibrated disc and sensor bins) needs a DANN trained for it")
         cap = load_nlos_capture(src)
         if args.wall == "truth":
             raise ValueError("a capture has no ground-truth wall cube; use --wall fista or fbp")
@@ -119,7 +130,8 @@ def _reconstruct(args) -> dict:
         sim = read_simulation(src)
         vol, _, notes = reconstruct_simulation(sim, args.wall, args.method, coherence=args.coherence,
                                                wavelength_voxels=args.wavelength, cycles=args.cycles,
-                                               weight=args.tv_weight, iterations=args.iterations, progress=True)
+                                               weight=args.tv_weight, iterations=args.iterations,
+                                               model=args.model, progress=True)
         grid, reference = sim.grid, sim.hidden
     attrs = {"method": args.method, "wall": args.wall, "coherence": bool(args.coherence), "source": str(src),
              **{k: v for k, v in notes.items() if isinstance(v, (int, float, str))}}

@@ -157,6 +157,29 @@ class WallSetup:
                 "n_bins": self.n_bins, "laser_m": list(self.laser3)}
 
 
+def three_bounce(positions: torch.Tensor, points: torch.Tensor, normals: torch.Tensor, albedo: torch.Tensor,
+                 laser: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Weights and lengths of the paths laser spot -> element -> wall point (wall normal +z).
+
+    Shape: positions (P, 3), points and normals (..., S, 3), albedo (..., S), laser (..., 3)
+    -> (weight, length), both (..., S, P); the weight is the module doc's, the length in metres.
+    """
+    to_l = laser[..., None, :] - points                                   # (..., S, 3)
+    r1 = to_l.norm(dim=-1)
+    u1 = to_l / r1[..., None]
+    g1 = albedo * (-u1[..., 2]).clamp_min(0) * (u1 * normals).sum(-1).clamp_min(0) / r1 ** 2
+    d = positions - points[..., None, :]                                  # (..., S, P, 3)
+    r2 = d.norm(dim=-1)
+    u = d / r2[..., None]
+    g = g1[..., None] * (u * normals[..., None, :]).sum(-1).clamp_min(0) * (-u[..., 2]).clamp_min(0) / r2 ** 2
+    return g, r1[..., None] + r2
+
+
+def jitter_sigma_bins(jitter_fwhm: float, dt):
+    """The Gaussian jitter's sigma in bins of ``dt`` (a number or an array of them)."""
+    return jitter_fwhm / dt / (2 * math.sqrt(2 * math.log(2)))
+
+
 def render_transient(scene: Scene, wall: WallSetup, jitter_fwhm: float = JITTER_FWHM,
                      dtype=torch.float64) -> torch.Tensor:
     """Noiseless three-bounce wall transients, (X, Y, T), batched over elements and wall points."""
@@ -165,21 +188,12 @@ def render_transient(scene: Scene, wall: WallSetup, jitter_fwhm: float = JITTER_
     nrm = torch.as_tensor(scene.normals, dtype=dtype)
     alb = torch.as_tensor(scene.albedo, dtype=dtype)
     laser = torch.as_tensor(wall.laser3, dtype=dtype)
-    wall_n = torch.tensor([0.0, 0.0, 1.0], dtype=dtype)
-    to_l = laser - pts                                       # (S, 3)
-    r1 = to_l.norm(dim=-1)
-    g1 = alb * ((to_l / r1[:, None]) @ (-wall_n)).clamp_min(0) \
-        * ((to_l / r1[:, None]) * nrm).sum(-1).clamp_min(0) / r1 ** 2     # (S,)
     n_wall, t_len = pos.shape[0], int(wall.n_bins)
     out = torch.zeros(n_wall * t_len + 1, dtype=dtype)
     step = max(1, (1 << 21) // n_wall)
     for s in range(0, pts.shape[0], step):
-        d = pos[None, :, :] - pts[s:s + step, None, :]       # (b, P, 3) element -> wall point
-        r2 = d.norm(dim=-1)
-        u = d / r2[..., None]
-        g = g1[s:s + step, None] * (u * nrm[s:s + step, None, :]).sum(-1).clamp_min(0) \
-            * (-(u @ wall_n)).clamp_min(0) / r2 ** 2
-        tau = wall.t0 + (r1[s:s + step, None] + r2) / (C * wall.dt)
+        g, length = three_bounce(pos, pts[s:s + step], nrm[s:s + step], alb[s:s + step], laser)
+        tau = wall.t0 + length / (C * wall.dt)
         i0 = tau.floor()
         frac = tau - i0
         i0 = i0.long()
@@ -189,7 +203,71 @@ def render_transient(scene: Scene, wall: WallSetup, jitter_fwhm: float = JITTER_
         out.index_add_(0, idx.reshape(-1), (g * (1 - frac) * ok).reshape(-1))
         out.index_add_(0, torch.where(ok, idx + 1, n_wall * t_len).reshape(-1), (g * frac * ok).reshape(-1))
     cube = out[:-1].reshape(wall.grid, wall.grid, t_len)
-    return gaussian_blur_time(cube, jitter_fwhm / wall.dt / (2 * math.sqrt(2 * math.log(2))))
+    return gaussian_blur_time(cube, jitter_sigma_bins(jitter_fwhm, wall.dt))
+
+
+def _offsets(wall: WallSetup, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Element-to-lattice offsets: dx (E, X) and dy^2 + z^2 (E, Y) (the lattice is separable)."""
+    a = torch.as_tensor(wall.axis(), dtype=points.dtype)
+    return a - points[:, 0:1], (a - points[:, 1:2]) ** 2 + points[:, 2:3] ** 2
+
+
+def path_range(points: torch.Tensor, wall: WallSetup) -> tuple[torch.Tensor, torch.Tensor]:
+    """Shortest and longest path laser spot -> element -> wall point of each element, (E,) m each."""
+    r1 = (torch.as_tensor(wall.laser3, dtype=points.dtype) - points).norm(dim=-1)
+    dx, dyz = _offsets(wall, points)
+    lo = (dx.pow(2).amin(1) + dyz.amin(1)).sqrt()
+    hi = (dx.pow(2).amax(1) + dyz.amax(1)).sqrt()
+    return r1 + lo, r1 + hi
+
+
+def render_frames(points: torch.Tensor, normals: torch.Tensor, albedo: torch.Tensor, sample: torch.Tensor,
+                  wall: WallSetup, bins: torch.Tensor, dt: torch.Tensor,
+                  jitter_fwhm: float = JITTER_FWHM) -> torch.Tensor:
+    """Instantaneous wall images of n scenes, one time bin each: image k equals
+    ``render_transient(scene_k, wall with dt_k)[..., bins_k]`` (same paths, splat, jitter and
+    bin range) without rendering the other bins: only the element-wall pairs whose arrival
+    lies within the jitter kernel of their bin are weighed (found on squared distances).
+
+    Shape: points, normals (E, 3), albedo (E,) and ``sample`` (E,) (the scene, 0..n-1, each
+    element belongs to), bins (n,) integer, dt (n,) seconds -> (n, X, Y) in ``points``' dtype.
+    """
+    dtype, G, n = points.dtype, wall.grid, bins.shape[0]
+    dt = dt.to(dtype)
+    sigma = jitter_sigma_bins(jitter_fwhm, dt) if jitter_fwhm > 0 else torch.zeros_like(dt)
+    half = torch.ceil(4 * sigma)
+    to_l = torch.as_tensor(wall.laser3, dtype=dtype) - points
+    r1 = to_l.norm(dim=-1)
+    u1 = to_l / r1[:, None]
+    g1 = albedo * (-u1[:, 2]).clamp_min(0) * (u1 * normals).sum(-1).clamp_min(0) / r1 ** 2
+    dx, dyz = _offsets(wall, points)
+    rate = 1.0 / (C * dt[sample])                                          # bins per metre, (E,)
+    b = bins.to(dtype)[sample]
+    lo = torch.maximum(b - half[sample] - 1, torch.zeros_like(b))          # splats that reach bin b, inside [0, T-1)
+    hi = torch.minimum(b + half[sample] + 1, torch.full_like(b, int(wall.n_bins) - 1))
+    r_lo = ((lo - wall.t0) / rate - r1).clamp_min(0)                       # the same window in |s - p|, m
+    r_hi = ((hi - wall.t0) / rate - r1).clamp_min(0)
+    q = dx[:, :, None] ** 2 + dyz[:, None, :]                              # |s - p|^2, (E, X, Y)
+    e, i, j = ((q >= (r_lo ** 2)[:, None, None]) & (q < (r_hi ** 2)[:, None, None])).nonzero(as_tuple=True)
+    r2 = q[e, i, j].sqrt()
+    t = wall.t0 + (r1[e] + r2) * rate[e]                                   # arrival bin of each weighed pair
+    a = torch.as_tensor(wall.axis(), dtype=dtype)
+    ddx, ddy, z = dx[e, i], a[j] - points[e, 1], points[e, 2]
+    cos_num = ddx * normals[e, 0] + ddy * normals[e, 1] - z * normals[e, 2]
+    g = g1[e] * cos_num.clamp_min(0) * z / r2 ** 4                        # cos_s = num / r2, cos_p = z / r2, 1 / r2^2
+    i0 = t.floor()
+    frac = t - i0
+    m = b[e] - i0                                                          # bin offset from the splat's first bin
+    s, h = sigma[sample[e]], half[sample[e]]
+    if jitter_fwhm > 0:
+        steps = torch.arange(-int(half.max()), int(half.max()) + 1, dtype=dtype)
+        norm = (torch.exp(-0.5 * (steps / sigma[:, None]) ** 2) * (steps.abs() <= half[:, None])).sum(-1)
+        kernel = lambda k: torch.exp(-0.5 * (k / s) ** 2) * (k.abs() <= h) / norm[sample[e]]  # noqa: E731
+    else:
+        kernel = lambda k: (k == 0).to(dtype)  # noqa: E731
+    w = g * ((1 - frac) * kernel(m) + frac * kernel(m - 1))
+    out = torch.zeros(n * G * G, dtype=dtype)
+    return out.index_add_(0, (sample[e] * G + i) * G + j, w).reshape(n, G, G)
 
 
 def gaussian_blur_time(cube: torch.Tensor, sigma_bins: float) -> torch.Tensor:

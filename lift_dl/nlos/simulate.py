@@ -23,7 +23,8 @@ from ..files import atomic_write, open_hdf5
 from ..geometry import LiftGeometry
 from .phasor import C, PhasorSetup, VolumeGrid, reconstruct_lattice
 from .render import JITTER_FWHM, WallSetup, make_scene, render_transient, voxelize
-from .wall import measure, nlos_geometry, reconstruct_wall
+from .wall import measure, nlos_geometry
+from .wallcube import reconstruct_wall
 
 
 @dataclass
@@ -116,15 +117,19 @@ def read_simulation(path) -> Simulation:
 
 def reconstruct_simulation(sim, wall: str = "fista", method: str = "rsd", *, coherence: bool = False,
                            wavelength_voxels: float = 8.0, cycles: float = 3.0, weight: float = 0.02,
-                           iterations: int = 50, progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
-    """(hidden volume (Z, Y, X), wall cube (X, Y, T), notes) of a :class:`Simulation`."""
+                           iterations: int = 50, model=None,
+                           progress: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(hidden volume (Z, Y, X), wall cube (X, Y, T), notes) of a :class:`Simulation`;
+    ``model`` is the wall-cube DANN for ``wall="dann"``."""
+    t = time.perf_counter()
     if wall == "truth":
         cube = sim.wall
     else:
         if sim.measurements is None or sim.geometry is None:
             raise ValueError("the simulation holds no LIFT measurements; use --wall truth")
         cube = reconstruct_wall(sim.measurements, sim.geometry, method=wall, weight=weight,
-                                iterations=iterations, progress=progress)
+                                iterations=iterations, model=model, progress=progress)
+    wall_seconds = time.perf_counter() - t
     if cube.shape[:2] != (sim.setup.grid, sim.setup.grid):
         raise ValueError(f"the wall grid ({sim.setup.grid} x {sim.setup.grid}) does not match the "
                          f"reconstructed cube {cube.shape[:2]}")
@@ -134,4 +139,5 @@ def reconstruct_simulation(sim, wall: str = "fista", method: str = "rsd", *, coh
     t = time.perf_counter()
     vol = reconstruct_lattice(torch.from_numpy(np.ascontiguousarray(cube)), sim.setup.spacing, (a0, a0),
                               sim.grid, setup, method, coherence=coherence, progress=progress)
-    return vol.numpy(), cube, {"phasor_seconds": time.perf_counter() - t, "wavelength_m": setup.wavelength}
+    return vol.numpy(), cube, {"wall_seconds": wall_seconds, "phasor_seconds": time.perf_counter() - t,
+                               "wavelength_m": setup.wavelength}

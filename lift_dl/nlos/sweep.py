@@ -2,7 +2,9 @@
 
 For one rendered scene: point scanning (PS) is the wall cube itself with Poisson noise at
 the maximum count; LIFT-n measures the wall with n projections, Poisson noise at the same
-maximum count in the measurements, and reconstructs the cube by FISTA-TV. Every wall cube
+maximum count in the measurements, and reconstructs the cube from the same measurements by
+each wall method: FISTA-TV and/or the wall-cube DANN (the model made for that camera, matched
+by geometry fingerprint; ``wall_seconds`` is the time of that reconstruction alone). Every wall cube
 goes through the same fast-RSD phasor field. Scores against the noiseless wall cube and the
 depth MIP of its hidden volume (both scaled to the reference's peak): PSNR and mean SSIM
 over the time bins that hold light (5 % of the brightest bin's energy), PSNR / SSIM of the depth MIP.
@@ -23,9 +25,12 @@ from ..metrics import psnr, ssim
 from .phasor import PhasorSetup, reconstruct_lattice
 from .render import poisson
 from .simulate import simulate
-from .wall import measure, nlos_geometry, reconstruct_wall, wall_to_frames
+from .wall import measure, nlos_geometry, wall_to_frames
+from .wallcube import dann_backend, reconstruct_wall
 
-COLUMNS = ("acquisition", "views", "photons", "wall_psnr", "wall_ssim", "mip_psnr", "mip_ssim", "seconds")
+COLUMNS = ("acquisition", "wall", "views", "photons", "wall_psnr", "wall_ssim", "mip_psnr", "mip_ssim",
+           "wall_seconds", "seconds")
+WALLS = ("fista", "dann")
 
 
 def _scores(cube: np.ndarray, ref: np.ndarray, mip: np.ndarray, ref_mip: np.ndarray) -> dict:
@@ -39,12 +44,35 @@ def _scores(cube: np.ndarray, ref: np.ndarray, mip: np.ndarray, ref_mip: np.ndar
             "mip_psnr": float(psnr(m[None], r[None])[0]), "mip_ssim": float(ssim(m[None], r[None])[0])}
 
 
+def _models_by_camera(models, views: list[int], grid: int) -> dict[int, str]:
+    """The DANN file for each view count, matched by geometry fingerprint; a clear error names
+    the camera that has no model and the cameras the files were made for."""
+    from ..infer.learned import OnnxReconstructor, TorchReconstructor
+    made = {}
+    for m in models:
+        cls = OnnxReconstructor if dann_backend(m) == "onnx" else TorchReconstructor
+        made[cls(model=str(m), progress=False).geometry.fingerprint()] = str(m)
+    out = {}
+    for n in views:
+        g = nlos_geometry(n, grid)
+        if g.fingerprint() not in made:
+            raise ValueError(f"no --model was made for the {n}-view camera on the {grid} x {grid} wall "
+                             f"({g.name}, {g.fingerprint()}); the models are for {sorted(made)} ({', '.join(made.values())})")
+        out[n] = made[g.fingerprint()]
+    return out
+
+
 def sweep(scene: str, views: list[int], photons: list[float], *, depth: float = 0.5, wall_size: float = 1.0,
           grid: int = 32, dt: float = 10e-12, iterations: int = 30, weight: float = 0.02, seed: int = 0,
-          wavelength_voxels: float = 4.0, progress: bool = True) -> tuple[list[dict], dict]:
-    """Rows of :data:`COLUMNS` and the MIPs shown in the plot ({(acq, views, photons): (Y, X)})."""
+          wavelength_voxels: float = 4.0, walls=("fista",), models=(), progress: bool = True) -> tuple[list[dict], dict]:
+    """Rows of :data:`COLUMNS` and the MIPs shown in the plot ({(acq, wall, views, photons): (Y, X)});
+    ``walls`` are the LIFT wall methods (:data:`WALLS`), ``models`` the DANN files for ``dann``."""
+    unknown = sorted(set(walls) - set(WALLS))
+    if unknown or not walls:
+        raise ValueError(f"unknown wall method(s) {unknown or list(walls)}; known: {list(WALLS)}")
     for n in views:
         nlos_geometry(n, grid)                       # reject a bad view count before the long work
+    dann = _models_by_camera(models, views, grid) if "dann" in walls else {}
     sim = simulate(scene, depth, wall_size=wall_size, grid=grid, views=None, dt=dt, seed=seed)
     ref = sim.wall.astype(np.float64)
     setup = PhasorSetup(dt=sim.setup.dt, t0=sim.setup.t0, laser=sim.setup.laser3,
@@ -57,7 +85,7 @@ def sweep(scene: str, views: list[int], photons: list[float], *, depth: float = 
         return vol.numpy().max(0)
 
     ref_mip = hidden_mip(ref)
-    mips = {("reference", 0, 0.0): ref_mip}
+    mips = {("reference", "-", 0, 0.0): ref_mip}
     rows = []
     gen = torch.Generator().manual_seed(int(seed))
     jobs = [("PS", 0, p) for p in photons] + [("LIFT", n, p) for n in views for p in photons]
@@ -65,15 +93,22 @@ def sweep(scene: str, views: list[int], photons: list[float], *, depth: float = 
         start = time.perf_counter()
         if acq == "PS":
             noisy = poisson(torch.from_numpy(ref), p, gen)
-            cube = (noisy * (float(ref.max()) / p)).numpy()
+            cubes = [("-", (noisy * (float(ref.max()) / p)).numpy(), 0.0)]
         else:
             g = nlos_geometry(n, grid)
             y, scale = measure(g, torch.from_numpy(ref), p, gen)
-            cube = reconstruct_wall(y, g, weight=weight, iterations=iterations) / scale
-        mip = hidden_mip(cube)
-        rows.append({"acquisition": acq, "views": n, "photons": p, **_scores(cube, ref, mip, ref_mip),
-                     "seconds": time.perf_counter() - start})
-        mips[(acq, n, p)] = mip
+            cubes = []
+            for wall in walls:                       # every wall method from the same measurements
+                t = time.perf_counter()
+                cube = reconstruct_wall(y, g, method=wall, weight=weight, iterations=iterations,
+                                        model=dann.get(n)) / scale
+                cubes.append((wall, cube, time.perf_counter() - t))
+        for wall, cube, wall_seconds in cubes:
+            mip = hidden_mip(cube)
+            rows.append({"acquisition": acq, "wall": wall, "views": n, "photons": p,
+                         **_scores(cube, ref, mip, ref_mip), "wall_seconds": wall_seconds,
+                         "seconds": time.perf_counter() - start})
+            mips[(acq, wall, n, p)] = mip
     return rows, mips
 
 
@@ -89,25 +124,26 @@ def write_sweep(out: Path, rows: list[dict], mips: dict, title: str) -> dict:
     for r in rows:
         writer.writerow({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in r.items()})
     atomic_write_text(out / "nlos_sweep.csv", buf.getvalue())
-    lines = [f"# {title}", "", "| acquisition | views | photons | wall PSNR (dB) | wall SSIM | MIP PSNR (dB) | "
-             "MIP SSIM | s |", "|---|---|---|---|---|---|---|---|"]
+    lines = [f"# {title}", "", "| acquisition | wall | views | photons | wall PSNR (dB) | wall SSIM | MIP PSNR (dB) | "
+             "MIP SSIM | wall s | s |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['acquisition']} | {r['views'] or '-'} | {r['photons']:g} | {r['wall_psnr']:.2f} | "
-                     f"{r['wall_ssim']:.3f} | {r['mip_psnr']:.2f} | {r['mip_ssim']:.3f} | {r['seconds']:.1f} |")
+        lines.append(f"| {r['acquisition']} | {r['wall']} | {r['views'] or '-'} | {r['photons']:g} | "
+                     f"{r['wall_psnr']:.2f} | {r['wall_ssim']:.3f} | {r['mip_psnr']:.2f} | {r['mip_ssim']:.3f} | "
+                     f"{r['wall_seconds']:.2f} | {r['seconds']:.1f} |")
     atomic_write_text(out / "nlos_sweep.md", "\n".join(lines) + "\n")
     photons = sorted({r["photons"] for r in rows})
-    acqs = list(dict.fromkeys((r["acquisition"], r["views"]) for r in rows))
+    acqs = list(dict.fromkeys((r["acquisition"], r["wall"], r["views"]) for r in rows))
     fig, axes = plt.subplots(len(acqs), len(photons) + 1, figsize=(2.2 * (len(photons) + 1), 2.2 * len(acqs)),
                              squeeze=False, constrained_layout=True)
-    ref = mips[("reference", 0, 0.0)]
-    for i, (acq, n) in enumerate(acqs):
+    ref = mips[("reference", "-", 0, 0.0)]
+    for i, (acq, wall, n) in enumerate(acqs):
         axes[i, 0].imshow(ref, origin="lower", cmap="hot")
         axes[i, 0].set_title("noiseless PS" if i == 0 else "", fontsize=8)
-        axes[i, 0].set_ylabel(acq if acq == "PS" else f"LIFT-{n}")
+        axes[i, 0].set_ylabel(acq if acq == "PS" else f"LIFT-{n} {wall}")
         for j, p in enumerate(photons):
             ax = axes[i, j + 1]
-            ax.imshow(mips[(acq, n, p)], origin="lower", cmap="hot")
-            r = next(r for r in rows if (r["acquisition"], r["views"], r["photons"]) == (acq, n, p))
+            ax.imshow(mips[(acq, wall, n, p)], origin="lower", cmap="hot")
+            r = next(r for r in rows if (r["acquisition"], r["wall"], r["views"], r["photons"]) == (acq, wall, n, p))
             ax.set_title(f"{p:g} ph: {r['mip_ssim']:.2f}", fontsize=8)
     for ax in axes.ravel():
         ax.set_xticks([])
@@ -123,8 +159,12 @@ def run_sweep(args) -> dict:
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise ValueError(f"output {out} exists and is not a folder")
+    walls = [w.strip() for w in args.wall.split(",") if w.strip()]
+    models = [m.strip() for m in (args.model or "").split(",") if m.strip()]
+    if bool(models) != ("dann" in walls):
+        raise ValueError("--model goes with --wall ...,dann (and the dann wall needs --model)")
     rows, mips = sweep(args.scene, args.views, args.photons, depth=args.depth, wall_size=args.wall_size,
                        grid=args.grid, dt=args.dt * 1e-12, iterations=args.iterations, weight=args.tv_weight,
-                       seed=args.seed, wavelength_voxels=args.wavelength)
+                       seed=args.seed, wavelength_voxels=args.wavelength, walls=walls, models=models)
     return write_sweep(out, rows, mips, f"{args.scene}, {args.grid}x{args.grid} wall, depth {args.depth} m, "
                                         f"phasor {args.wavelength:g} voxels")

@@ -1,6 +1,5 @@
 """The relay wall through a LIFT camera: the camera for n projections, wall cube <-> LIFT
-frames, measurements with Poisson noise, the wall-cube reconstruction per time bin
-(batched and streamed), and the unwarp of the camera-to-wall path.
+frames, measurements with Poisson noise, and the unwarp of the camera-to-wall path.
 
 Wall cubes are (X, Y, T) with ``wall[i, j]`` at (x_i, y_j), both growing with the index.
 A LIFT frame is the image of the wall at one time bin in LIFT-DL's image convention
@@ -17,20 +16,12 @@ from ..geometry import LiftGeometry
 from ..operator import LiftOperator
 from .phasor import C
 
-LENSLETS = 7
-
-
 def nlos_geometry(n_views: int, image_size: int) -> LiftGeometry:
     """The NLOS camera of Supplementary Note 6.2: ``n_views`` = 7 k projections sampling
     [0, 180) uniformly, from a 7-lenslet LIFT camera turned k times by 180/k deg
-    (:meth:`LiftGeometry.with_rotations`); the lenslets keep their resampling factor."""
-    if isinstance(n_views, bool) or int(n_views) != n_views or n_views < LENSLETS or n_views % LENSLETS:
-        raise ValueError(f"views must be a multiple of {LENSLETS} (one 7-lenslet camera turned k times), "
-                         f"got {n_views}")
-    k = int(n_views) // LENSLETS
-    angles = tuple(180.0 * i / n_views for i in range(LENSLETS))
-    base = LiftGeometry(image_size=int(image_size), angles_deg=angles, name=f"nlos{LENSLETS}")
-    return base.with_rotations(k) if k > 1 else base
+    (:meth:`LiftGeometry.with_rotations`); the lenslets keep their resampling factor.
+    The geometry preset ``nlos`` (``configs/camera/nlos.yaml``)."""
+    return LiftGeometry.preset("nlos", int(image_size), n_views=n_views)
 
 
 def wall_to_frames(wall):
@@ -69,19 +60,6 @@ def measure(geometry: LiftGeometry, wall: torch.Tensor, photons: float | None,
         raise ValueError("the wall is dark: nothing to measure")
     scale = photons / peak
     return torch.poisson(clean * scale, generator=generator).float(), scale
-
-
-def reconstruct_wall(y, geometry: LiftGeometry, *, method: str = "fista", weight: float = 0.02,
-                     iterations: int = 50, chunk: int = 64, measured=None, support=None,
-                     progress: bool = False) -> np.ndarray:
-    """Wall cube (X, Y, T) float32 from LIFT measurements (T, V, B), per time bin, streamed in
-    chunks of ``chunk`` bins through :func:`lift_dl.infer.make_reconstructor` (FISTA-TV by
-    default; ``method`` is any registered backend, e.g. ``"fbp"``)."""
-    from ..infer import make_reconstructor
-    options = dict(reg="tv", weight=weight, iterations=iterations) if method == "fista" else {}
-    rec = make_reconstructor(method, geometry, chunk=chunk, measured=measured, support=support,
-                             progress=progress, **options)
-    return frames_to_wall(rec(y))
 
 
 def unwarp(wall, positions, camera, laser, dt: float) -> torch.Tensor:
