@@ -6,6 +6,9 @@
 #   python export/export_onnx.py checkpoint=RUN/checkpoints/best.ckpt output=RUN/nlos_wall.onnx
 #   lift nlos reconstruct --input sim.h5 --wall dann --model RUN/nlos_wall.onnx --output hidden.h5
 # Other view counts: camera.n_views=7|21|28 (the model only reads data of its own camera).
+# 36,000 fresh pairs (6 x 6000); measured: 641 s of CPU (1 thread), 23 min wall at load 5-6;
+# test split DANN 28.2 dB / SSIM 0.797 against tuned FISTA-TV 28.0 dB / 0.779 (README, NLOS).
+# Rendering the frames costs most of a step: the U-net (depth 3 at 32 x 32) is cheap beside it.
 defaults:
   - override /camera: nlos
   - override /source: nlos_wall
@@ -17,16 +20,18 @@ camera:
   n_views: 14
 model:
   unet:
+    depth: 3
+    downscale: 2        # stages at 32 x 32 and below on pixel-unshuffled channels
     base_width: 16
 data:
-  n_train: 4000         # fresh pairs per epoch, rendered on the fly
+  n_train: 6000         # fresh pairs per epoch, rendered on the fly
   n_val: 64
   n_test: 128
   batch_size: 16
   on_the_fly: true
   gen_workers: 0
 trainer:
-  max_epochs: 5
+  max_epochs: 6
   checkpoint_every_n_steps: 100
 optim:
   optimizer:

@@ -8,6 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from ..geometry import LiftGeometry
 from .wall import frames_to_wall
@@ -32,11 +33,23 @@ def reconstruct_wall(y, geometry: LiftGeometry, *, method: str = "fista", weight
     """Wall cube (X, Y, T) float32 from LIFT measurements (T, V, B), per time bin, streamed in
     chunks of ``chunk`` bins through :func:`lift_dl.infer.make_reconstructor` (FISTA-TV by
     default; ``method`` is any registered backend, e.g. ``"fbp"``, or ``"dann"``: the wall-cube
-    DANN ``model`` (``.onnx`` or ``.ckpt``), whose camera must be ``geometry``)."""
+    DANN ``model`` (``.onnx`` or ``.ckpt``), whose camera must be ``geometry``).
+
+    Bins whose measurements are all zero (no photon: most of a simulated cube) give the zero
+    frame without running the backend; that is every backend's own answer (FISTA from x = 0
+    stays there, the DANN maps zero to zero), so only the time is saved."""
     from ..infer import make_reconstructor
     options = dict(reg="tv", weight=weight, iterations=iterations) if method == "fista" else {}
-    if method == "dann":
-        method, options = dann_backend(model), {"model": str(model)}
+    if method == "dann":                 # onnxruntime on as many threads as torch (FISTA) uses
+        method = dann_backend(model)
+        options = {"model": str(model), **({"threads": torch.get_num_threads()} if method == "onnx" else {})}
     rec = make_reconstructor(method, geometry, chunk=chunk, measured=measured, support=support,
                              progress=progress, **options)
-    return frames_to_wall(rec(y))
+    y = y.numpy() if isinstance(y, torch.Tensor) else np.asarray(y)
+    rec.frame_kind(y.shape)              # a clear error for data of another camera, before anything runs
+    lit = np.flatnonzero(y.reshape(y.shape[0], -1).any(1))   # NaN counts as light: the backend refuses it
+    n = geometry.image_size
+    frames = np.zeros((y.shape[0], n, n), np.float32)
+    if lit.size:
+        frames[lit] = rec(y[lit])
+    return frames_to_wall(frames)
