@@ -28,7 +28,7 @@ import torch
 from ..nlos.phasor import C
 from ..nlos.render import WallSetup, jitter_sigma_bins, letter_mask, path_range, render_frames
 from ..nlos.wall import wall_to_frames
-from .source_base import ImageSource, _range
+from .source_base import ImageSource, _range, _shares
 
 FAMILIES = ("points", "patch", "letter")
 _LETTERS = string.ascii_uppercase
@@ -64,14 +64,8 @@ class NlosWallSource(ImageSource):
                  offset: float = 0.25, tilt: float = 30.0, max_objects: int = 2, weights=None,
                  samples: int = 12, dt=(6.0, 12.0), jitter: float = 60.0, laser=(0.0, 0.0)):
         super().__init__(image_size)
-        w = {"points": 0.25, "patch": 0.35, "letter": 0.4} if weights is None else dict(weights)
-        unknown = sorted(set(w) - set(FAMILIES))
-        if unknown:
-            raise ValueError(f"unknown nlos_wall famil(ies) {unknown}; known: {list(FAMILIES)}")
-        p = np.array([float(w.get(f, 0.0)) for f in FAMILIES])
-        if not np.all(np.isfinite(p)) or np.any(p < 0) or p.sum() <= 0:
-            raise ValueError(f"nlos_wall weights must be finite, >= 0 and not all 0, got {w}")
-        self.p = p / p.sum()
+        self.p = _shares({"points": 0.25, "patch": 0.35, "letter": 0.4} if weights is None else weights,
+                         FAMILIES, "nlos_wall")
         self.depth, self.size, self.dt = _range(depth, "depth", 1e-3), _range(size, "size", 1e-3), \
             _range(dt, "dt", 1e-3)
         for k, v, lo in (("wall_size", wall_size, 1e-3), ("offset", offset, 0.0), ("tilt", tilt, 0.0),

@@ -23,6 +23,18 @@ def _range(value, name: str, lo: float = 0.0) -> tuple[float, float]:
     return a, b
 
 
+def _shares(weights, families: Sequence[str], source: str) -> np.ndarray:
+    """``{family: weight}`` -> the families' shares (n_families,), summing to 1 (missing ones 0)."""
+    w = dict(weights)
+    unknown = sorted(set(w) - set(families))
+    if unknown:
+        raise ValueError(f"unknown {source} famil(ies) {unknown}; known: {list(families)}")
+    p = np.array([float(w.get(f, 0.0)) for f in families])
+    if not np.all(np.isfinite(p)) or np.any(p < 0) or p.sum() <= 0:
+        raise ValueError(f"{source} weights must be finite, >= 0 and not all 0, got {w}")
+    return p / p.sum()
+
+
 def concat_params(items: list[dict]) -> dict:
     """Join ``draw`` results (dicts of arrays with a leading sample axis)."""
     return {k: np.concatenate([p[k] for p in items]) for k in items[0]}

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from .render import spline_matrix
-from .source_base import ImageSource, _range
+from .source_base import ImageSource, _range, _shares
 
 FAMILIES = ("curved", "straight", "spots", "pulse", "blobs", "empty")
 DEFAULT_WEIGHTS = {"curved": 0.3, "straight": 0.2, "spots": 0.12, "pulse": 0.2, "blobs": 0.1, "empty": 0.08}
@@ -51,14 +51,7 @@ class TransientSource(ImageSource):
 
     def __init__(self, image_size: int, weights=None, width=(0.8, 4.0), field: float = 0.9):
         super().__init__(image_size)
-        w = dict(DEFAULT_WEIGHTS if weights is None else weights)
-        unknown = sorted(set(w) - set(FAMILIES))
-        if unknown:
-            raise ValueError(f"unknown transient famil(ies) {unknown}; known: {list(FAMILIES)}")
-        p = np.array([float(w.get(f, 0.0)) for f in FAMILIES])
-        if not np.all(np.isfinite(p)) or np.any(p < 0) or p.sum() <= 0:
-            raise ValueError(f"transient weights must be finite, >= 0 and not all 0, got {w}")
-        self.p = p / p.sum()
+        self.p = _shares(DEFAULT_WEIGHTS if weights is None else weights, FAMILIES, "transient")
         self.width = _range(width, "width", lo=0.3)
         if not (np.isfinite(field) and 0.1 <= field <= 1.0):
             raise ValueError(f"field must be in [0.1, 1], got {field!r}")
