@@ -77,8 +77,11 @@ class NlosWallSource(ImageSource):
         for k, v, lo in (("max_objects", max_objects, 1), ("samples", samples, 2)):
             if isinstance(v, bool) or int(v) != v or v < lo:
                 raise ValueError(f"{k} must be an integer >= {lo}, got {v!r}")
-        self.wall = WallSetup(wall_size=float(wall_size), grid=self.image_size, dt=self.dt[0] * 1e-12,
-                              laser=tuple(float(v) for v in laser))
+        laser = tuple(float(v) for v in np.ravel(laser))
+        if len(laser) != 2 or not np.all(np.isfinite(laser)):
+            raise ValueError(f"laser must be the (x, y) of the spot on the wall, m, got {laser}")
+        # the wall and laser; each frame brings its own dt (render_frames), this one is a placeholder
+        self.wall = WallSetup(wall_size=float(wall_size), grid=self.image_size, dt=self.dt[0] * 1e-12, laser=laser)
         self.offset, self.tilt, self.jitter = float(offset), float(tilt), float(jitter)
         self.max_objects, self.samples = int(max_objects), int(samples)
         self.k = self.max_objects * self.samples ** 2          # elements per scene, padded
@@ -127,7 +130,8 @@ class NlosWallSource(ImageSource):
             at = 0
             for j in range(int(rng.integers(1, self.max_objects + 1))):
                 fam, p, q, w = self._object(rng)
-                labels[i] = fam if j == 0 else labels[i]
+                if j == 0:
+                    labels[i] = fam
                 m = len(p)
                 pts[i, at:at + m], nrm[i, at:at + m], alb[i, at:at + m] = p, q, w
                 at += m
