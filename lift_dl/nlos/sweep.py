@@ -4,7 +4,8 @@ For one rendered scene: point scanning (PS) is the wall cube itself with Poisson
 the maximum count; LIFT-n measures the wall with n projections, Poisson noise at the same
 maximum count in the measurements, and reconstructs the cube from the same measurements by
 each wall method: FISTA-TV and/or the wall-cube DANN (the model made for that camera, matched
-by geometry fingerprint; ``wall_seconds`` is the time of that reconstruction alone). Every wall cube
+by geometry fingerprint; ``wall_seconds`` is the time of that reconstruction alone, ``seconds``
+the row's own: measurement, wall cube and phasor field). Every wall cube
 goes through the same fast-RSD phasor field. Scores against the noiseless wall cube and the
 depth MIP of its hidden volume (both scaled to the reference's peak): PSNR and mean SSIM
 over the time bins that hold light (5 % of the brightest bin's energy), PSNR / SSIM of the depth MIP.
@@ -94,9 +95,11 @@ def sweep(scene: str, views: list[int], photons: list[float], *, depth: float = 
         if acq == "PS":
             noisy = poisson(torch.from_numpy(ref), p, gen)
             cubes = [("-", (noisy * (float(ref.max()) / p)).numpy(), 0.0)]
+            shared = time.perf_counter() - start
         else:
             g = nlos_geometry(n, grid)
             y, scale = measure(g, torch.from_numpy(ref), p, gen)
+            shared = time.perf_counter() - start     # the acquisition, common to the job's rows
             cubes = []
             for wall in walls:                       # every wall method from the same measurements
                 t = time.perf_counter()
@@ -104,10 +107,11 @@ def sweep(scene: str, views: list[int], photons: list[float], *, depth: float = 
                                         model=dann.get(n)) / scale
                 cubes.append((wall, cube, time.perf_counter() - t))
         for wall, cube, wall_seconds in cubes:
+            t = time.perf_counter()
             mip = hidden_mip(cube)
             rows.append({"acquisition": acq, "wall": wall, "views": n, "photons": p,
                          **_scores(cube, ref, mip, ref_mip), "wall_seconds": wall_seconds,
-                         "seconds": time.perf_counter() - start})
+                         "seconds": shared + wall_seconds + time.perf_counter() - t})
             mips[(acq, wall, n, p)] = mip
     return rows, mips
 
