@@ -32,12 +32,7 @@ needs_data = pytest.mark.skipif(not (DOF / "Calib_Res.mat").is_file(),
 TINY = {"depth": 1, "base_width": 4, "downscale": 4}     # multiple 8: 180 is padded to 184
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny_model(geometry: LiftGeometry, seed: int = 0) -> DANN:

@@ -14,7 +14,8 @@ from lift_dl.geometry import LiftGeometry
 from lift_dl.operator import LiftOperator
 from lift_dl.train.evaluation import score, split_groups
 from lift_dl.train.losses import SupervisedLoss
-from test_camera import one_thread  # noqa: F401  (autouse: torch at one thread)
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_blank_frames_are_scored_apart_not_averaged_in_db():

@@ -32,14 +32,7 @@ FOCUS = {"dof_helix": 4.3, "linear": 1.0, "des_helix": -1.5, "spots": -2.2}
 TD_PSF_MARGIN = 19
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Small per-frame ops on a 2-core machine shared with other jobs run much faster
-    without intra-op threads."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def reconstruct(capture, rows, shear, *, psf=None, iterations=30, **layout):

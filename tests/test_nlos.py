@@ -20,12 +20,7 @@ from lift_dl.nlos.render import voxelize
 from lift_dl.operator import LiftOperator
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _tiny(seed=0, gx=5, gy=4, t_len=90, dt=16e-12):

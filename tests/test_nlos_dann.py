@@ -25,12 +25,7 @@ TINY = ["experiment=nlos_wall", "camera.image_size=16", "camera.n_views=7", "mod
         "eval.baselines=false", "device=cpu", "source.samples=6"]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.mark.parametrize("jitter", [60e-12, 0.0])
