@@ -28,7 +28,7 @@ import torch
 
 from ..geometry import LiftGeometry
 from .depth import DepthOptions, run_depth
-from .refocus import sinogram_planes
+from .refocus import plane_sinograms, sinogram_planes
 from .simulate import simulate
 
 
@@ -53,10 +53,9 @@ def _stages(planes, frames, options: DepthOptions, chunk: int) -> dict:
     for start in range(0, len(frames), chunk):
         block = np.asarray(frames[start:start + chunk])
         t0 = time.perf_counter()
-        sino = [p.cut(block) for p in planes]
+        sino = plane_sinograms(planes, block) if shared else [p.cut(block) for p in planes]
         t1 = time.perf_counter()
         if shared:
-            sino = np.stack(sino, 1)
             stack = rec(sino.reshape(-1, *sino.shape[2:])).reshape(*sino.shape[:2], n, n)
         else:
             stack = np.stack([p.reconstructor(y) for p, y in zip(planes, sino)], 1)

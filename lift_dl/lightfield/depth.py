@@ -159,20 +159,50 @@ class DepthWriter(StagedWriter):
         self._tmp.unlink(missing_ok=True)
 
 
+def with_dark_frames(out: dict | None, keep: np.ndarray, d: int, n: int) -> dict:
+    """A block's :func:`depth_block` results (of its ``keep`` frames; None for none) with the
+    frames left out put back as no signal: depth NaN, confidence 0, zero images and shifts."""
+    keep = np.asarray(keep, dtype=bool)
+    if out is not None and keep.all():
+        return out
+    shapes = {"depth": (n, n), "confidence": (n, n), "index": (n, n), "all_in_focus": (n, n),
+              "stack": (d, n, n), "shifts": (d, 2)}
+    full = {}
+    for k, shape in shapes.items():
+        a = np.full((keep.size, *shape), np.nan if k == "depth" else 0,
+                    np.int16 if k == "index" else np.float32)
+        if out is not None:
+            a[keep] = out[k]
+        full[k] = a
+    return full
+
+
 def run_depth(planes: list[Plane], frames, options: DepthOptions, output, *, geometry=None,
               dof: bool = False, keep_stack: bool = True, chunk: int = 16, attrs=None,
-              progress: bool = True) -> dict:
-    """Stack -> depth for all frames, streamed into ``output``; returns a summary."""
+              progress: bool = True, lit=None) -> dict:
+    """Stack -> depth for all frames, streamed into ``output``; returns a summary.
+
+    ``lit`` (T,) bool, optional: the frames that hold signal (the capture path's lit-frame
+    test decides); the others are not reconstructed, for FISTA and the DANN alike, and are
+    written as no signal (:func:`with_dark_frames`). None: every frame."""
     n = planes[0].reconstructor.geometry.image_size
     shears = np.array([p.shear for p in planes])
+    if lit is not None:
+        lit = np.asarray(lit, dtype=bool)
+        if lit.shape != (len(frames),):
+            raise ValueError(f"lit must be one flag per frame ({len(frames)}), got shape {lit.shape}")
+        if options.spots and not lit.all():
+            raise ValueError(f"spots need every frame; the lit mask leaves {int((~lit).sum())} out")
     meta = {"depth_unit": "shear", "shears": shears.tolist(), "planes": shears.tolist(),
             "options": asdict(options), **(attrs or {})}
     confident, total, spots = 0, 0, []
     with DepthWriter(output, len(frames), n, shears, stack=keep_stack, attrs=meta) as writer:
-        for k, stack in enumerate(focal_stack(planes, frames, chunk, progress)):
-            block = frames[k * chunk:(k + 1) * chunk]
-            out = depth_block(stack, planes, options, geometry=geometry,
-                              frames=block if options.fusion == "layered" else None, dof=dof)
+        for k, stack in enumerate(focal_stack(planes, frames, chunk, progress, lit)):
+            block = np.asarray(frames[k * chunk:(k + 1) * chunk])
+            keep = np.ones(len(block), bool) if lit is None else lit[k * chunk:(k + 1) * chunk]
+            out = depth_block(stack, planes, options, geometry=geometry, dof=dof,
+                              frames=block[keep] if options.fusion == "layered" else None) if len(stack) else None
+            out = with_dark_frames(out, keep, len(planes), n)
             if options.spots:
                 spots += [frame_spots(planes, f, s, sh, options, dof=dof) for f, s, sh in
                           zip(np.asarray(block), out["stack"], out["shifts"])]

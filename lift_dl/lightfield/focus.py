@@ -20,7 +20,12 @@ BM3D_MIN_SIGMA = 0.05  # relative to a slice's range
 
 
 def _stack(x, name: str = "stack") -> torch.Tensor:
-    t = x if torch.is_tensor(x) else torch.from_numpy(np.array(x, dtype=np.float32))
+    """A float32 view of ``x`` (copied only when it is not float32 or is read-only), checked."""
+    if torch.is_tensor(x):
+        t = x
+    else:
+        a = np.asarray(x, dtype=np.float32)
+        t = torch.from_numpy(a if a.flags.writeable else a.copy())
     if t.ndim < 3:
         raise ValueError(f"{name} must be (..., D, N, N), got shape {tuple(t.shape)}")
     if t.shape[-3] < 2:
@@ -31,12 +36,19 @@ def _stack(x, name: str = "stack") -> torch.Tensor:
 
 
 def _box(x: torch.Tensor, window: int) -> torch.Tensor:
-    """Sum over a window x window neighbourhood (zero padding), (..., N, N) -> same."""
+    """Sum over a window x window neighbourhood (zero padding), (..., N, N) -> same: two
+    separable passes of ``window`` shifted adds (exact zeros stay zero, unlike cumulative sums)."""
     if window == 1:
         return x
-    flat = x.reshape(-1, 1, *x.shape[-2:])
-    mean = F.avg_pool2d(flat, window, stride=1, padding=window // 2, count_include_pad=True)
-    return (mean * float(window * window)).reshape(x.shape)
+    h = window // 2
+    out = x
+    for axis in (-1, -2):
+        n = out.shape[axis]
+        p = F.pad(out, (h, h) if axis == -1 else (0, 0, h, h))
+        out = p.narrow(axis, 0, n).clone()
+        for k in range(1, window):                 # taps, not pixels
+            out += p.narrow(axis, k, n)
+    return out
 
 
 def focus_measure(stack, measure: str = "sml", window: int = 9, step: int = 1,
@@ -64,10 +76,11 @@ def focus_measure(stack, measure: str = "sml", window: int = 9, step: int = 1,
     if measure == "sml":
         k = int(step)
         p = F.pad(flat, (k, k, k, k), mode="replicate")
-        c = p[..., k:-k, k:-k]
-        ml = ((2 * c - p[..., k:-k, :-2 * k] - p[..., k:-k, 2 * k:]).abs()
-              + (2 * c - p[..., :-2 * k, k:-k] - p[..., 2 * k:, k:-k]).abs())
-        ml = torch.where(ml >= threshold, ml, torch.zeros_like(ml))
+        c2 = 2 * p[..., k:-k, k:-k]
+        ml = (c2 - p[..., k:-k, :-2 * k]).sub_(p[..., k:-k, 2 * k:]).abs_()
+        ml += (c2.sub_(p[..., :-2 * k, k:-k])).sub_(p[..., 2 * k:, k:-k]).abs_()
+        if threshold > 0:
+            ml = torch.where(ml >= threshold, ml, torch.zeros_like(ml))
         return _box(ml.reshape(x.shape), window)
     if measure == "tenengrad":
         sx = torch.tensor([[-1, 0, 1], [-2, 0, 2], [-1, 0, 1]], dtype=x.dtype)
@@ -95,26 +108,43 @@ def depth_from_focus(focus, planes=None, *, min_confidence: float = 0.05):
         share of the frame's strongest focus (its 99th percentile), so flat regions, whose
         focus measure is near zero at every plane, score near 0.
     """
-    f = _stack(focus, "focus measure").to(torch.float64)
+    f = _stack(focus, "focus measure")
     d = f.shape[-3]
     planes = np.arange(d, dtype=np.float64) if planes is None else np.asarray(planes, dtype=np.float64)
     if planes.shape != (d,):
         raise ValueError(f"planes must have one value per slice ({d}), got shape {planes.shape}")
+    depth, conf, idx = _depth(f.to(torch.float32), torch.from_numpy(planes).to(torch.float32), min_confidence)
+    return depth.numpy(), conf.numpy(), idx.numpy()
+
+
+def _depth(f: torch.Tensor, planes: torch.Tensor, min_confidence: float):
+    """:func:`depth_from_focus` on a checked float32 focus (..., D, N, N) in torch (float32,
+    one max over the planes, the 99th percentile from the top 1 % only)."""
+    d = f.shape[-3]
     peak, idx = f.max(-3)
-    k = idx.clamp(1, d - 2)
-    fm, f0, fp = (f.gather(-3, (k + o).unsqueeze(-3)).squeeze(-3) for o in (-1, 0, 1))
-    denom = fm - 2 * f0 + fp
-    frac = torch.where(denom < 0, 0.5 * (fm - fp) / denom, torch.zeros_like(denom)).clamp(-0.5, 0.5)
-    frac = torch.where(idx == k, frac, torch.zeros_like(frac))        # no refinement at the ends
-    pos = (idx.to(torch.float64) + frac).numpy()
-    depth = np.interp(pos, np.arange(d), planes)
-    ref = torch.quantile(peak.reshape(-1, peak.shape[-2] * peak.shape[-1]), 0.99, dim=1)
-    ref = ref.reshape(peak.shape[:-2] + (1, 1))
+    if d > 2:                                                        # parabola through the peak's neighbours
+        k = idx.clamp(1, d - 2)                                      # = idx where it is refined
+        fm, fp = f.gather(-3, torch.stack([k - 1, k + 1], -3)).unbind(-3)
+        denom = fm - 2 * peak + fp
+        frac = torch.where((denom < 0) & (idx == k), 0.5 * (fm - fp) / denom, torch.zeros_like(denom))
+        pos = idx.to(torch.float32) + frac.clamp(-0.5, 0.5)         # no refinement at the ends
+    else:
+        pos = idx.to(torch.float32)
+    lo = pos.floor().clamp(0, d - 2)
+    start, step = torch.stack([planes[:-1], planes[1:] - planes[:-1]], 1).index_select(
+        0, lo.long().reshape(-1)).reshape(pos.shape + (2,)).unbind(-1)   # np.interp's segment
+    depth = start + (pos - lo) * step
+    flat = peak.reshape(-1, peak.shape[-2] * peak.shape[-1])
+    n = flat.shape[1]
+    q = 0.99 * (n - 1)                                               # torch.quantile's linear rule
+    top = flat.topk(n - int(q), dim=1, sorted=True).values          # the ascending order's tail, reversed
+    below, above = top[:, -1], top[:, -2] if top.shape[1] > 1 else top[:, -1]
+    ref = (below + (q - int(q)) * (above - below)).reshape(peak.shape[:-2] + (1, 1))
     prominence = (peak - f.mean(-3)) / peak.clamp_min(1e-30)
     share = torch.where(ref > 0, peak / ref.clamp_min(1e-30), torch.zeros_like(peak)).clamp(max=1.0)
-    conf = (prominence * share).clamp(0, 1).to(torch.float32).numpy()
-    depth = np.where(conf >= min_confidence, depth, np.nan).astype(np.float32)
-    return depth, conf, idx.numpy()
+    conf = (prominence * share).clamp(0, 1)
+    depth = torch.where(conf >= min_confidence, depth, torch.full_like(depth, float("nan")))
+    return depth, conf, idx
 
 
 def all_in_focus_argmax(stack, index) -> np.ndarray:

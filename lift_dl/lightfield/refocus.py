@@ -64,16 +64,18 @@ def check_shear(geometry: LiftGeometry, shear: float, dof: bool = False) -> None
 def shift_sinogram(y: torch.Tensor, offsets) -> torch.Tensor:
     """``y'[..., v, b] = y[..., v, b + o_v]`` by linear interpolation, zeros outside.
 
-    Shape: (..., V, B) -> (..., V, B); offsets (V,)."""
+    Shape: (..., V, B) -> (..., V, B); offsets (V,), or (D, V) for D planes at once:
+    y (..., 1, V, B) -> (..., D, V, B) (leading dims broadcast)."""
     o = torch.as_tensor(np.asarray(offsets, dtype=np.float64), dtype=y.dtype, device=y.device)
-    if o.shape != (y.shape[-2],):
-        raise ValueError(f"offsets must be one per view ({y.shape[-2]}), got shape {tuple(o.shape)}")
+    if o.ndim not in (1, 2) or o.shape[-1] != y.shape[-2]:
+        raise ValueError(f"offsets must be one per view ({y.shape[-2]}), (V,) or (D, V), got shape {tuple(o.shape)}")
     n = y.shape[-1]
-    pos = torch.arange(n, dtype=y.dtype, device=y.device)[None, :] + o[:, None]     # (V, B)
+    pos = torch.arange(n, dtype=y.dtype, device=y.device) + o[..., None]            # (..., V, B)
     lo = torch.floor(pos).long()
     frac = pos - lo.to(y.dtype)
-    padded = torch.nn.functional.pad(y, (1, 1))              # padded[k] = y[k - 1], zero at -1 and n
-    shape = y.shape[:-2] + pos.shape
+    lead = torch.broadcast_shapes(y.shape[:-2], o.shape[:-1])
+    padded = torch.nn.functional.pad(y, (1, 1)).expand(*lead, *y.shape[-2:-1], n + 2)  # [k] = y[k - 1]
+    shape = lead + pos.shape[-2:]
 
     def tap(i):                                               # y[i] for bin indices i, 0 off the ends
         j = i + 1
@@ -84,11 +86,38 @@ def shift_sinogram(y: torch.Tensor, offsets) -> torch.Tensor:
 
 @dataclass
 class Plane:
-    """One focal plane: its shear, the reconstructor and how frames become its sinograms."""
+    """One focal plane: its shear, the reconstructor and how frames become its sinograms.
+
+    Shift-mode planes also carry ``data`` (frames -> the shared reconstructor's unshifted
+    sinograms, the same function for all planes) and their ``offsets`` (V,), so that
+    :func:`plane_sinograms` cuts a block once and shifts it to every plane in one gather."""
 
     shear: float
     reconstructor: Reconstructor
     cut: Callable[[np.ndarray], np.ndarray]
+    data: Callable[[np.ndarray], np.ndarray] | None = None
+    offsets: np.ndarray | None = None
+
+
+def shift_planes(data: Callable[[np.ndarray], np.ndarray], rec: Reconstructor, shears, offsets) -> list[Plane]:
+    """Shift-mode planes: ``data`` cuts frames into ``rec``'s sinograms, ``offsets(s)`` (V,) moves them to shear s."""
+    def cutter(off):
+        return lambda f: shift_sinogram(torch.from_numpy(np.asarray(data(f), dtype=np.float32)), off).numpy()
+    planes = []
+    for s in shears:
+        off = offsets(s)
+        planes.append(Plane(s, rec, cutter(off), data, off))
+    return planes
+
+
+def plane_sinograms(planes: list[Plane], block) -> np.ndarray:
+    """Sinograms of every plane for a block of frames, (t, D, V, B) float32: one cut and one
+    batched shift when the planes share their ``data`` (shift mode), else each plane's cut."""
+    data = planes[0].data
+    if data is not None and all(p.data is data and p.offsets is not None for p in planes):
+        y = torch.from_numpy(np.asarray(data(block), dtype=np.float32))
+        return shift_sinogram(y[:, None], np.stack([p.offsets for p in planes])).numpy()
+    return np.stack([np.asarray(p.cut(block), dtype=np.float32) for p in planes], 1)
 
 
 def sinogram_planes(method: str, geometry: LiftGeometry, shears, *, mode: str | None = None,
@@ -116,12 +145,7 @@ def sinogram_planes(method: str, geometry: LiftGeometry, shears, *, mode: str | 
         return [Plane(s, make_reconstructor(method, sheared_geometry(geometry, s, dof), **options),
                       lambda f: f) for s in shears]
     rec = make_reconstructor(method, geometry, **options)
-    geometry = rec.geometry
-
-    def cutter(s):
-        off = lenslet_offsets(geometry, s, dof)
-        return lambda f: shift_sinogram(torch.from_numpy(np.asarray(f, dtype=np.float32)), off).numpy()
-    return [Plane(s, rec, cutter(s)) for s in shears]
+    return shift_planes(np.asarray, rec, shears, lambda s: lenslet_offsets(rec.geometry, s, dof))
 
 
 def capture_planes(method: str, calibration, sensor_length: int, shears, *, depth: int | None = None,
@@ -142,11 +166,7 @@ def capture_planes(method: str, calibration, sensor_length: int, shears, *, dept
         options.pop("support", None)
         rec = make_reconstructor(method, None, **options)
         lay = layout_for(rec.geometry, calibration, sensor_length)
-
-        def cutter(s):
-            off = lenslet_offsets(lay.geometry, s - lay.shear)
-            return lambda f: shift_sinogram(torch.from_numpy(lay.sinograms(f)), off).numpy()
-        return [Plane(s, rec, cutter(s)) for s in shears]
+        return shift_planes(lay.sinograms, rec, shears, lambda s: lenslet_offsets(lay.geometry, s - lay.shear))
     for s in shears:
         centres = calibration.lenslet_centers(depth, s)
         lo, hi = centres - widths / 2, centres + widths / 2
@@ -174,25 +194,36 @@ def check_shears(shears) -> np.ndarray:
     return s
 
 
-def focal_stack(planes: list[Plane], frames, chunk: int = 16, progress: bool = True):
+def focal_stack(planes: list[Plane], frames, chunk: int = 16, progress: bool = True, lit=None):
     """Reconstruct every plane for chunks of frames; yields (t, D, N, N) float32 blocks.
 
     Memory stays bounded by ``chunk`` frames whatever T is. Planes that share one
-    reconstructor (shift mode) go through it in one batch of t * D sinograms."""
+    reconstructor (shift mode) go through it in one batch of t * D sinograms. ``lit``
+    (T,) bool: reconstruct only those frames; each chunk then yields the stack of its lit
+    frames (possibly none)."""
     from tqdm.auto import tqdm
     n = len(frames)
+    size = planes[0].reconstructor.geometry.image_size
     with tqdm(total=n, unit="frame", desc=f"focal stack ({len(planes)} planes)",
               disable=not progress, leave=False) as bar:
         for start in range(0, n, chunk):
             block = np.asarray(frames[start:start + chunk])
-            rec = planes[0].reconstructor
-            if all(p.reconstructor is rec for p in planes):
-                sino = np.stack([p.cut(block) for p in planes], 1)             # (t, D, V, B)
-                n = rec.geometry.image_size
-                yield rec(sino.reshape(-1, *sino.shape[2:])).reshape(*sino.shape[:2], n, n)
-            else:
-                yield np.stack([p.reconstructor(p.cut(block)) for p in planes], 1)
-            bar.update(len(block))
+            if lit is not None:
+                block = block[np.asarray(lit[start:start + chunk], dtype=bool)]
+            yield (stack_block(planes, block) if len(block)
+                   else np.zeros((0, len(planes), size, size), np.float32))
+            bar.update(min(chunk, n - start))
+
+
+def stack_block(planes: list[Plane], block) -> np.ndarray:
+    """One block of frames -> its focal stack (t, D, N, N) float32; planes that share one
+    reconstructor (shift mode) go through it in one batch of t * D sinograms."""
+    rec = planes[0].reconstructor
+    if all(p.reconstructor is rec for p in planes):
+        sino = plane_sinograms(planes, block)                                    # (t, D, V, B)
+        n = rec.geometry.image_size
+        return rec(sino.reshape(-1, *sino.shape[2:])).reshape(*sino.shape[:2], n, n)
+    return np.stack([p.reconstructor(p.cut(block)) for p in planes], 1)
 
 
 class LayeredOperator(LiftOperator):

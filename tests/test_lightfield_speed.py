@@ -1,0 +1,142 @@
+"""Light-field speed work (issue 13): the fast depth stage (focus measures, depth from focus,
+fusion) equals plain NumPy / SciPy references to round-off, the batched refocus shift equals
+the per-plane one, and a lit-frame mask skips the dark frames for every backend."""
+import h5py
+import numpy as np
+import pytest
+import torch
+from scipy import ndimage
+
+from lift_dl.geometry import LiftGeometry
+from lift_dl.lightfield import focus as fm
+from lift_dl.lightfield.depth import DepthOptions, depth_block, run_depth
+from lift_dl.lightfield.refocus import (focal_stack, lenslet_offsets, plane_sinograms, shift_sinogram,
+                                        sinogram_planes)
+from lift_dl.lightfield.simulate import simulate
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+SHEARS = np.array([-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0])
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """A real focal stack: FBP (shift mode) of slanted_dots with noise, N = 48, 3 frames, plus
+    a frame whose left part is exactly zero (ties at 0 in every plane)."""
+    g = LiftGeometry.preset("lift7_depth", 48)
+    rng = np.random.default_rng(1)
+    one = simulate("slanted_dots", g)["frames"]
+    frames = (rng.poisson(np.clip(one, 0, None) * 300 * np.array([1.0, 0.6, 0.3])[:, None, None]) / 300
+              ).astype(np.float32)
+    planes = sinogram_planes("fbp", g, SHEARS, mode="shift")
+    stack = next(focal_stack(planes, frames, progress=False))
+    stack = np.concatenate([stack, stack[:1]], 0)
+    stack[-1, :, :, :20] = 0
+    return g, planes, frames, stack
+
+
+def ref_focus(stack, measure, window):
+    """NumPy / SciPy reference, float64: replicate-padded derivatives, zero-padded window sums."""
+    x = np.asarray(stack, np.float64)
+    box = lambda a: ndimage.uniform_filter(a, (1,) * (a.ndim - 2) + (window, window), mode="constant") * window ** 2  # noqa: E731
+    if measure == "sml":
+        p = np.pad(x, [(0, 0)] * (x.ndim - 2) + [(1, 1), (1, 1)], mode="edge")
+        c = p[..., 1:-1, 1:-1]
+        ml = np.abs(2 * c - p[..., 1:-1, :-2] - p[..., 1:-1, 2:]) + np.abs(2 * c - p[..., :-2, 1:-1] - p[..., 2:, 1:-1])
+        return box(ml)
+    if measure == "tenengrad":
+        sobel = lambda a, d, s: ndimage.correlate1d(ndimage.correlate1d(a, [-1, 0, 1], d, mode="nearest"),  # noqa: E731
+                                                     [1, 2, 1], s, mode="nearest")
+        gx, gy = sobel(x, -1, -2), sobel(x, -2, -1)                 # per image (not across planes)
+        return box(gx * gx + gy * gy)
+    n = window ** 2
+    m = box(x) / n
+    return np.clip(box(x * x) / n - m * m, 0, None)
+
+
+def ref_depth(f, planes, min_confidence):
+    """NumPy reference of depth_from_focus, float64: argmax, parabola, np.interp, np.quantile."""
+    f = np.asarray(f, np.float64)
+    d = f.shape[-3]
+    idx = f.argmax(-3)
+    peak = np.take_along_axis(f, idx[..., None, :, :], -3)[..., 0, :, :]
+    k = np.clip(idx, 1, d - 2)
+    fm_, f0, fp = (np.take_along_axis(f, (k + o)[..., None, :, :], -3)[..., 0, :, :] for o in (-1, 0, 1))
+    den = fm_ - 2 * f0 + fp
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where((den < 0) & (idx == k), np.clip(0.5 * (fm_ - fp) / den, -0.5, 0.5), 0.0)
+    depth = np.interp(idx + frac, np.arange(d), planes)
+    ref = np.quantile(peak.reshape(*peak.shape[:-2], -1), 0.99, axis=-1)[..., None, None]
+    prom = (peak - f.mean(-3)) / np.maximum(peak, 1e-30)
+    share = np.where(ref > 0, np.minimum(peak / np.maximum(ref, 1e-30), 1.0), 0.0)
+    conf = np.clip(prom * share, 0, 1)
+    return np.where(conf >= min_confidence, depth, np.nan), conf, idx
+
+
+@pytest.mark.parametrize("measure", fm.MEASURES)
+@pytest.mark.parametrize("window", [1, 5, 9])
+def test_focus_measures_equal_the_reference(scene, measure, window):
+    stack = scene[3]
+    want = ref_focus(stack, measure, window)
+    got = fm.focus_measure(stack, measure, window).double().numpy()
+    assert np.abs(got - want).max() <= 2e-6 * np.abs(want).max()
+    if measure != "variance":                                  # exact zeros stay exact (no cumulative sums)
+        assert np.all(got[-1, :, :, :20 - 1 - window // 2 - 1] == 0)
+
+
+def test_depth_and_fusion_equal_the_reference(scene):
+    g, planes, frames, stack = scene
+    f = fm.focus_measure(stack, "sml", 5)
+    depth, conf, idx = fm.depth_from_focus(f, SHEARS, min_confidence=0.05)
+    want_d, want_c, want_i = ref_depth(f.numpy(), SHEARS, 0.05)
+    assert np.array_equal(idx, want_i)                          # ties (the zero region) too: first plane
+    assert np.array_equal(np.isnan(depth), np.isnan(want_d))
+    assert np.nanmax(np.abs(depth - want_d)) < 1e-5 and np.abs(conf - want_c).max() < 1e-6
+    out = depth_block(stack, planes, DepthOptions(fusion="argmax"))
+    assert np.array_equal(out["index"], want_i)
+    assert np.array_equal(out["all_in_focus"], np.take_along_axis(stack, want_i[:, None], 1)[:, 0])
+    assert np.allclose(out["depth"], want_d, atol=1e-5, equal_nan=True)
+
+
+def test_two_planes_and_decreasing_planes():
+    f = np.zeros((2, 4, 4), np.float32)
+    f[0, :2], f[1, 2:] = 1.0, 2.0
+    depth, conf, idx = fm.depth_from_focus(f, [5.0, -1.0], min_confidence=0.0)      # was an index error
+    assert np.array_equal(idx, (np.arange(4)[:, None] >= 2).repeat(4, 1).astype(int))
+    assert np.array_equal(depth, np.where(idx == 1, -1.0, 5.0).astype(np.float32))
+
+
+def test_batched_shift_equals_per_plane_shifts(scene):
+    g, planes, frames, _ = scene
+    offs = np.stack([lenslet_offsets(g, s) for s in (-1.3, 0.0, 2.5)])
+    y = torch.from_numpy(frames)
+    both = shift_sinogram(y[:, None], offs)
+    for k, o in enumerate(offs):
+        assert torch.equal(both[:, k], shift_sinogram(y, o))
+    per_plane = np.stack([p.cut(frames) for p in planes], 1)
+    assert np.array_equal(plane_sinograms(planes, frames), per_plane)
+    with pytest.raises(ValueError, match="one per view"):
+        shift_sinogram(y, np.zeros((2, 3)))
+
+
+@pytest.mark.parametrize("method", ["fbp", "fista"])
+def test_lit_mask_skips_dark_frames_for_every_backend(scene, tmp_path, method):
+    g, _, frames, _ = scene
+    planes = sinogram_planes(method, g, SHEARS[::2], **({"iterations": 5} if method == "fista" else {}))
+    seen = []
+    for p in planes:                                              # count what each reconstructor is given
+        solve = p.reconstructor.solve
+        p.reconstructor.solve = lambda y, solve=solve: seen.append(y.shape[0]) or solve(y)
+    lit = np.array([True, False, True])
+    opts = DepthOptions(fusion="argmax")
+    run_depth(planes, frames[lit], opts, tmp_path / "two.h5", chunk=3, progress=False)
+    n_two = list(seen)
+    seen.clear()
+    run_depth(planes, frames, opts, tmp_path / "lit.h5", chunk=3, progress=False, lit=lit)
+    assert seen == n_two                                         # the dark frame never reaches a solver
+    with h5py.File(tmp_path / "two.h5") as a, h5py.File(tmp_path / "lit.h5") as b:
+        for key in ("depth", "confidence", "all_in_focus", "stack", "shifts"):
+            assert np.array_equal(b[key][[0, 2]], a[key][:], equal_nan=True)
+        assert np.all(np.isnan(b["depth"][1])) and not np.any(b["confidence"][1]) and not np.any(b["stack"][1])
+        assert np.array_equal(b["points"][:], a["points"][:] + [0, 0, 0, 1, 0] * (a["points"][:, 3:4] > 0))
+    with pytest.raises(ValueError, match="one flag per frame"):
+        run_depth(planes, frames, opts, tmp_path / "x.h5", lit=[True], progress=False)
