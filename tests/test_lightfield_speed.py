@@ -81,6 +81,9 @@ def test_focus_measures_equal_the_reference(scene, measure, window):
     assert np.abs(got - want).max() <= 2e-6 * np.abs(want).max()
     if measure != "variance":                                  # exact zeros stay exact (no cumulative sums)
         assert np.all(got[-1, :, :, :20 - 1 - window // 2 - 1] == 0)
+    tiny = stack[:1, :, 20:24, 20:24]                          # a window wider than the image
+    assert np.allclose(fm.focus_measure(tiny, measure, window).numpy(), ref_focus(tiny, measure, window),
+                       rtol=1e-5, atol=1e-6 * np.abs(want).max())
 
 
 def test_depth_and_fusion_equal_the_reference(scene):

@@ -36,18 +36,31 @@ def _stack(x, name: str = "stack") -> torch.Tensor:
 
 
 def _box(x: torch.Tensor, window: int) -> torch.Tensor:
-    """Sum over a window x window neighbourhood (zero padding), (..., N, N) -> same: two
-    separable passes of ``window`` shifted adds (exact zeros stay zero, unlike cumulative sums)."""
+    """Sum over a window x window neighbourhood (zero padding), (..., N, N) -> same: per axis,
+    ``window - 1`` shifted in-place adds (exact zeros stay zero, unlike cumulative sums)."""
     if window == 1:
         return x
-    h = window // 2
     out = x
     for axis in (-1, -2):
-        n = out.shape[axis]
-        p = F.pad(out, (h, h) if axis == -1 else (0, 0, h, h))
-        out = p.narrow(axis, 0, n).clone()
-        for k in range(1, window):                 # taps, not pixels
-            out += p.narrow(axis, k, n)
+        src, n = out, out.shape[axis]
+        out = src.clone()
+        for k in range(1, min(window // 2, n - 1) + 1):           # taps, not pixels
+            out.narrow(axis, k, n - k).add_(src.narrow(axis, 0, n - k))
+            out.narrow(axis, 0, n - k).add_(src.narrow(axis, k, n - k))
+    return out
+
+
+def _second_difference(x: torch.Tensor, k: int, axis: int) -> torch.Tensor:
+    """``2 I - I(-k) - I(+k)`` along ``axis`` with the edge pixel repeated beyond the ends
+    (replicate padding, without the padded copy). (..., N, N) -> same."""
+    n = x.shape[axis]
+    if not 1 <= k < n:
+        raise ValueError(f"step must be in 1..{n - 1} for {n}-pixel images, got {k}")
+    out = 2 * x
+    out.narrow(axis, k, n - k).sub_(x.narrow(axis, 0, n - k))
+    out.narrow(axis, 0, k).sub_(x.narrow(axis, 0, 1))
+    out.narrow(axis, 0, n - k).sub_(x.narrow(axis, k, n - k))
+    out.narrow(axis, n - k, k).sub_(x.narrow(axis, n - 1, 1))
     return out
 
 
@@ -74,14 +87,10 @@ def focus_measure(stack, measure: str = "sml", window: int = 9, step: int = 1,
     window = int(window)
     flat = x.reshape(-1, 1, *x.shape[-2:])
     if measure == "sml":
-        k = int(step)
-        p = F.pad(flat, (k, k, k, k), mode="replicate")
-        c2 = 2 * p[..., k:-k, k:-k]
-        ml = (c2 - p[..., k:-k, :-2 * k]).sub_(p[..., k:-k, 2 * k:]).abs_()
-        ml += (c2.sub_(p[..., :-2 * k, k:-k])).sub_(p[..., 2 * k:, k:-k]).abs_()
+        ml = _second_difference(x, int(step), -1).abs_().add_(_second_difference(x, int(step), -2).abs_())
         if threshold > 0:
             ml = torch.where(ml >= threshold, ml, torch.zeros_like(ml))
-        return _box(ml.reshape(x.shape), window)
+        return _box(ml, window)
     if measure == "tenengrad":
         sx = torch.tensor([[-1, 0, 1], [-2, 0, 2], [-1, 0, 1]], dtype=x.dtype)
         kern = torch.stack([sx, sx.T])[:, None]
