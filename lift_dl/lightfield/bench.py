@@ -13,12 +13,14 @@ warm-up) and one run for all frames.
 calibrated range, FISTA as ``lift depth`` runs it on a transient capture (L1, 30
 iterations, disc support, tolerance 1e-4) against the camera's trained ONNX DANN (shifted
 data, all planes of a block in one session call), with the time split into stages
-(data cut, reconstruction, depth).
+(data cut, reconstruction, depth), the CPU seconds beside the wall seconds (on a shared
+machine the wall time follows the load, the CPU time much less) and the load average.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -33,12 +35,18 @@ from .simulate import simulate
 
 
 def _time(planes, frames, out, repeats: int, options: DepthOptions, chunk: int = 64) -> float:
-    best = float("inf")
+    return _timed(planes, frames, out, repeats, options, chunk)[0]
+
+
+def _timed(planes, frames, out, repeats: int, options: DepthOptions, chunk: int = 64) -> tuple[float, float]:
+    """Best wall and best CPU seconds (this process, all threads) of ``repeats`` runs: on a
+    shared machine the CPU time is what the load changes least."""
+    wall = cpu = float("inf")
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         run_depth(planes, frames, options, out, keep_stack=False, chunk=chunk, progress=False)
-        best = min(best, time.perf_counter() - t0)
-    return best
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
+    return wall, cpu
 
 
 def _stages(planes, frames, options: DepthOptions, chunk: int) -> dict:
@@ -93,13 +101,16 @@ def capture_bench(args) -> dict:
             out = Path(tmp) / f"{name}.h5"
             one = rows[:1]
             _time(planes, one, out, 1, options, args.chunk)                    # warm-up
-            res[f"{name}_1_frame_s"] = round(_time(planes, one, out, args.repeats, options, args.chunk), 4)
-            t0 = time.perf_counter()
+            wall, cpu = _timed(planes, one, out, args.repeats, options, args.chunk)
+            res[f"{name}_1_frame_s"], res[f"{name}_1_frame_cpu_s"] = round(wall, 4), round(cpu, 4)
+            t0, c0 = time.perf_counter(), time.process_time()
             res[f"{name}_{args.frames}_frames_stages"] = _stages(planes, rows, options, args.chunk)
             res[f"{name}_{args.frames}_frames_s"] = round(time.perf_counter() - t0, 2)
-    res["speedup_1_frame"] = round(res["fista_1_frame_s"] / res["onnx_1_frame_s"], 1)
-    res[f"speedup_{args.frames}_frames"] = round(res[f"fista_{args.frames}_frames_s"]
-                                                 / res[f"onnx_{args.frames}_frames_s"], 1)
+            res[f"{name}_{args.frames}_frames_cpu_s"] = round(time.process_time() - c0, 2)
+    for key in ("1_frame", f"{args.frames}_frames"):
+        res[f"speedup_{key}"] = round(res[f"fista_{key}_s"] / res[f"onnx_{key}_s"], 1)
+        res[f"speedup_{key}_cpu"] = round(res[f"fista_{key}_cpu_s"] / res[f"onnx_{key}_cpu_s"], 1)
+    res["load_average"] = [round(v, 2) for v in os.getloadavg()]
     return res
 
 
