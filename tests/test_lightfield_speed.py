@@ -143,3 +143,14 @@ def test_lit_mask_skips_dark_frames_for_every_backend(scene, tmp_path, method):
         assert np.array_equal(b["points"][:], a["points"][:] + [0, 0, 0, 1, 0] * (a["points"][:, 3:4] > 0))
     with pytest.raises(ValueError, match="one flag per frame"):
         run_depth(planes, frames, opts, tmp_path / "x.h5", lit=[True], progress=False)
+
+
+def test_bench_runs_both_paths_and_reports_the_ratio(capsys):
+    """The synthetic bench end to end at a toy size (an untrained DANN): keys and ratios, no times asserted."""
+    import json
+    from lift_dl.lightfield.bench import main
+    assert main(["--frames", "3", "--size", "32", "--repeats", "1", "--iterations", "2", "--threads", "1"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    for key in ("fista_1_frame_s", "onnx_1_frame_s", "fista_3_frames_s", "onnx_3_frames_s"):
+        assert res[key] > 0
+    assert res["speedup_1_frame"] == pytest.approx(res["fista_1_frame_s"] / res["onnx_1_frame_s"], rel=0.05, abs=0.05)
