@@ -14,7 +14,9 @@ calibrated range, FISTA as ``lift depth`` runs it on a transient capture (L1, 30
 iterations, disc support, tolerance 1e-4) against the camera's trained ONNX DANN (shifted
 data, all planes of a block in one session call), with the time split into stages
 (data cut, reconstruction, depth), the CPU seconds beside the wall seconds (on a shared
-machine the wall time follows the load, the CPU time much less) and the load average.
+machine the wall time follows the load, the CPU time less) and the load average. One frame
+is timed twice: best of ``repeats`` on the first lit row, and the median of ``repeats``
+single rows spread over the capture (``*_1_frame_median_*``).
 """
 from __future__ import annotations
 
@@ -103,11 +105,15 @@ def capture_bench(args) -> dict:
             _time(planes, one, out, 1, options, args.chunk)                    # warm-up
             wall, cpu = _timed(planes, one, out, args.repeats, options, args.chunk)
             res[f"{name}_1_frame_s"], res[f"{name}_1_frame_cpu_s"] = round(wall, 4), round(cpu, 4)
+            spread = [_timed(planes, lit[[i]], out, 1, options, args.chunk)     # one row each, over the capture
+                      for i in np.linspace(0, len(lit) - 1, args.repeats).astype(int)]
+            res[f"{name}_1_frame_median_s"], res[f"{name}_1_frame_median_cpu_s"] = (
+                round(float(np.median(v)), 4) for v in zip(*spread))
             t0, c0 = time.perf_counter(), time.process_time()
             res[f"{name}_{args.frames}_frames_stages"] = _stages(planes, rows, options, args.chunk)
             res[f"{name}_{args.frames}_frames_s"] = round(time.perf_counter() - t0, 2)
             res[f"{name}_{args.frames}_frames_cpu_s"] = round(time.process_time() - c0, 2)
-    for key in ("1_frame", f"{args.frames}_frames"):
+    for key in ("1_frame", "1_frame_median", f"{args.frames}_frames"):
         res[f"speedup_{key}"] = round(res[f"fista_{key}_s"] / res[f"onnx_{key}_s"], 1)
         res[f"speedup_{key}_cpu"] = round(res[f"fista_{key}_cpu_s"] / res[f"onnx_{key}_cpu_s"], 1)
     res["load_average"] = [round(v, 2) for v in os.getloadavg()]
