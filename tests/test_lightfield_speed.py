@@ -37,7 +37,8 @@ def scene():
 def ref_focus(stack, measure, window):
     """NumPy / SciPy reference, float64: replicate-padded derivatives, zero-padded window sums."""
     x = np.asarray(stack, np.float64)
-    box = lambda a: ndimage.uniform_filter(a, (1,) * (a.ndim - 2) + (window, window), mode="constant") * window ** 2  # noqa: E731
+    def box(a):
+        return ndimage.uniform_filter(a, (1,) * (a.ndim - 2) + (window, window), mode="constant") * window ** 2
     if measure == "sml":
         p = np.pad(x, [(0, 0)] * (x.ndim - 2) + [(1, 1), (1, 1)], mode="edge")
         c = p[..., 1:-1, 1:-1]
