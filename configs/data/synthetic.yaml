@@ -10,5 +10,7 @@ gen_workers: 2          # processes rendering the dataset files (0: in this proc
 dir: null               # folder with train/val/test.h5; null: <run folder>/data
 on_the_fly: false       # training pairs rendered on the fly (SyntheticPairs, n_train per epoch)
 fresh_each_epoch: true  # on the fly: new pairs every epoch (false: the same n_train pairs)
+measurements: null      # measurement-only data (no images; needs trainer.loss=measurement_only): an .h5
+                        # holding `measurements`, a capture .mat or a folder of captures (camera=capture_*)
 deconvolve: false       # true: scenes blurred by the capture camera's calibrated PSF before they are
                         # measured, targets sharp: the model outputs the deconvolved image

@@ -14,3 +14,8 @@ measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus
   poisson_weight: 0.0           # Poisson negative log-likelihood of the photon counts (needs noise.photons)
   max_shift: 8                  # largest shift of T, pixels
   ei_noise: true                # the measurement of T f(y) gets a fresh draw of the run's noise
+  noise_aware: none             # r2r: the model sees y + a z, the data term compares with y - z / a
+                                #   (Recorrupted-to-Recorrupted, z at the data's noise level): no noise fitting
+  r2r_alpha: 0.15               # r2r: the input's noise variance grows by 1 / (1 - r2r_alpha)
+  ei_detach: false              # true: no gradient through T f(y) in the equivariance term
+  support: none                 # disc: T f(y) is cut to the inscribed disc the lenslets see

@@ -1,4 +1,6 @@
-"""Training data for a run: dataset files (generated on first use) or fresh pairs on the fly."""
+"""Training data for a run: dataset files (generated on first use), fresh pairs on the fly, or
+measurements without ground truth (``data.measurements``: an .h5 of measurements, a capture .mat
+or a folder of captures; see :mod:`lift_dl.data.measured`)."""
 from __future__ import annotations
 
 import logging
@@ -7,10 +9,11 @@ from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from torch.utils.data import Dataset
+from torch.utils.data import Dataset, TensorDataset
 
 from ..data import LiftDataset, NoiseModel, SyntheticPairs, generate_splits, read_info
 from ..data.generate import camera_psf
+from ..data.measured import load_measurements
 from ..geometry import LiftGeometry
 from .distributed import DistContext, barrier
 
@@ -19,12 +22,30 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class Splits:
-    """The training Dataset and the validation and test splits in memory as (y, x) pairs."""
+    """The training Dataset and the validation and test splits in memory as (y, x) pairs;
+    x is None for measurements without ground truth (``photons_per_unit``: their absolute
+    scale when they have one, see :class:`lift_dl.data.measured.Measurements`)."""
 
     train: Dataset
-    val: tuple[torch.Tensor, torch.Tensor]
-    test: tuple[torch.Tensor, torch.Tensor]
+    val: tuple[torch.Tensor, torch.Tensor | None]
+    test: tuple[torch.Tensor, torch.Tensor | None]
     dir: Path
+    photons_per_unit: float | None = None
+
+    @property
+    def ground_truth(self) -> bool:
+        return self.test[1] is not None
+
+
+def measurement_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path) -> Splits:
+    """``data.measurements``: every frame trains (items (y, empty)); ``data.n_val`` frames spread
+    evenly over them validate and all of them are the test split (no truth: data residuals)."""
+    m = load_measurements(str(cfg.data.measurements), geometry, cfg.camera.get("calibration"))
+    k = len(m.y)
+    val = torch.linspace(0, k - 1, min(k, int(cfg.data.n_val))).round().long().unique()
+    log.info("%d measured frames without ground truth from %s", k, ", ".join(m.sources))
+    return Splits(TensorDataset(m.y, torch.zeros(k, 0)), (m.y[val], None), (m.y, None), run_dir / "data",
+                  m.photons_per_unit)
 
 
 def _load_all(path: Path, geometry: LiftGeometry) -> tuple[torch.Tensor, torch.Tensor]:
@@ -72,6 +93,8 @@ def build_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path, ctx: Di
     (``data.n_train`` per epoch) and only val/test files are made.
     """
     data = cfg.data
+    if data.get("measurements"):
+        return measurement_splits(cfg, geometry, run_dir)
     folder = Path(str(data.dir)) if data.dir else run_dir / "data"
     splits = ("val", "test") if data.on_the_fly else ("train", "val", "test")
     counts = {s: int(data[f"n_{s}"]) for s in splits}

@@ -140,6 +140,31 @@ def evaluate_model(model: torch.nn.Module, y: torch.Tensor, x: torch.Tensor, bat
     return {**score(pred, x, wedge, groups), "ms_per_frame": ms}
 
 
+def data_residual(op: LiftOperator, x: torch.Tensor, y: torch.Tensor, batch_size: int = 64) -> float:
+    """``|A x - y| / |y|`` over all frames together: images (M, N, N), their data (M, V, B)."""
+    num = den = 0.0
+    with torch.no_grad():
+        for xb, yb in zip(torch.split(x, batch_size), torch.split(y, batch_size)):
+            num += float((op.A(xb.to(yb.dtype)) - yb).double().pow(2).sum())
+            den += float(yb.double().pow(2).sum())
+    return math.sqrt(num / den) if den > 0 else math.nan
+
+
+def evaluate_residual(model: torch.nn.Module, y: torch.Tensor, batch_size: int = 64,
+                      device: torch.device | str = "cpu", progress: bool = False) -> dict[str, Any]:
+    """Data without ground truth: the model's data residual (:func:`data_residual`) and ms
+    per frame on measurements ``y`` (M, V, B)."""
+    device = torch.device(device)
+    was_training = model.training
+    model.eval()
+    try:
+        pred, ms = timed_batches(model, y, batch_size, device, model.kind, progress)
+    finally:
+        model.train(was_training)
+    return {"data_residual": data_residual(LiftOperator(model.geometry), pred, y, batch_size),
+            "frames": int(y.shape[0]), "ms_per_frame": ms}
+
+
 def evaluate_fbp(op: LiftOperator, y: torch.Tensor, x: torch.Tensor, batch_size: int = 64,
                  progress: bool = False, wedge: torch.Tensor | None = None,
                  groups: Sequence[str] | None = None) -> dict[str, Any]:

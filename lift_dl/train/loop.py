@@ -13,7 +13,8 @@ One call of :func:`run` trains (or continues) the run in ``cfg.run_dir``:
 
 ``trainer.loss=measurement_only`` trains from the measurements alone (see
 :mod:`lift_dl.train.losses`; the images of the data are then used only to report PSNR,
-and ``best.ckpt`` is the last epoch); ``trainer.init_from=PATH`` starts a fresh run from
+and ``best.ckpt`` is the last epoch); with ``data.measurements`` (data without images)
+validation and ``metrics.json`` give the data residual ``|A f(y) - y| / |y|`` instead; ``trainer.init_from=PATH`` starts a fresh run from
 the weights of another run's checkpoint (fine-tuning; a DANN checkpoint initialises an
 unrolled model's DANN part).
 """
@@ -53,8 +54,8 @@ from .data import build_splits
 from .losses import LOSSES, MeasurementOnlyLoss, SupervisedLoss
 from .record import check_same_config, config_hash, save_hydra_record
 from ..recon import fbp, fista
-from .evaluation import (bar_resolution, evaluate_fbp, evaluate_fista, evaluate_model, missing_wedge, score,
-                         split_groups, timed_batches, tune_fista)
+from .evaluation import (bar_resolution, data_residual, evaluate_fbp, evaluate_fista, evaluate_model,
+                         evaluate_residual, missing_wedge, score, split_groups, timed_batches, tune_fista)
 
 log = logging.getLogger(__name__)
 
@@ -117,6 +118,9 @@ def check_config(cfg: DictConfig) -> None:
         positive_int(cfg.threads, "threads")
     if cfg.trainer.get("loss", "supervised") not in LOSSES:
         raise ValueError(f"trainer.loss must be one of {LOSSES}, got {cfg.trainer.loss!r}")
+    if cfg.data.get("measurements") and cfg.trainer.get("loss", "supervised") != "measurement_only":
+        raise ValueError(f"data.measurements={cfg.data.measurements} holds no images to supervise with: "
+                         "pass trainer.loss=measurement_only")
     init = cfg.trainer.get("init_from")
     if init is not None and not Path(str(init)).is_file():
         raise ValueError(f"trainer.init_from must be null or an existing checkpoint file, got {init!r}")
@@ -208,15 +212,19 @@ class _Writers:
             self.tb.close()
 
 
-def validate(model: LiftModel, y: torch.Tensor, x: torch.Tensor, batch_size: int,
+def validate(model: LiftModel, y: torch.Tensor, x: torch.Tensor | None, batch_size: int,
              device: torch.device) -> dict[str, float]:
     """Validation loss (MSE), PSNR and SSIM (frames with light, see
-    :func:`~lift_dl.train.evaluation.score`) of ``model`` (left in train mode)."""
+    :func:`~lift_dl.train.evaluation.score`) of ``model`` (left in train mode); without
+    truth (``x`` None) the loss is the data residual and PSNR / SSIM are NaN."""
     model.eval()
     try:
         pred, _ = timed_batches(model, y, batch_size, device, warmup=0)
     finally:
         model.train()
+    if x is None:
+        return {"val_loss": data_residual(LiftOperator(model.geometry), pred, y, batch_size),
+                "val_psnr": math.nan, "val_ssim": math.nan}
     scored = score(pred, x)
     return {"val_loss": float(torch.nn.functional.mse_loss(pred, x)),
             **{f"val_{k}": scored[k] for k in ("psnr", "ssim")}}
@@ -300,7 +308,7 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
     if measurement_only:
         mo_loss = MeasurementOnlyLoss(LiftOperator(geometry), NoiseModel.from_dict(
             OmegaConf.to_container(cfg.noise, resolve=True)), OmegaConf.to_container(
-            cfg.trainer.get("measurement") or {}, resolve=True))
+            cfg.trainer.get("measurement") or {}, resolve=True), photons_per_unit=splits.photons_per_unit)
     else:
         sup_loss = SupervisedLoss(LiftOperator(geometry), float(cfg.trainer.get("mc_weight", 0.0)))
 
@@ -364,8 +372,9 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
             history.append({"epoch": progress.epoch + 1, "global_step": progress.global_step,
                             "train_loss": progress.loss_sum / max(progress.batch, 1), **val, "lr": lr,
                             "epoch_s": round(elapsed, 3), "images_per_s": round(seen * ctx.world_size / elapsed, 2)})
-            log.info("epoch %d/%d: train loss %.4g, val PSNR %.2f dB, SSIM %.4f", progress.epoch + 1, max_epochs,
-                     history[-1]["train_loss"], val["val_psnr"], val["val_ssim"])
+            log.info("epoch %d/%d: train loss %.4g, val PSNR %.2f dB, SSIM %.4f%s", progress.epoch + 1, max_epochs,
+                     history[-1]["train_loss"], val["val_psnr"], val["val_ssim"], "" if splits.ground_truth
+                     else f", data residual {val['val_loss']:.4f}")
         progress.epoch, progress.batch, progress.loss_sum = progress.epoch + 1, 0, 0.0
         if ctx.is_main:
             if measurement_only or val["val_psnr"] > progress.best_psnr:   # no truth to choose by
@@ -380,7 +389,7 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
     metrics = final_evaluation(cfg, geometry, ckpt_dir / "best.ckpt", splits, ctx.device)
     metrics["config_hash"] = config_hash(OmegaConf.to_container(cfg, resolve=True))
     metrics["train"] = {"epochs": progress.epoch, "steps": progress.global_step, "train_s": round(progress.train_s, 2),
-                        "best_val_psnr": progress.best_psnr, "world_size": ctx.world_size,
+                        "best_val_psnr": progress.best_psnr if math.isfinite(progress.best_psnr) else None, "world_size": ctx.world_size,
                         "device": str(ctx.device)}
     atomic_write(metrics_path, lambda f: f.write(json.dumps(metrics, indent=2).encode()))
     log.info("test split (%d frames), %s:%s", splits.test[0].shape[0], metrics_path, summary(metrics))
@@ -396,6 +405,12 @@ def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits
     show = bool(cfg.trainer.progress)
     (y_val, x_val), (y_test, x_test) = splits.val, splits.test
     model = load_model(best, map_location=device)
+    if not splits.ground_truth:
+        return {model.kind: evaluate_residual(model, y_test, int(ev.batch_size), device, show),
+                "ground_truth": False, "note": "measurements without images: no PSNR / SSIM and no tuned "
+                "baselines; data_residual is |A f(y) - y| / |y| over all frames",
+                "geometry_fingerprint": geometry.fingerprint(), "geometry": geometry.name,
+                "image_size": geometry.image_size, "n_test": int(y_test.shape[0])}
     wedge = missing_wedge(geometry)
     op = LiftOperator(geometry)
     groups = _test_groups(cfg, splits.dir / "test.h5", geometry)

@@ -1,17 +1,25 @@
 """Training losses: supervised MSE, and measurement-only (no ground truth) training.
 
 The measurement-only loss (Equivariant Imaging, Chen, Tachella & Davies, ICCV 2021;
-its noise-robust form, CVPR 2022) is, for a reconstruction ``x1 = f(y)``,
+its noise-robust form, CVPR 2022) is, for a reconstruction ``x1 = f(y1)``,
 
-    mc_weight * |g (A x1 - y)|^2  +  ei_weight * |f(A T x1) - T x1|^2  [+ poisson_weight * NLL]
+    mc_weight * |g (A x1 - y2)|^2  +  ei_weight * |f(A T x1 + n) - T x1|^2  [+ poisson_weight * NLL]
 
 with ``g`` the model's fixed data scale (``A 1`` has mean ``1/g``) and ``T`` a random
-rotation (any angle) and shift of each frame. The measurements alone cannot see the
-missing wedge; the second term asks the model to reconstruct rotated copies of its
-own output, whose wedge lies elsewhere. With ``ei_noise`` the measurement of ``T x1``
-gets a fresh draw of the run's noise (a detached additive realisation), as real data
-would. The optional Poisson term is the negative log-likelihood of the photon counts
-``K y / mean(y)`` given ``K A x1 / mean(y)``, per photon.
+rotation (any angle) and shift of each frame, kept inside the inscribed disc the lenslets
+see (``support="disc"``). The measurements alone cannot see the missing wedge; the second
+term asks the model to reconstruct rotated copies of its own output, whose wedge lies
+elsewhere. With ``ei_noise`` the measurement of ``T x1`` gets a fresh draw ``n`` of the
+run's noise, as real data would.
+
+Noise (``noise_aware="r2r"``, Recorrupted-to-Recorrupted, Pang et al. CVPR 2021): the
+model sees ``y1 = y + sqrt(a / (1 - a)) z`` and the data term compares with
+``y2 = y - sqrt((1 - a) / a) z``, ``z`` Gaussian with the data's own (shot + read) noise
+variance, so the two noises are uncorrelated and the data term's expectation is the
+error against the noise-free ``A x`` (plus a constant): the model is not asked to fit
+the noise. ``noise_aware="none"`` is ``y1 = y2 = y``. The optional Poisson term is the
+negative log-likelihood of the photon counts ``K y / mean(y)`` given ``K A x1 / mean(y)``,
+per photon.
 """
 from __future__ import annotations
 
@@ -22,23 +30,45 @@ import torch
 from torch import nn
 
 from ..data.noise import NoiseModel
+from ..geometry import disc_support
 from ..operator import LiftOperator
 
 LOSSES = ("supervised", "measurement_only")
-OPTIONS = {"mc_weight": 1.0, "ei_weight": 1.0, "poisson_weight": 0.0, "max_shift": 8, "ei_noise": True}
+OPTIONS = {"mc_weight": 1.0, "ei_weight": 1.0, "poisson_weight": 0.0, "max_shift": 8, "ei_noise": True,
+           "noise_aware": "none", "r2r_alpha": 0.15, "ei_detach": False, "support": "none"}
+NOISE_AWARE = ("none", "r2r")
+SUPPORTS = ("none", "disc")
 
 
-def random_transform(x: torch.Tensor, generator: torch.Generator, max_shift: float) -> torch.Tensor:
-    """Each frame of ``x`` (M, N, N) rotated by a uniform angle and shifted by up to
-    ``max_shift`` pixels in x and y (bilinear, zeros outside). Differentiable in ``x``."""
+def random_transform(x: torch.Tensor, generator: torch.Generator, max_shift: float,
+                     support: torch.Tensor | None = None) -> torch.Tensor:
+    """Each frame of ``x`` (M, N, N) rotated by a uniform angle about the centre and shifted
+    by up to ``max_shift`` pixels in x and y (bilinear, zeros outside), then multiplied by
+    ``support`` (N, N) when given. Differentiable in ``x``."""
     m, n = x.shape[0], x.shape[-1]
     angle = torch.rand(m, generator=generator, dtype=torch.float64) * (2 * math.pi)
     shift = (torch.rand(m, 2, generator=generator, dtype=torch.float64) * 2 - 1) * (2 * max_shift / n)
     cos, sin = torch.cos(angle), torch.sin(angle)
     theta = torch.stack([torch.stack([cos, -sin, shift[:, 0]], -1), torch.stack([sin, cos, shift[:, 1]], -1)], 1)
     grid = nn.functional.affine_grid(theta.to(x.dtype).to(x.device), (m, 1, n, n), align_corners=False)
-    return nn.functional.grid_sample(x[:, None], grid, mode="bilinear", padding_mode="zeros",
-                                     align_corners=False)[:, 0]
+    out = nn.functional.grid_sample(x[:, None], grid, mode="bilinear", padding_mode="zeros",
+                                    align_corners=False)[:, 0]
+    return out if support is None else out * support
+
+
+def _check_options(opts: Mapping[str, Any]) -> None:
+    unknown = sorted(set(opts) - set(OPTIONS))
+    if unknown:
+        raise ValueError(f"unknown measurement-only option(s) {unknown}; known: {list(OPTIONS)}")
+    for k in ("mc_weight", "ei_weight", "poisson_weight", "max_shift"):
+        if not (isinstance(opts[k], (int, float)) and not isinstance(opts[k], bool)
+                and math.isfinite(opts[k]) and opts[k] >= 0):
+            raise ValueError(f"trainer.measurement.{k} must be a finite number >= 0, got {opts[k]!r}")
+    if not (isinstance(opts["r2r_alpha"], (int, float)) and 0 < opts["r2r_alpha"] < 1):
+        raise ValueError(f"trainer.measurement.r2r_alpha must be in (0, 1), got {opts['r2r_alpha']!r}")
+    for k, known in (("noise_aware", NOISE_AWARE), ("support", SUPPORTS)):
+        if opts[k] not in known:
+            raise ValueError(f"trainer.measurement.{k} must be one of {known}, got {opts[k]!r}")
 
 
 class MeasurementOnlyLoss:
@@ -46,36 +76,64 @@ class MeasurementOnlyLoss:
 
     Args:
         op: the camera's operator (exact sparse A, differentiable).
-        data_scale: ``g``, e.g. ``LPD.data_scale``, or ``1 / mean(A 1)``.
-        noise: the noise model used for ``ei_noise`` and the photon level of the Poisson term.
+        noise: the noise model used for ``ei_noise``, the photon level of the Poisson term and
+            the noise variance of ``r2r``.
         options: any of :data:`OPTIONS`.
         seed: seed of the transforms and noise draws.
+        photons_per_unit: for data of a fixed absolute scale (a capture's frames): photons per
+            unit of ``y``, so the shot-noise variance is ``y / photons_per_unit`` (plus the
+            noise model's read noise in photons); None: ``noise.photons`` mean photons per bin
+            of every frame, as the synthetic data are made.
     """
 
     def __init__(self, op: LiftOperator, noise: NoiseModel, options: Mapping[str, Any] | None = None,
-                 seed: int = 0):
+                 seed: int = 0, photons_per_unit: float | None = None):
         opts = {**OPTIONS, **dict(options or {})}
-        unknown = sorted(set(opts) - set(OPTIONS))
-        if unknown:
-            raise ValueError(f"unknown measurement-only option(s) {unknown}; known: {list(OPTIONS)}")
-        for k in ("mc_weight", "ei_weight", "poisson_weight", "max_shift"):
-            if not (isinstance(opts[k], (int, float)) and not isinstance(opts[k], bool)
-                    and math.isfinite(opts[k]) and opts[k] >= 0):
-                raise ValueError(f"trainer.measurement.{k} must be a finite number >= 0, got {opts[k]!r}")
+        _check_options(opts)
         if opts["poisson_weight"] > 0 and noise.noiseless:
             raise ValueError("trainer.measurement.poisson_weight > 0 needs a photon level (noise is noiseless)")
-        self.op, self.noise, self.opts = op, noise, opts
-        ones = torch.ones(op.geometry.image_size, op.geometry.image_size, dtype=torch.float64)
+        if opts["noise_aware"] != "none" and noise.noiseless and photons_per_unit is None:
+            raise ValueError(f"trainer.measurement.noise_aware={opts['noise_aware']} needs a photon level "
+                             "(noise is noiseless)")
+        if photons_per_unit is not None and not (math.isfinite(photons_per_unit) and photons_per_unit > 0):
+            raise ValueError(f"photons_per_unit must be a finite number > 0, got {photons_per_unit!r}")
+        self.op, self.noise, self.opts, self.photons_per_unit = op, noise, opts, photons_per_unit
+        n = op.geometry.image_size
+        ones = torch.ones(n, n, dtype=torch.float64)
         self.data_scale = float(1.0 / op.A(ones).mean())
+        self.support = torch.from_numpy(disc_support(n)) if opts["support"] == "disc" else None
         self.generator = torch.Generator().manual_seed(int(seed))
+
+    def variance(self, y: torch.Tensor) -> torch.Tensor:
+        """The noise variance of every element of ``y`` (M, V, B): shot noise at the data's level
+        plus read noise and background, in the units of ``y``."""
+        nz = self.noise
+        if self.photons_per_unit is not None:
+            unit = torch.full((y.shape[0], 1, 1), float(self.photons_per_unit), dtype=y.dtype, device=y.device)
+        else:   # y = counts / unit, unit = K / mean(clean); a photon range: its geometric mean
+            k = nz.photons if not isinstance(nz.photons, tuple) else math.sqrt(nz.photons[0] * nz.photons[1])
+            unit = k / y.detach().mean(dim=(-2, -1), keepdim=True).clamp_min(1e-12)
+        dark = nz.read_noise ** 2 + nz.background + nz.offset / 2
+        return (y.detach().clamp_min(0) * unit + dark) / unit ** 2
+
+    def recorrupt(self, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(model input, data-term target) from ``y``: ``(y, y)``, or the R2R pair whose noises
+        are uncorrelated (``noise_aware="r2r"``, see module doc)."""
+        if self.opts["noise_aware"] == "none":
+            return y, y
+        a = float(self.opts["r2r_alpha"])
+        z = torch.randn(y.shape, generator=self.generator, dtype=torch.float64).to(y) * self.variance(y).sqrt()
+        return y + math.sqrt(a / (1 - a)) * z, y - math.sqrt((1 - a) / a) * z
 
     def __call__(self, net: nn.Module, y: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         o, g = self.opts, self.data_scale
-        x1 = net(y)
+        y_in, y_target = self.recorrupt(y)
+        x1 = net(y_in)
         ax1 = self.op.A(x1)
-        parts = {"mc": nn.functional.mse_loss(ax1 * g, y * g)}
+        parts = {"mc": nn.functional.mse_loss(ax1 * g, y_target * g)}
         if o["ei_weight"] > 0:
-            x2 = random_transform(x1, self.generator, float(o["max_shift"]))
+            x2 = random_transform(x1.detach() if o["ei_detach"] else x1, self.generator, float(o["max_shift"]),
+                                  None if self.support is None else self.support.to(x1))
             y2 = self.op.A(x2)
             if o["ei_noise"] and not self.noise.noiseless:
                 y2 = y2 + (self.noise.apply(y2.detach().cpu().double(), self.generator).to(y2) - y2.detach())

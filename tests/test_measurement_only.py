@@ -1,0 +1,162 @@
+"""Measurement-only training: the loss (MC + EI + R2R), data without images, capture frames."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from lift_dl.data import NoiseModel, make_source, simulate
+from lift_dl.data.measured import load_measurements, write_measurements_h5
+from lift_dl.geometry import LiftGeometry, disc_support
+from lift_dl.operator import LiftOperator
+from lift_dl.train import run
+from lift_dl.train.losses import MeasurementOnlyLoss, random_transform
+
+from test_train import make_cfg
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+DATA = Path(os.environ.get("LIFT_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "lift-data"))
+
+
+def pinv_net(op: LiftOperator):
+    """The least-squares inverse of the camera as a 'model' (float64)."""
+    n = op.geometry.image_size
+    basis = torch.eye(n * n, dtype=torch.float64).reshape(-1, n, n)
+    pinv = torch.linalg.pinv(op.A(basis).reshape(n * n, -1).T)            # (N*N, V*B)
+    return lambda y: (y.reshape(y.shape[0], -1) @ pinv.T).reshape(-1, n, n)
+
+
+def disc_images(n: int, k: int = 4) -> torch.Tensor:
+    x = torch.rand(k, n, n, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    return x * torch.from_numpy(disc_support(n))
+
+
+def test_loss_is_zero_for_an_exact_inverse_and_ei_sees_the_wedge():
+    opts = {"support": "disc", "max_shift": 1, "ei_noise": False}
+    full = LiftOperator(LiftGeometry.preset("lift7_full", image_size=8))       # A injective: 420 x 64, rank 64
+    x = disc_images(8)
+    total, parts = MeasurementOnlyLoss(full, NoiseModel(None), opts)(pinv_net(full), full.A(x))
+    assert total < 1e-20 and parts["mc"] < 1e-20 and parts["ei"] < 1e-20
+    # the limited view: the min-norm inverse fits the data exactly but fills no missing wedge,
+    # so its reconstructions of rotated copies of its own output differ from them
+    lim = LiftOperator(LiftGeometry.preset("lift7_limited", image_size=12))    # 189 x 144, rank 110
+    _, parts = MeasurementOnlyLoss(lim, NoiseModel(None), opts)(pinv_net(lim), lim.A(disc_images(12)))
+    assert parts["mc"] < 1e-20 and parts["ei"] > 1e-3
+    _, worse = MeasurementOnlyLoss(full, NoiseModel(None), opts)(lambda y: 1.2 * pinv_net(full)(y), full.A(x))
+    assert worse["mc"] > 1e-4
+
+
+def test_transforms_keep_the_disc_and_detach_changes_only_the_gradient():
+    n = 16
+    x = torch.ones(6, n, n, dtype=torch.float64)
+    disc = torch.from_numpy(disc_support(n))
+    t = random_transform(x, torch.Generator().manual_seed(0), 2, disc.double())
+    assert float(t[:, ~disc].abs().max()) == 0 and float(t[:, disc].max()) > 0.99
+    op = LiftOperator(LiftGeometry.preset("lift7_limited", image_size=n))
+    w = torch.nn.Parameter(torch.tensor(0.7, dtype=torch.float64))
+    back = lambda y: w * op.A_adjoint(y) / 10  # noqa: E731  a one-parameter 'model'
+    y = op.A(disc_images(n))
+    grads, values = [], []
+    for detach in (False, True):
+        loss = MeasurementOnlyLoss(op, NoiseModel(None), {"mc_weight": 0, "ei_detach": detach, "support": "disc"})
+        value, _ = loss(back, y)
+        grads.append(torch.autograd.grad(value, w)[0])
+        values.append(float(value.detach()))
+    assert values[0] == pytest.approx(values[1], rel=1e-12) and not torch.isclose(grads[0], grads[1])
+
+
+def test_r2r_pair_has_uncorrelated_noise_of_the_right_size():
+    op = LiftOperator(LiftGeometry.preset("lift7_limited", image_size=16))
+    clean = op.A(disc_images(16, 64).float()).double()
+    noise = NoiseModel(photons=50.0, read_noise=1.0)
+    y = noise.apply(clean, torch.Generator().manual_seed(4))
+    loss = MeasurementOnlyLoss(op, noise, {"noise_aware": "r2r", "r2r_alpha": 0.2})
+    e = y - clean
+    assert float(loss.variance(y).mean()) == pytest.approx(float(e.pow(2).mean()), rel=0.05)
+    y_in, y_target = loss.recorrupt(y)
+    e1, e2 = y_in - clean, y_target - clean
+    assert float(e1.pow(2).mean()) == pytest.approx(float(e.pow(2).mean()) / 0.8, rel=0.05)
+    corr = float((e1 * e2).mean() / (e1.pow(2).mean() * e2.pow(2).mean()).sqrt())
+    assert abs(corr) < 0.03                         # the plain data term's target is its input (corr 1)
+    with pytest.raises(ValueError, match="noise_aware=r2r needs a photon level"):
+        MeasurementOnlyLoss(op, NoiseModel(None), {"noise_aware": "r2r"})
+    with pytest.raises(ValueError, match="r2r_alpha must be in"):
+        MeasurementOnlyLoss(op, noise, {"r2r_alpha": 1.0})
+    with pytest.raises(ValueError, match="support must be one of"):
+        MeasurementOnlyLoss(op, noise, {"support": "square"})
+
+
+# ------------------------------------------------------------------ data without images
+@pytest.fixture(scope="module")
+def measured_file(tmp_path_factory):
+    """48 noisy sinograms of the tiny run's camera (N = 32), no images in the file."""
+    g = LiftGeometry.preset("lift7_limited", image_size=32)
+    images, _ = make_source("mix", 32).sample(48, np.random.default_rng(0))
+    y = simulate(LiftOperator(g), torch.from_numpy(images), NoiseModel(photons=100.0), torch.Generator().manual_seed(0))
+    path = write_measurements_h5(tmp_path_factory.mktemp("measured") / "frames.h5", y, g)
+    with h5py.File(path) as f:
+        assert "images" not in f
+    return path, g
+
+
+MO = ["trainer.loss=measurement_only", "trainer.measurement.noise_aware=r2r", "trainer.measurement.support=disc",
+      "trainer.measurement.max_shift=2", "trainer.max_epochs=3", "optim.optimizer.lr=3e-3", "data.n_val=16"]
+
+
+def test_training_on_measurements_only_lowers_the_data_residual(measured_file, tmp_path):
+    path, _ = measured_file
+    frozen = run(make_cfg(tmp_path / "lr0", f"data.measurements={path}", *MO, "optim.optimizer.lr=0"))
+    trained = run(make_cfg(tmp_path / "run", f"data.measurements={path}", *MO))
+    assert trained["ground_truth"] is False and "no PSNR" in trained["note"]
+    assert "fista" not in trained and "psnr" not in trained["dann"] and trained["n_test"] == 48
+    before, after = frozen["dann"]["data_residual"], trained["dann"]["data_residual"]
+    assert 0 < after < 0.93 * before
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["dann"]["data_residual"] == after
+    rows = list(csv.DictReader((tmp_path / "run" / "metrics.csv").open()))
+    assert len(rows) == 3 and all(math.isnan(float(r["val_psnr"])) for r in rows)
+    assert float(rows[-1]["val_loss"]) < float(rows[0]["val_loss"])       # the validation data residual
+
+
+def test_bad_measurement_files_are_refused(measured_file, tmp_path):
+    path, g = measured_file
+    with pytest.raises(ValueError, match="holds no images to supervise with"):
+        run(make_cfg(tmp_path / "sup", f"data.measurements={path}"))
+    other = LiftGeometry.preset("lift7_full", image_size=32)
+    with pytest.raises(ValueError, match="was made for camera 'lift7_full'"):
+        load_measurements(write_measurements_h5(tmp_path / "other.h5", np.zeros((2, other.n_views, other.n_bins)),
+                                                other), g)
+    with h5py.File(tmp_path / "nothing.h5", "w") as f:
+        f.create_dataset("images", data=np.zeros((2, 32, 32), np.float32))
+    with pytest.raises(ValueError, match="holds no 'measurements' dataset"):
+        load_measurements(tmp_path / "nothing.h5", g)
+    with h5py.File(path) as src, h5py.File(tmp_path / "nan.h5", "w") as f:
+        y = src["measurements"][...]
+        y[5, 0, 3] = np.nan
+        f.create_dataset("measurements", data=y)
+        f.attrs["geometry"] = src.attrs["geometry"]
+    with pytest.raises(ValueError, match="frame 5 holds NaN or Inf"):
+        load_measurements(tmp_path / "nan.h5", g)
+    with pytest.raises(ValueError, match="does not exist"):
+        load_measurements(tmp_path / "missing.h5", g)
+    with pytest.raises(ValueError, match="expected an .h5 of measurements"):
+        load_measurements(Path(__file__), g)
+
+
+@pytest.mark.skipif(not (DATA / "LIF" / "DOF_Ver").is_dir(), reason=f"the LIFT captures are not at {DATA}")
+def test_capture_frames_are_sinograms_of_the_capture_camera_in_photons():
+    folder = DATA / "LIF" / "DOF_Ver"
+    g = LiftGeometry.from_dict({"calibration": str(folder / "Calib_Res.mat"), "shear": 4.3})
+    m = load_measurements(folder / "HelicalFiber" / "HelicalFiber.mat", g, folder / "Calib_Res.mat")
+    assert m.y.shape == (1016, g.n_views, g.n_bins) and m.photons_per_unit == 1.0
+    assert bool(torch.isfinite(m.y).all()) and float(m.y.max()) > 100           # photons, not the [0, 1] capture
+    assert float(m.y[:, ~torch.from_numpy(g.measured_mask())].abs().max()) == 0  # unmeasured bins stay empty
+    with pytest.raises(ValueError, match="calibration"):                          # another camera's model
+        load_measurements(folder / "HelicalFiber" / "HelicalFiber.mat",
+                          LiftGeometry.from_dict({"calibration": str(folder / "Calib_Res.mat"), "shear": 0.0}))
