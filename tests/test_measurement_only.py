@@ -85,8 +85,8 @@ def test_r2r_pair_has_uncorrelated_noise_of_the_right_size():
     assert float(e1.pow(2).mean()) == pytest.approx(float(e.pow(2).mean()) / 0.8, rel=0.05)
     corr = float((e1 * e2).mean() / (e1.pow(2).mean() * e2.pow(2).mean()).sqrt())
     assert abs(corr) < 0.03                         # the plain data term's target is its input (corr 1)
-    with pytest.raises(ValueError, match="noise_aware=r2r needs a photon level"):
-        MeasurementOnlyLoss(op, NoiseModel(None), {"noise_aware": "r2r"})
+    plain = MeasurementOnlyLoss(op, NoiseModel(None), {"noise_aware": "r2r"}).recorrupt(clean)
+    assert plain[0] is clean and plain[1] is clean              # noiseless data: nothing to decorrelate
     with pytest.raises(ValueError, match="r2r_alpha must be in"):
         MeasurementOnlyLoss(op, noise, {"r2r_alpha": 1.0})
     with pytest.raises(ValueError, match="support must be one of"):
@@ -106,8 +106,8 @@ def measured_file(tmp_path_factory):
     return path, g
 
 
-MO = ["trainer.loss=measurement_only", "trainer.measurement.noise_aware=r2r", "trainer.measurement.support=disc",
-      "trainer.measurement.max_shift=2", "trainer.max_epochs=3", "optim.optimizer.lr=3e-3", "data.n_val=16"]
+MO = ["trainer.loss=measurement_only", "trainer.measurement.max_shift=2", "trainer.max_epochs=3",
+      "optim.optimizer.lr=3e-3", "data.n_val=16"]
 
 
 def test_training_on_measurements_only_lowers_the_data_residual(measured_file, tmp_path):

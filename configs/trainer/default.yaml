@@ -9,13 +9,13 @@ loss: supervised                # supervised (MSE to the images) | measurement_o
 mc_weight: 0.0                  # supervised: + mc_weight * |g A (f(y) - x)|^2, the error the camera sees
 init_from: null                 # a checkpoint whose weights start a fresh run (fine-tuning); null: random
 measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus equivariance to rotations/shifts
-  mc_weight: 1.0                # |g (A f(y) - y)|^2, g = 1 / mean(A 1)
+  mc_weight: 10.0               # |g (A f(y) - y)|^2, g = 1 / mean(A 1) (README: 1 let the EI term win over the data)
   ei_weight: 1.0                # |f(A T f(y)) - T f(y)|^2, T a random rotation and shift
   poisson_weight: 0.0           # Poisson negative log-likelihood of the photon counts (needs noise.photons)
   max_shift: 8                  # largest shift of T, pixels
   ei_noise: true                # the measurement of T f(y) gets a fresh draw of the run's noise
-  noise_aware: none             # r2r: the model sees y + a z, the data term compares with y - z / a
-                                #   (Recorrupted-to-Recorrupted, z at the data's noise level): no noise fitting
+  noise_aware: r2r              # r2r: the model sees y + a z, the data term compares with y - z / a
+                                #   (Recorrupted-to-Recorrupted, z at the data's noise level): no noise fitting; none: y, y
   r2r_alpha: 0.15               # r2r: the input's noise variance grows by 1 / (1 - r2r_alpha)
-  ei_detach: false              # true: no gradient through T f(y) in the equivariance term
-  support: none                 # disc: T f(y) is cut to the inscribed disc the lenslets see
+  ei_detach: true               # no gradient through T f(y) in the equivariance term (false: through it too)
+  support: disc                 # T f(y) cut to the inscribed disc the lenslets see (none: the whole square)

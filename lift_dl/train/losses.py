@@ -10,7 +10,9 @@ rotation (any angle) and shift of each frame, kept inside the inscribed disc the
 see (``support="disc"``). The measurements alone cannot see the missing wedge; the second
 term asks the model to reconstruct rotated copies of its own output, whose wedge lies
 elsewhere. With ``ei_noise`` the measurement of ``T x1`` gets a fresh draw ``n`` of the
-run's noise, as real data would.
+run's noise, as real data would. With ``ei_detach`` ``T x1`` is a fixed target (no gradient
+through it): the term then teaches the model the pseudo-pairs (A T x1 + n, T x1) and cannot be
+lowered by making ``x1`` smoother, easier to reconstruct, at the cost of the data fit.
 
 Noise (``noise_aware="r2r"``, Recorrupted-to-Recorrupted, Pang et al. CVPR 2021): the
 model sees ``y1 = y + sqrt(a / (1 - a)) z`` and the data term compares with
@@ -34,6 +36,7 @@ from ..geometry import disc_support
 from ..operator import LiftOperator
 
 LOSSES = ("supervised", "measurement_only")
+#: The options and their plain defaults (configs/trainer/default.yaml sets the recommended ones).
 OPTIONS = {"mc_weight": 1.0, "ei_weight": 1.0, "poisson_weight": 0.0, "max_shift": 8, "ei_noise": True,
            "noise_aware": "none", "r2r_alpha": 0.15, "ei_detach": False, "support": "none"}
 NOISE_AWARE = ("none", "r2r")
@@ -92,9 +95,6 @@ class MeasurementOnlyLoss:
         _check_options(opts)
         if opts["poisson_weight"] > 0 and noise.noiseless:
             raise ValueError("trainer.measurement.poisson_weight > 0 needs a photon level (noise is noiseless)")
-        if opts["noise_aware"] != "none" and noise.noiseless and photons_per_unit is None:
-            raise ValueError(f"trainer.measurement.noise_aware={opts['noise_aware']} needs a photon level "
-                             "(noise is noiseless)")
         if photons_per_unit is not None and not (math.isfinite(photons_per_unit) and photons_per_unit > 0):
             raise ValueError(f"photons_per_unit must be a finite number > 0, got {photons_per_unit!r}")
         self.op, self.noise, self.opts, self.photons_per_unit = op, noise, opts, photons_per_unit
@@ -119,8 +119,8 @@ class MeasurementOnlyLoss:
     def recorrupt(self, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(model input, data-term target) from ``y``: ``(y, y)``, or the R2R pair whose noises
         are uncorrelated (``noise_aware="r2r"``, see module doc)."""
-        if self.opts["noise_aware"] == "none":
-            return y, y
+        if self.opts["noise_aware"] == "none" or (self.noise.noiseless and self.photons_per_unit is None):
+            return y, y                  # noiseless data: the plain data term is already noise-free
         a = float(self.opts["r2r_alpha"])
         z = torch.randn(y.shape, generator=self.generator, dtype=torch.float64).to(y) * self.variance(y).sqrt()
         return y + math.sqrt(a / (1 - a)) * z, y - math.sqrt((1 - a) / a) * z
