@@ -131,15 +131,10 @@ def spot_figures(image: np.ndarray, min_distance: int = 8, threshold_rel: float 
 
 
 def data_residual(op: LiftOperator, cube: np.ndarray, sino: np.ndarray, chunk: int = 128) -> float:
-    """``|A x - y| / |y|`` over all frames together."""
-    num = den = 0.0
-    with torch.no_grad():
-        for s in range(0, cube.shape[0], chunk):
-            x = torch.from_numpy(np.ascontiguousarray(cube[s:s + chunk], dtype=np.float32))
-            y = torch.from_numpy(np.ascontiguousarray(sino[s:s + chunk], dtype=np.float32))
-            num += float(((op.A(x) - y) ** 2).sum())
-            den += float((y ** 2).sum())
-    return math.sqrt(num / den) if den > 0 else math.nan
+    """``|A x - y| / |y|`` over all frames together (:func:`lift_dl.train.evaluation.data_residual`)."""
+    from ..train.evaluation import data_residual as residual
+    return residual(op, torch.from_numpy(np.asarray(cube, dtype=np.float32)),
+                    torch.from_numpy(np.asarray(sino, dtype=np.float32)), chunk)
 
 
 def capture_kind(path: Path) -> str:
