@@ -456,7 +456,8 @@ def _test_groups(cfg: DictConfig, path: Path, geometry: LiftGeometry) -> list[st
 
 
 def summary(metrics: dict[str, Any]) -> str:
-    """One line per method: PSNR, SSIM (frames with light), ms per frame."""
+    """One line per method: PSNR, SSIM (frames with light), ms per frame (data residual without truth)."""
     rows = [f"{name:>6}: PSNR {m['psnr']:6.2f} dB  SSIM {m['ssim']:.4f}  {m['ms_per_frame']:8.2f} ms/frame"
-            for name, m in metrics.items() if isinstance(m, dict) and "psnr" in m]
+            if "psnr" in m else f"{name:>6}: data residual {m['data_residual']:.4f}  {m['ms_per_frame']:8.2f} ms/frame"
+            for name, m in metrics.items() if isinstance(m, dict) and ("psnr" in m or "data_residual" in m)]
     return "\n" + "\n".join(rows)
