@@ -14,9 +14,9 @@ One call of :func:`run` trains (or continues) the run in ``cfg.run_dir``:
 ``trainer.loss=measurement_only`` trains from the measurements alone (see
 :mod:`lift_dl.train.losses`; the images of the data are then used only to report PSNR,
 and ``best.ckpt`` is the last epoch); with ``data.measurements`` (data without images)
-validation and ``metrics.json`` give the data residual ``|A f(y) - y| / |y|`` instead; ``trainer.init_from=PATH`` starts a fresh run from
-the weights of another run's checkpoint (fine-tuning; a DANN checkpoint initialises an
-unrolled model's DANN part).
+validation and ``metrics.json`` give the data residual ``|A f(y) - y| / |y|`` instead;
+``trainer.init_from=PATH`` starts a fresh run from the weights of another run's checkpoint
+(fine-tuning; a DANN checkpoint initialises an unrolled model's DANN part).
 """
 from __future__ import annotations
 
