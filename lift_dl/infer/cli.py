@@ -189,6 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "after the network (FISTA-L1 warm-started from its output; lowers the data residual)")
     p.add_argument("--montage", help="PNG montage of selected frames and the projections")
     p.add_argument("--chunk", type=int, default=64, help="time rows per reconstruction chunk")
+    p.add_argument("--all-frames", action="store_true",
+                   help="reconstruct every frame; by default the frames without light (below the noise floor "
+                        "of the input's own darkest rows, lift_dl.infer.lit) are written as exact zeros unsolved")
     p.add_argument("--shear", help="captures: refocus shear in pixels per lenslet step, or 'auto' "
                                    "(the default: the shear whose views agree best)")
     p.add_argument("--depth", type=int, help="use column k of the calibration's cntx_depth as centres")
@@ -232,7 +235,7 @@ def _run(args) -> dict:
                          "lenslets only (part of the calibrated geometry)")
     support = job["support"] if args.support is None else (None if args.support == "none" else args.support)
     options = dict(chunk=args.chunk, support=support, measured=job["measured"], psf=job["psf"],
-                   rl_iterations=args.rl_iterations, progress=not args.quiet)
+                   rl_iterations=args.rl_iterations, progress=not args.quiet, skip_dark=not args.all_frames)
     if args.method in LEARNED:
         options.update(model=args.model, refine=args.refine,
                        **({"threads": args.threads} if args.method == "onnx" else {}))
@@ -247,6 +250,8 @@ def _run(args) -> dict:
     notes.update(method=args.method, rows=[rows.start, rows.stop], deconvolve=bool(args.deconvolve),
                  support=support or ("disc" if geometry.support_disc else "none"))
     stats = write_cube(recon, frames, args.output, notes)
+    if recon.lit is not None:
+        notes.update(recon.lit.attrs())
     if args.montage:
         cube_montage(args.output, args.montage, rows,
                      title=f"{Path(args.input).stem}: {args.method}, rows {rows.start}:{rows.stop}")

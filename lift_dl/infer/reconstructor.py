@@ -77,10 +77,11 @@ class SupportOperator(LiftOperator):
 
 @dataclass
 class ReconStats:
-    """What a run did: frames, wall seconds in all and spent in the solver, iterations per
-    frame (iterative backends), and the time per frame."""
+    """What a run did: frames, of them solved (the others signal-free, zeros), wall seconds in
+    all and spent in the solver, iterations per solved frame (iterative backends), time per frame."""
 
     frames: int = 0
+    solved: int = 0
     seconds: float = 0.0
     solve_seconds: float = 0.0
     iterations: list[int] = field(default_factory=list)
@@ -91,8 +92,9 @@ class ReconStats:
 
     def summary(self) -> str:
         it = f", {np.mean(self.iterations):.1f} iterations/frame" if self.iterations else ""
+        dark = f", {self.frames - self.solved} signal-free written as zeros" if self.solved < self.frames else ""
         return (f"{self.frames} frames in {self.seconds:.2f} s ({1e3 * self.seconds_per_frame:.1f} ms/frame, "
-                f"solver {self.solve_seconds:.2f} s{it})")
+                f"solver {self.solve_seconds:.2f} s{it}{dark})")
 
 
 class Reconstructor:
@@ -110,6 +112,9 @@ class Reconstructor:
             FISTA-L1 at ``refine_weight``, x >= 0, warm-started from the backend's images,
             so a learned output is pulled towards what its data say (0: none).
         refine_weight: the L1 weight of those iterations (relative to each frame's data scale).
+        skip_dark: reconstruct only the frames that hold light (:func:`~lift_dl.infer.lit.lit_frames`,
+            on the sinograms of the whole stream) and write exact zeros for the others; the
+            decision is kept in :attr:`lit` after :meth:`stream`.
         dtype: float32 or float64.
         progress: show a tqdm bar over frames.
 
@@ -121,7 +126,7 @@ class Reconstructor:
 
     def __init__(self, geometry: LiftGeometry, *, chunk: int = 32, support=None, measured=None, psf=None,
                  rl_iterations: int = 10, dtype=torch.float32, progress: bool = True, refine: int = 0,
-                 refine_weight: float = 1e-3):
+                 refine_weight: float = 1e-3, skip_dark: bool = False):
         if not isinstance(geometry, LiftGeometry):
             raise TypeError(f"a Reconstructor needs a LiftGeometry, got {type(geometry).__name__}")
         if isinstance(chunk, bool) or int(chunk) != chunk or chunk < 1:
@@ -133,6 +138,7 @@ class Reconstructor:
         if not (math.isfinite(refine_weight) and refine_weight >= 0):
             raise ValueError(f"refine_weight must be finite and >= 0, got {refine_weight!r}")
         self.refine, self.refine_weight = int(refine), float(refine_weight)
+        self.skip_dark, self.lit = bool(skip_dark), None
         if dtype not in (torch.float32, torch.float64):
             raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
         self.geometry, self.chunk, self.dtype = geometry, int(chunk), dtype
@@ -187,16 +193,37 @@ class Reconstructor:
         return self.geometry.sensor_to_sinogram(y) if kind == "lines" else y
 
     # ------------------------------------------------------------------ run
-    def stream(self, frames, write: Callable[[np.ndarray], None] | None = None) -> ReconStats:
-        """Reconstruct ``frames`` chunk by chunk, handing each (t, N, N) block to ``write``."""
+    def stream(self, frames, write: Callable[[np.ndarray], None] | None = None,
+               on_lit: Callable | None = None) -> ReconStats:
+        """Reconstruct ``frames`` chunk by chunk, handing each (t, N, N) block to ``write`` in order.
+
+        With ``skip_dark`` every frame's sinogram is made first (they are 1/20 of the cube's
+        size for a capture), :func:`~lift_dl.infer.lit.lit_frames` picks the lit ones, the
+        backend (and ``refine``, Richardson-Lucy) runs on chunks of lit frames only, and the
+        signal-free frames are written as zeros; ``on_lit`` gets the
+        :class:`~lift_dl.infer.lit.LitFrames` before the first write."""
         shape = tuple(getattr(frames, "shape", np.shape(frames)))
         kind = self.frame_kind(shape)
-        stats = ReconStats()
+        total, n = shape[0], self.geometry.image_size
+        stats = ReconStats(frames=total)
         start_all = time.perf_counter()
-        with tqdm(total=shape[0], unit="frame", desc=f"reconstruct ({self.name})",
+        if self.skip_dark:
+            from .lit import lit_frames
+            y_all = self._sinograms(frames[0:total], 0, kind)
+            self.lit = lit_frames(y_all.numpy(), self.geometry.measured_mask())
+            if on_lit is not None:
+                on_lit(self.lit)
+            rows = np.flatnonzero(self.lit.mask)
+            take = lambda idx: y_all[idx[0]:idx[-1] + 1] if idx[-1] - idx[0] + 1 == idx.size else y_all[idx]  # noqa: E731
+        else:
+            self.lit, rows = None, np.arange(total)
+            take = lambda idx: self._sinograms(frames[idx[0]:idx[-1] + 1], int(idx[0]), kind)  # noqa: E731
+        done = 0                                         # rows handed to write so far
+        with tqdm(total=total, unit="frame", desc=f"reconstruct ({self.name})",
                   disable=not self.progress, leave=False) as bar:
-            for start in range(0, shape[0], self.chunk):
-                y = self._sinograms(frames[start:start + self.chunk], start, kind)
+            for i in range(0, rows.size, self.chunk):
+                idx = rows[i:i + self.chunk]
+                y = take(idx)
                 t0 = time.perf_counter()
                 with torch.no_grad():
                     x = self.solve(y)
@@ -207,12 +234,30 @@ class Reconstructor:
                         x = richardson_lucy(x, self.psf, n_iter=self.rl_iterations)
                 stats.solve_seconds += time.perf_counter() - t0
                 stats.iterations.extend(self.solve_info())
-                stats.frames += y.shape[0]
-                if write is not None:
-                    write(x.numpy().astype(np.float32, copy=False))
-                bar.update(y.shape[0])
+                stats.solved += idx.size
+                done = self._emit(write, x.numpy().astype(np.float32, copy=False), idx, done, int(idx[-1]) + 1, n)
+                bar.update(int(idx[-1]) + 1 - bar.n)
+            self._emit(write, np.zeros((0, n, n), np.float32), rows[:0], done, total, n)
+            bar.update(total - bar.n)
         stats.seconds = time.perf_counter() - start_all
         return stats
+
+    def _emit(self, write, x: np.ndarray, idx: np.ndarray, start: int, stop: int, n: int) -> int:
+        """Write rows ``start:stop`` in order, blocks of at most ``chunk`` (or ``x`` whole when it
+        is exactly those rows): ``x`` (k, N, N) at rows ``idx``, zeros elsewhere. Returns ``stop``."""
+        if write is None:
+            return stop
+        if idx.size == stop - start and (idx.size == 0 or idx[0] == start):
+            if idx.size:
+                write(x)
+            return stop
+        for a in range(start, stop, self.chunk):
+            b = min(a + self.chunk, stop)
+            block = np.zeros((b - a, n, n), np.float32)
+            sel = (idx >= a) & (idx < b)
+            block[idx[sel] - a] = x[sel]
+            write(block)
+        return stop
 
     def __call__(self, frames) -> np.ndarray:
         """Reconstruct all frames in memory: (T, ...) -> (T, N, N) float32."""

@@ -35,6 +35,14 @@ def sidecar_path(path) -> Path:
     return path.with_name(path.stem + ".geometry.json")
 
 
+def _set_attrs(dataset, attrs: dict[str, Any]) -> None:
+    """HDF5 attributes: numbers and text as they are, lists and dicts as JSON; HDF5 has no
+    null, so a None is left out (and reads back as absent)."""
+    for k, v in attrs.items():
+        if v is not None:
+            dataset.attrs[k] = v if isinstance(v, (str, int, float)) else json.dumps(v)
+
+
 class CubeWriter(StagedWriter):
     """Stream frames into a datacube file; the file appears when all frames are written.
 
@@ -80,13 +88,19 @@ class CubeWriter(StagedWriter):
             fh = h5py.File(self._tmp, "w")
             fh.create_dataset("cube", shape=self.shape, dtype=self.dtype,
                               chunks=(1, *self.shape[1:]))
-            for k, v in self.meta.items():
-                if v is not None:  # HDF5 has no null: an absent attribute reads as None
-                    fh["cube"].attrs[k] = v if isinstance(v, (str, int, float)) else json.dumps(v)
+            _set_attrs(fh["cube"], self.meta)
             return fh
         import tifffile
         big = np.prod(self.shape) * self.dtype.itemsize > 2 ** 31
         return tifffile.TiffWriter(self._tmp, bigtiff=bool(big))
+
+    def annotate(self, attrs: dict[str, Any]) -> None:
+        """Add metadata before the file is closed (a TIFF: before its first frame)."""
+        if self.format in (".tif", ".tiff") and self.written:
+            raise ValueError(f"{self.path}: a TIFF's metadata goes with its first frame, already written")
+        self.meta.update(attrs)
+        if self.format in (".h5", ".hdf5"):
+            _set_attrs(self._handle["cube"], attrs)
 
     def write(self, frames) -> None:
         """Append frames (t, N, N)."""

@@ -171,14 +171,14 @@ def reconstruct_capture(path: Path, calibration, model: str, *, rows: slice | No
         psf = None
     op = LiftOperator(lay.geometry)
     iterations = fista_iterations or (30 if capture.transient else 50)
-    chunk = 64
+    chunk, skip = 64, dict(skip_dark=True)  # signal-free frames: zeros, unsolved (lift_dl.infer.lit)
     recons = {"fista": make_reconstructor("fista", lay.geometry, reg="l1", weight=1e-3, iterations=iterations,
-                                          chunk=chunk, progress=progress),
+                                          chunk=chunk, progress=progress, **skip),
               "dann": make_reconstructor("onnx", lay.geometry, model=model, threads=threads, chunk=chunk,
-                                         progress=progress)}
+                                         progress=progress, **skip)}
     if refine:
         recons["dann_dc"] = make_reconstructor("onnx", lay.geometry, model=model, threads=threads, chunk=chunk,
-                                               progress=progress, refine=refine)
+                                               progress=progress, refine=refine, **skip)
     cubes, seconds = {}, {}
     before = torch.get_num_threads()
     torch.set_num_threads(1)             # small per-frame ops: one thread ran fastest on 2 busy cores
