@@ -162,33 +162,11 @@ class OnnxModel:
     providers: tuple[str, ...] | None = None
 
     def __post_init__(self):
-        import onnx
         import onnxruntime as ort
 
         p = Path(self.path)
         if not p.is_file():
             raise ValueError(f"ONNX model {p} does not exist")
-        try:
-            proto = onnx.load(str(p), load_external_data=False)
-        except Exception as err:
-            raise ValueError(f"{p} is not a readable ONNX model (truncated or corrupt?): {err}") from None
-        missing = [t.name for t in proto.graph.initializer if t.data_location == onnx.TensorProto.EXTERNAL
-                   and not (p.parent / {e.key: e.value for e in t.external_data}.get("location", "")).is_file()]
-        if missing:
-            raise ValueError(f"{p}: external-data file(s) for {missing[:3]} are missing next to the model")
-        try:
-            onnx.checker.check_model(str(p))
-        except Exception as err:
-            raise ValueError(f"{p} is not a readable ONNX model (truncated or corrupt?): {err}") from None
-        meta = {e.key: e.value for e in proto.metadata_props}
-        if "lift_dl.geometry" not in meta:
-            raise ValueError(f"{p} carries no LIFT-DL metadata (lift_dl.geometry); it was not exported by "
-                             "`export/export_onnx.py`")
-        self.metadata = meta
-        self.geometry = LiftGeometry.from_json(meta["lift_dl.geometry"])
-        if self.geometry.fingerprint() != meta.get("lift_dl.fingerprint"):
-            raise ValueError(f"{p}: geometry metadata does not match its fingerprint; the file was altered")
-        self.layout = meta.get("lift_dl.input_layout", "sinogram")
         options = ort.SessionOptions()
         if self.threads:
             options.intra_op_num_threads = int(self.threads)
@@ -198,10 +176,20 @@ class OnnxModel:
         available = ort.get_available_providers()
         providers = list(self.providers or [q for q in ("CUDAExecutionProvider", "CPUExecutionProvider")
                                             if q in available])
-        try:
+        try:    # onnxruntime parses and checks the graph; `onnx` (1-3 s to import) only says why it failed
             self.session = ort.InferenceSession(str(p), options, providers=providers)
         except Exception as err:
+            _diagnose(p)
             raise ValueError(f"onnxruntime cannot open {p}: {err}") from None
+        meta = dict(self.session.get_modelmeta().custom_metadata_map)
+        if "lift_dl.geometry" not in meta:
+            raise ValueError(f"{p} carries no LIFT-DL metadata (lift_dl.geometry); it was not exported by "
+                             "`export/export_onnx.py`")
+        self.metadata = meta
+        self.geometry = LiftGeometry.from_json(meta["lift_dl.geometry"])
+        if self.geometry.fingerprint() != meta.get("lift_dl.fingerprint"):
+            raise ValueError(f"{p}: geometry metadata does not match its fingerprint; the file was altered")
+        self.layout = meta.get("lift_dl.input_layout", "sinogram")
 
     @property
     def input_shape(self) -> tuple[int, ...]:
@@ -214,6 +202,23 @@ class OnnxModel:
             raise ValueError(f"{self.path} expects frames of shape (T, {', '.join(map(str, self.input_shape))}) "
                              f"({self.layout}, geometry {self.geometry.fingerprint()}), got {frames.shape}")
         return self.session.run(None, {"data": frames})[0]
+
+
+def _diagnose(p: Path) -> None:
+    """Raise the reason an ONNX file does not open: truncated or corrupt, or external data missing."""
+    import onnx
+    try:
+        proto = onnx.load(str(p), load_external_data=False)
+    except Exception as err:
+        raise ValueError(f"{p} is not a readable ONNX model (truncated or corrupt?): {err}") from None
+    missing = [t.name for t in proto.graph.initializer if t.data_location == onnx.TensorProto.EXTERNAL
+               and not (p.parent / {e.key: e.value for e in t.external_data}.get("location", "")).is_file()]
+    if missing:
+        raise ValueError(f"{p}: external-data file(s) for {missing[:3]} are missing next to the model")
+    try:
+        onnx.checker.check_model(str(p))
+    except Exception as err:
+        raise ValueError(f"{p} is not a readable ONNX model (truncated or corrupt?): {err}") from None
 
 
 def export_checkpoint(checkpoint: str | os.PathLike, output: str | os.PathLike, layout: str = "sinogram",

@@ -118,7 +118,8 @@ def _capture_frames(args, notes: dict):
 
 
 def _model_geometry(args) -> LiftGeometry | None:
-    """The camera of ``--model`` for the learned methods (None for the classical ones)."""
+    """The camera of ``--model`` for the learned methods (None for the classical ones); the
+    model, opened once, is kept in ``args.opened_model`` for the reconstructor."""
     if args.method not in LEARNED:
         if args.model is not None:
             raise ValueError(f"--model is for --method {' or '.join(LEARNED)}, not {args.method}")
@@ -127,9 +128,11 @@ def _model_geometry(args) -> LiftGeometry | None:
         raise ValueError(f"--method {args.method} needs --model (an exported .onnx or a checkpoint)")
     if args.method == "onnx":
         from ..export import OnnxModel
-        return OnnxModel(args.model).geometry
-    from ..train.checkpoints import load_model
-    return load_model(Path(args.model)).geometry
+        args.opened_model = OnnxModel(args.model, threads=args.threads)
+    else:
+        from ..train.checkpoints import load_model
+        args.opened_model = load_model(Path(args.model))
+    return args.opened_model.geometry
 
 
 def _file_frames(args, notes: dict):
@@ -206,8 +209,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true",
                    help="replace an --output .h5 that holds datasets other than a cube")
     p.add_argument("--threads", type=int, default=1,
-                   help="torch CPU threads (default 1: the per-frame operations are small, and on a busy "
-                        "2-core machine 2 threads ran 6x slower)")
+                   help="CPU threads of the solver: torch's, or onnxruntime's for --method onnx, whose torch "
+                        "steps (fit check, refine) stay at 1 (default 1: the per-frame operations are small, "
+                        "and on a busy 2-core machine 2 torch threads ran 6x slower)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -217,7 +221,9 @@ def run(args) -> dict:
     check_args(args)
     import torch
     before = torch.get_num_threads()
-    torch.set_num_threads(args.threads)
+    # onnxruntime takes --threads; torch's small steps beside it ran 7x slower at 2 threads on
+    # busy cores (the fit check: 8.6 s against 1.3 s at load 8, README "Speed of a whole capture")
+    torch.set_num_threads(1 if args.method == "onnx" else args.threads)
     try:
         return _run(args)
     finally:
@@ -237,8 +243,7 @@ def _run(args) -> dict:
     options = dict(chunk=args.chunk, support=support, measured=job["measured"], psf=job["psf"],
                    rl_iterations=args.rl_iterations, progress=not args.quiet, skip_dark=not args.all_frames)
     if args.method in LEARNED:
-        options.update(model=args.model, refine=args.refine,
-                       **({"threads": args.threads} if args.method == "onnx" else {}))
+        options.update(model=args.opened_model, refine=args.refine)
         notes.update(model=str(args.model), refine=args.refine)
     if args.method == "fista":
         reg = args.reg or ("l1" if is_capture else "tv")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Callable
 
 import numpy as np
@@ -148,8 +149,7 @@ class Reconstructor:
             if support != "disc":
                 raise ValueError(f"support must be None, 'disc' or an ({n}, {n}) mask, got {support!r}")
             support = disc_support(n)
-        self.op = (LiftOperator(geometry) if support is None and measured is None
-                   else SupportOperator(geometry, support, measured))
+        self._masks = (support, measured)
         if psf is not None:
             psf = np.asarray(psf, dtype=np.float64)
             if psf.ndim != 2 or psf.shape[0] > n or psf.shape[1] > n:
@@ -158,6 +158,14 @@ class Reconstructor:
             if not np.all(np.isfinite(psf)) or psf.min() < 0 or not psf.sum() > 0:
                 raise ValueError("psf must be finite, nonnegative and have a positive sum")
         self.psf = psf
+
+    @cached_property
+    def op(self) -> LiftOperator:
+        """The camera's operator (with the support and measured masks), built on first use: a
+        learned backend without ``refine`` never needs it."""
+        support, measured = self._masks
+        return (LiftOperator(self.geometry) if support is None and measured is None
+                else SupportOperator(self.geometry, support, measured))
 
     # -------------------------------------------------------------- backend
     def solve(self, y: torch.Tensor) -> torch.Tensor:
@@ -184,12 +192,13 @@ class Reconstructor:
         arr = np.asarray(block)
         if arr.dtype.kind not in "fiu":
             raise ValueError(f"frames must be real numbers, got dtype {arr.dtype}")
-        y = torch.from_numpy(np.array(arr, dtype=_NUMPY[self.dtype]))  # a copy: inputs may be read-only
-        bad = ~torch.isfinite(y.reshape(y.shape[0], -1)).all(1)
-        if bool(bad.any()):
-            first = start + int(bad.nonzero()[0, 0])
+        arr = np.array(arr, dtype=_NUMPY[self.dtype])  # a copy: inputs may be read-only
+        bad = ~np.isfinite(arr.reshape(arr.shape[0], -1)).all(1)  # numpy: no torch threads for a check
+        if bad.any():
+            first = start + int(np.flatnonzero(bad)[0])
             raise ValueError(f"frame {first} contains NaN or Inf ({int(bad.sum())} bad frames in "
-                             f"rows {start}..{start + y.shape[0] - 1})")
+                             f"rows {start}..{start + arr.shape[0] - 1})")
+        y = torch.from_numpy(arr)
         return self.geometry.sensor_to_sinogram(y) if kind == "lines" else y
 
     # ------------------------------------------------------------------ run

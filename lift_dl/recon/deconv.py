@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
-from scipy.fft import next_fast_len
 
 from ._checks import as_float_tensor, check_finite
 
@@ -38,6 +37,7 @@ class PsfBlur:
         (h, w), (n, m) = psf.shape, shape
         # >= n+h-1 (no wrap-around), of small prime factors: 324 instead of 512 for a
         # 180-pixel image and the authors' 142-pixel PSF, 2.5x fewer points
+        from scipy.fft import next_fast_len  # here: scipy.fft takes 0.2 s to import, and only RL needs it
         self.size = (next_fast_len(n + h - 1, real=True), next_fast_len(m + w - 1, real=True))
         self.shape, self.offset = (n, m), ((h - 1) // 2, (w - 1) // 2)
         self.spectrum = torch.fft.rfft2(psf, s=self.size)
