@@ -102,34 +102,46 @@ def lit_frames(frames, measured: np.ndarray | None = None, *, threshold: float =
     observed = np.any(y != 0, axis=2)                                           # (T, V)
     # Each view's own baseline (median of its measured bins) goes first: an offset uniform
     # over a view (background the dark frame did not remove, varying from row to row) is not light.
-    y = np.where(m, y - np.nanmedian(np.where(m, y, np.nan), 2, keepdims=True), 0).astype(np.float32)
+    # One partition finds every view's median: its unmeasured bins sort last (+inf).
+    count = np.maximum(m.sum(1), 1)
+    lo, hi, views = (count - 1) // 2, count // 2, np.arange(v)
+    part = np.partition(np.where(m, y, np.inf), np.unique(np.r_[lo, hi]), axis=2)
+    y = np.where(m, y - 0.5 * (part[:, views, lo] + part[:, views, hi])[:, :, None], 0).astype(np.float32)
+    cum = _cumsum(y)
+    windows = {w: cum[:, :, w:] - cum[:, :, :-w] for w in sorted({min(w, b) for w in WINDOWS})}  # (T, V, P_w)
     rows = np.flatnonzero(nonzero)
     floor = rows[np.argsort(energy[rows], kind="stable")[:n_floor]]             # (F,) row indices
-    score = _score(y, m, observed, nonzero, floor)
+    score = _score(windows, y, m, observed, nonzero, floor)
     # The darkest rows by energy are also the quietest: their noise is low. Once more with every
     # non-empty row below the threshold as the floor (a truncated, so still slightly low, estimate).
     below = nonzero & (score <= threshold)
     if below.sum() > n_floor:
         floor = np.flatnonzero(below)
-        score = _score(y, m, observed, nonzero, floor)
+        score = _score(windows, y, m, observed, nonzero, floor)
     return LitFrames(score > threshold, score, float(threshold), int(floor.size))
 
 
-def _score(y: np.ndarray, m: np.ndarray, observed: np.ndarray, nonzero: np.ndarray, floor: np.ndarray) -> np.ndarray:
-    """Scores (T,) of baseline-free frames ``y`` (T, V, B) against the floor rows ``floor``."""
+def _cumsum(y: np.ndarray) -> np.ndarray:
+    """Running sums along the bins with a leading 0: (..., B) -> (..., B + 1), float32."""
+    return np.concatenate([np.zeros((*y.shape[:-1], 1), np.float32), np.cumsum(y, axis=-1, dtype=np.float32)], -1)
+
+
+def _score(windows: dict, y: np.ndarray, m: np.ndarray, observed: np.ndarray, nonzero: np.ndarray,
+           floor: np.ndarray) -> np.ndarray:
+    """Scores (T,) of baseline-free frames ``y`` (T, V, B), whose w-bin sums are ``windows``,
+    against the floor rows ``floor``."""
     t, v, b = y.shape
-    mu = np.median(y[floor], 0)
-    excess = np.concatenate([np.zeros((t, v, 1), np.float32), np.cumsum((y - mu) * m, axis=2, dtype=np.float32)], 2)
+    cum_mu = _cumsum(np.median(y[floor], 0) * m)                                # (V, B + 1)
     best = np.full((t, v), -np.inf, np.float32)
-    for w in sorted({min(w, b) for w in WINDOWS}):
-        window = excess[:, :, w:] - excess[:, :, :-w]                            # (T, V, positions)
+    for w, window in windows.items():
+        excess = window - (cum_mu[:, w:] - cum_mu[:, :-w])                      # (T, V, positions)
         # The noise of a w-bin sum, measured on the floor rows: neighbouring bins are correlated
         # (interpolation in the distortion correction, the optics), so it is not sqrt(w) sigma.
-        sq = (window[floor] ** 2).mean((0, 2))                                  # (V,)
+        sq = (excess[floor] ** 2).mean((0, 2))                                  # (V,)
         # A view whose floor is all alike (sparse photon counts) takes the pooled noise of all
         # views, never zero: every floor row holds at least one nonzero bin.
         sigma = np.sqrt(np.where(sq > 0, sq, sq.mean()))
-        np.maximum(best, window.max(2) / np.maximum(sigma, np.finfo(np.float32).tiny), out=best)
+        np.maximum(best, excess.max(2) / np.maximum(sigma, np.finfo(np.float32).tiny), out=best)
     # A view without a single nonzero bin in a frame lies outside the distortion-corrected field
     # there (the field's edge crosses the sub-images at different rows): it says nothing.
     best[~observed] = np.nan

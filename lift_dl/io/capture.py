@@ -250,9 +250,12 @@ def correct_distortion(streak: np.ndarray, tform: np.ndarray) -> np.ndarray:
     if tform.shape != (3, 3) or not np.all(np.isfinite(tform)):
         raise ValueError(f"streak_tform must be a finite 3x3 matrix, got shape {tform.shape}")
     rows, cols = streak.shape
-    v, u = np.mgrid[1:rows + 1, 1:cols + 1].astype(np.float64)        # 1-based, MATLAB intrinsic
-    uvw = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(tform)  # row-vector convention
-    return sample_bilinear(streak, uvw[..., 0] / uvw[..., 2], uvw[..., 1] / uvw[..., 2])
+    inv = np.linalg.inv(tform)                                         # row-vector convention
+    u = np.arange(1, cols + 1, dtype=np.float64)[None, :]              # 1-based, MATLAB intrinsic
+    v = np.arange(1, rows + 1, dtype=np.float64)[:, None]
+    w = u * inv[0, 2] + v * inv[1, 2] + inv[2, 2]                      # [u v 1] @ inv, broadcast
+    return sample_bilinear(streak, (u * inv[0, 0] + v * inv[1, 0] + inv[2, 0]) / w,
+                           (u * inv[0, 1] + v * inv[1, 1] + inv[2, 1]) / w)
 
 
 def sample_bilinear(streak: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
