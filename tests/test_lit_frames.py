@@ -171,3 +171,23 @@ def test_straight_fibre_capture_keeps_its_pulse_and_drops_the_dark_tail():
     lit = lit_frames(lay.sinograms(image), lay.measured)
     assert lit.mask[180:440].all()
     assert lit.mask[480:950].mean() < 0.1
+
+
+@pytest.mark.skipif(not (DATA / "LIF").is_dir(), reason=f"the LIFT captures are not at {DATA} (set LIFT_DATA)")
+def test_a_misfit_calibration_is_refused_beside_the_onnx_solver(tmp_path, capsys):
+    """With a model the fit check runs in a thread beside onnxruntime; a misfit still refuses
+    the capture (exit 2) and leaves the earlier output file as it was."""
+    from test_camera import tiny_model
+    from lift_dl.cli import main as lift
+    from lift_dl.export import export_onnx
+    from lift_dl.io.capture import capture_geometry
+    des = DATA / "LIF" / "DeSense_Ver" / "Calib_Res.mat"
+    export_onnx(tiny_model(capture_geometry(des, shear=7.75)), tmp_path / "m.onnx")
+    out = tmp_path / "x.h5"
+    out.write_bytes(b"earlier")
+    with pytest.raises(SystemExit) as err:
+        lift(["reconstruct", "--input", str(DATA / "LIF" / "DOF_Ver" / "HelicalFiber" / "HelicalFiber.mat"),
+              "--calibration", str(des), "--rows", "300:302", "--method", "onnx", "--model", str(tmp_path / "m.onnx"),
+              "--output", str(out), "--quiet"])
+    assert err.value.code == 2 and "does not fit capture" in capsys.readouterr().err
+    assert out.read_bytes() == b"earlier" and sorted(p.name for p in tmp_path.iterdir()) == ["m.onnx", "x.h5"]

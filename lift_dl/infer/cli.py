@@ -99,22 +99,34 @@ def _capture_frames(args, notes: dict):
         else:
             shear, misfit = float(args.shear), None
         lay = CaptureLayout(calib, image.shape[1], shear=shear, **layout)
-    if not args.no_fit_check:
-        if misfit is None:
-            sample = image[bright_rows(image)]
-            misfit = focus_residual(sample, calib, shear, **layout)
-        notes["calibration_misfit"] = round(float(misfit), 4)
-        if misfit > FIT_THRESHOLD:
-            raise ValueError(f"calibration {calib.source} does not fit capture {args.input}: its views disagree "
-                             f"(relative residual {misfit:.3f} at shear {shear:g}, above {FIT_THRESHOLD} that no "
-                             "shared capture with its own calibration exceeds); give the capture's own calibration, "
-                             "or --no-fit-check to reconstruct anyway")
+    fit_check = None if args.no_fit_check else _fit_check(args, image, calib, shear, misfit, layout, notes)
+    if fit_check is not None and (misfit is not None or args.method not in LEARNED):
+        fit_check()     # known already (the shear search), or before a slow solver: refuse before any work
+        fit_check = None
     psf = capture_psf(capture) if args.deconvolve else None
     notes.update(source=str(args.input), calibration=calib.source, shear=round(shear, 4),
                  depth=args.depth, resample_windows=bool(args.resample_windows))
     # The camera's disc and measured bins are part of lay.geometry (its operator applies them).
     return dict(frames=lay.sinograms(image), geometry=lay.geometry, psf=psf, rows=rows,
-                iterations=30 if capture.transient else 50, support=None, measured=None)
+                iterations=30 if capture.transient else 50, support=None, measured=None, fit_check=fit_check)
+
+
+def _fit_check(args, image, calib, shear: float, misfit: float | None, layout: dict, notes: dict):
+    """The check that ``calib`` fits the capture (:data:`FIT_THRESHOLD`), as a function that
+    raises or returns the attributes to record; it computes the misfit when not yet known
+    (FISTA on the bright rows, torch at 1 thread: it may run in a thread beside the solver)."""
+    def check() -> dict:
+        import torch
+        torch.set_num_threads(1)        # per thread: a worker thread does not inherit it
+        value = misfit if misfit is not None else focus_residual(image[bright_rows(image)], calib, shear, **layout)
+        if value > FIT_THRESHOLD:
+            raise ValueError(f"calibration {calib.source} does not fit capture {args.input}: its views disagree "
+                             f"(relative residual {value:.3f} at shear {shear:g}, above {FIT_THRESHOLD} that no "
+                             "shared capture with its own calibration exceeds); give the capture's own calibration, "
+                             "or --no-fit-check to reconstruct anyway")
+        notes["calibration_misfit"] = round(float(value), 4)
+        return {"calibration_misfit": notes["calibration_misfit"]}
+    return check
 
 
 def _model_geometry(args) -> LiftGeometry | None:
@@ -167,7 +179,7 @@ def _file_frames(args, notes: dict):
         psf = np.asarray(psf)
     notes.update(source=str(args.input))
     return dict(frames=RowView(frames, rows), geometry=geometry, psf=psf, rows=rows,
-                iterations=50, support=None, measured=None)
+                iterations=50, support=None, measured=None, fit_check=None)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -254,7 +266,12 @@ def _run(args) -> dict:
     recon = make_reconstructor(args.method, geometry, **options)
     notes.update(method=args.method, rows=[rows.start, rows.stop], deconvolve=bool(args.deconvolve),
                  support=support or ("disc" if geometry.support_disc else "none"))
-    stats = write_cube(recon, frames, args.output, notes)
+    if job["fit_check"] is None:
+        stats = write_cube(recon, frames, args.output, notes)
+    else:   # a learned solver: the fit check (0.5-1 s of FISTA) runs beside it; a misfit discards the cube
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(1) as pool:
+            stats = write_cube(recon, frames, args.output, notes, check=pool.submit(job["fit_check"]).result)
     if recon.lit is not None:
         notes.update(recon.lit.attrs())
     if args.montage:

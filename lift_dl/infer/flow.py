@@ -83,18 +83,26 @@ def close(data) -> None:
         fh.close()
 
 
-def write_cube(recon, frames, path: str | Path, attrs: dict):
+def write_cube(recon, frames, path: str | Path, attrs: dict, check=None):
     """Reconstruct ``frames`` (T, V, B) or (T, L) with ``recon`` (a
     :class:`~lift_dl.infer.Reconstructor`) chunk by chunk into the cube file ``path`` (T, N, N),
     atomically; closes the file behind ``frames``. A ``skip_dark`` reconstructor's lit frames are
-    recorded in the cube's attributes (:meth:`~lift_dl.infer.lit.LitFrames.attrs`). Returns the stream's stats."""
+    recorded in the cube's attributes (:meth:`~lift_dl.infer.lit.LitFrames.attrs`). ``check``, when
+    given, is called before the file is committed (a TIFF: before its first frame): it raises to
+    discard the cube or returns attributes to record. Returns the stream's stats."""
     from ..io import CubeWriter
     try:
         recon.frame_kind(frames.shape)  # raises for a shape that fits neither sinograms nor lines
         n = recon.geometry.image_size
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         with CubeWriter(path, (frames.shape[0], n, n), recon.geometry, attrs) as writer:
-            return recon.stream(frames, writer.write, on_lit=lambda lit: writer.annotate(lit.attrs()))
+            if check is not None and writer.format in (".tif", ".tiff"):
+                writer.annotate(check())
+                check = None
+            stats = recon.stream(frames, writer.write, on_lit=lambda lit: writer.annotate(lit.attrs()))
+            if check is not None:
+                writer.annotate(check())
+            return stats
     finally:
         close(frames)
 
