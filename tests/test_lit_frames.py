@@ -9,30 +9,21 @@ import numpy as np
 import pytest
 import torch
 
-from lift_dl.geometry import LiftGeometry
 from lift_dl.infer import cli as infer_cli, make_reconstructor
 from lift_dl.infer.lit import MIN_FLOOR_ROWS, lit_frames
 from lift_dl.io import read_metadata
 from lift_dl.operator import LiftOperator
+from test_infer import N, geom  # noqa: F401  (the module's camera fixture)
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
-N, T = 32, 240
+T = 240
 LIT = np.r_[40:110, 150:152, 200:203]       # frames with light; the rest is noise, offsets, empty rows
 EMPTY = np.r_[0:3, 237:240]                 # all zero (outside a corrected field)
 SIGMA = 0.01
 
 
 @pytest.fixture(scope="module")
-def geom():
-    return LiftGeometry.preset("lift7_limited", N)
-
-
-@pytest.fixture(scope="module")
 def capture(geom):
-    return make_capture(geom)
-
-
-def make_capture(geom):
     """Sinograms (T, V, B) float32: in the frames ``LIT`` a spot moving and fading from 100 to
     8 noise sigmas per bin (its projection's peak; 6 scores about 6, the threshold), on
     correlated noise with an offset that changes from row to row; ``EMPTY`` rows all zero."""
