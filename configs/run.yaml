@@ -24,6 +24,7 @@ reconstruct:
   weight: 1.0e-3
   chunk: 64
   support: disc         # disc | none
+  all_frames: false     # true: every frame; false: signal-free frames are zeros, unsolved (lift_dl.infer.lit)
 deconvolve:
   iterations: 10        # Richardson-Lucy (the authors use 10)
 depth:

@@ -182,3 +182,20 @@ def test_a_misfit_calibration_is_refused_beside_the_onnx_solver(tmp_path, capsys
               "--output", str(out), "--quiet"])
     assert err.value.code == 2 and "does not fit capture" in capsys.readouterr().err
     assert out.read_bytes() == b"earlier" and sorted(p.name for p in tmp_path.iterdir()) == ["m.onnx", "x.h5"]
+
+
+def test_cube_metadata_added_late_goes_into_every_format_but_a_started_tiff(tmp_path, geom):
+    from lift_dl.io import CubeWriter
+    for name in ("c.h5", "c.npy", "c.tif"):
+        with CubeWriter(tmp_path / name, (2, N, N), geom) as w:
+            w.annotate({"lit_rows": [[0, 1]]})
+            w.write(np.ones((2, N, N)))
+            if name != "c.tif":
+                w.annotate({"lit_frames": 1})
+        assert read_metadata(tmp_path / name)["lit_rows"] == [[0, 1]]
+    assert read_metadata(tmp_path / "c.h5")["lit_frames"] == 1 == read_metadata(tmp_path / "c.npy")["lit_frames"]
+    w = CubeWriter(tmp_path / "d.tif", (2, N, N))
+    w.write(np.ones((1, N, N)))
+    with pytest.raises(ValueError, match="first frame, already written"):
+        w.annotate({"lit_frames": 1})
+    w.abort()

@@ -129,7 +129,8 @@ def reconstruct(ctx: Context) -> None:
     rows = ctx.data["rows"]
     options = _reconstructor_options(ctx, rows.stop - rows.start > 1)
     rec = make_reconstructor(ctx.cfg["method"], lay.geometry, chunk=int(r["chunk"]), measured=lay.measured,
-                             support=None if r["support"] == "none" else r["support"], **options)
+                             support=None if r["support"] == "none" else r["support"],
+                             skip_dark=not r.get("all_frames", False), **options)
     path = ctx.out / "cube.h5"
     attrs = {"scene": ctx.cfg["scene_name"], "method": ctx.cfg["method"], "source": str(ctx.cfg["input"]),
              "rows": [rows.start, rows.stop], "shear": float(ctx.data.get("shear", 0.0))}
