@@ -252,20 +252,22 @@ class Reconstructor:
         return stats
 
     def _emit(self, write, x: np.ndarray, idx: np.ndarray, start: int, stop: int, n: int) -> int:
-        """Write rows ``start:stop`` in order, blocks of at most ``chunk`` (or ``x`` whole when it
-        is exactly those rows): ``x`` (k, N, N) at rows ``idx``, zeros elsewhere. Returns ``stop``."""
-        if write is None:
+        """Write rows ``start:stop`` in order: ``x`` (k, N, N) holds the rows ``idx`` (sorted, in
+        that range), each run of them written as one slice of ``x``; the rows between are zero
+        blocks of at most ``chunk`` (a writer may skip them: :class:`~lift_dl.io.CubeWriter`).
+        Returns ``stop``."""
+        if write is None or stop == start:
             return stop
-        if idx.size == stop - start and (idx.size == 0 or idx[0] == start):
-            if idx.size:
-                write(x)
-            return stop
-        for a in range(start, stop, self.chunk):
-            b = min(a + self.chunk, stop)
-            block = np.zeros((b - a, n, n), np.float32)
-            sel = (idx >= a) & (idx < b)
-            block[idx[sel] - a] = x[sel]
-            write(block)
+        lit = np.zeros(stop - start, bool)
+        lit[idx - start] = True
+        bounds = np.r_[0, np.flatnonzero(np.diff(lit.view(np.int8))) + 1, stop - start]
+        first = np.cumsum(lit) - 1                       # row -> its index in x (lit rows)
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            if lit[a]:
+                write(x[first[a]:first[a] + b - a])
+            else:
+                for c in range(a, b, self.chunk):
+                    write(np.zeros((min(c + self.chunk, b) - c, n, n), np.float32))
         return stop
 
     def __call__(self, frames) -> np.ndarray:

@@ -110,7 +110,9 @@ class CubeWriter(StagedWriter):
         end = self.written + frames.shape[0]
         if end > self.shape[0]:
             raise ValueError(f"{end} frames written to a cube of {self.shape[0]}")
-        if self.format == ".npy":
+        if self.format != ".tif" and self.format != ".tiff" and not frames.any():
+            pass    # zeros already: an HDF5 chunk never written reads 0 (and takes no space), a new .npy is 0
+        elif self.format == ".npy":
             self._handle[self.written:end] = frames
         elif self.format in (".h5", ".hdf5"):
             self._handle["cube"][self.written:end] = frames
