@@ -2,16 +2,17 @@
 
 A streak capture is mostly dark before the pulse arrives and after it leaves; no backend
 needs to run there. :func:`lit_frames` decides per frame from a noise floor that the
-capture itself gives: its darkest rows (by measured-bin energy, rows that are all zero,
-e.g. outside the distortion-corrected field, left out) are taken as signal-free; their
-per-bin median is the background ``mu`` (V, B), and the RMS of their w-bin sums about it,
-per view, the noise ``sigma_w`` (V,). A frame's score is, per view, the largest excess over
-``mu`` summed over a window of ``w`` bins (``w`` in :data:`WINDOWS`: a thin fibre to the whole disc), above the
-view's own baseline in that frame (the median of its measured bins), in units of
-``sigma_w``; then the median over the views that frame observes (a view
-with no nonzero bin lies outside the distortion-corrected field in that row). Light in the
-scene reaches every lenslet, so it raises every view; a hot pixel or a cosmic ray in one
-view does not move the median. Frames scoring above the threshold are lit.
+capture itself gives. Each view of a frame first loses its own baseline (the median of its
+measured bins). The darkest rows (by measured-bin energy; rows that are all zero, e.g.
+outside the distortion-corrected field, left out) are taken as signal-free: their per-bin
+median is the background ``mu`` (V, B) and the RMS of their w-bin sums about it, per view,
+the noise ``sigma_w`` (V,). A frame's score is, per view, the largest excess over ``mu``
+summed over ``w`` bins (``w`` in :data:`WINDOWS`: a thin fibre to the whole disc) in units of
+``sigma_w``; then the median over the views that frame observes (a view with no nonzero bin
+lies outside the corrected field in that row). Light in the scene reaches every lenslet, so
+it raises every view; a hot pixel or a cosmic ray in one view does not move the median. The
+noise is then estimated once more on every row that scored at most the threshold, and the
+frames scoring above it are lit.
 """
 from __future__ import annotations
 
@@ -21,8 +22,8 @@ import numpy as np
 
 #: Score above which a frame is lit (noise units). On dark rows the score is the median over
 #: the views of a maximum over ~1000 windows of noise: below 3 for Gaussian noise; the DOF
-#: straight fibre's signal-free rows 480-950 score 2.5-6.6, median 4.5 (README, "Skipping
-#: signal-free frames", where the frames each capture keeps are compared with FISTA's cube).
+#: straight fibre's signal-free rows 480-950 score 2.5-6.6, median 4.5 (README, "Speed of a
+#: whole capture; signal-free frames": the frames each capture keeps, against FISTA's cube).
 THRESHOLD = 6.0
 #: Window widths in bins over which the excess is summed.
 WINDOWS = (3, 15, 63, 255)
@@ -31,6 +32,7 @@ WINDOWS = (3, 15, 63, 255)
 FLOOR_FRACTION = 0.02
 MIN_FLOOR_ROWS = 8
 MIN_ROWS = 50
+
 
 @dataclass(frozen=True)
 class LitFrames:

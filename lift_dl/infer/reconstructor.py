@@ -223,7 +223,8 @@ class Reconstructor:
             if on_lit is not None:
                 on_lit(self.lit)
             rows = np.flatnonzero(self.lit.mask)
-            take = lambda idx: y_all[idx[0]:idx[-1] + 1] if idx[-1] - idx[0] + 1 == idx.size else y_all[idx]  # noqa: E731
+            take = lambda idx: (y_all[idx[0]:idx[-1] + 1] if idx[-1] - idx[0] + 1 == idx.size  # noqa: E731
+                                else y_all[idx])                                  # a run: no copy
         else:
             self.lit, rows = None, np.arange(total)
             take = lambda idx: self._sinograms(frames[idx[0]:idx[-1] + 1], int(idx[0]), kind)  # noqa: E731
