@@ -99,26 +99,39 @@ def _capture_frames(args, notes: dict):
         else:
             shear, misfit = float(args.shear), None
         lay = CaptureLayout(calib, image.shape[1], shear=shear, **layout)
-    if not args.no_fit_check:
-        if misfit is None:
-            sample = image[bright_rows(image)]
-            misfit = focus_residual(sample, calib, shear, **layout)
-        notes["calibration_misfit"] = round(float(misfit), 4)
-        if misfit > FIT_THRESHOLD:
-            raise ValueError(f"calibration {calib.source} does not fit capture {args.input}: its views disagree "
-                             f"(relative residual {misfit:.3f} at shear {shear:g}, above {FIT_THRESHOLD} that no "
-                             "shared capture with its own calibration exceeds); give the capture's own calibration, "
-                             "or --no-fit-check to reconstruct anyway")
+    fit_check = None if args.no_fit_check else _fit_check(args, image, calib, shear, misfit, layout, notes)
+    if fit_check is not None and (misfit is not None or args.method not in LEARNED):
+        fit_check()     # known already (the shear search), or before a slow solver: refuse before any work
+        fit_check = None
     psf = capture_psf(capture) if args.deconvolve else None
     notes.update(source=str(args.input), calibration=calib.source, shear=round(shear, 4),
                  depth=args.depth, resample_windows=bool(args.resample_windows))
     # The camera's disc and measured bins are part of lay.geometry (its operator applies them).
     return dict(frames=lay.sinograms(image), geometry=lay.geometry, psf=psf, rows=rows,
-                iterations=30 if capture.transient else 50, support=None, measured=None)
+                iterations=30 if capture.transient else 50, support=None, measured=None, fit_check=fit_check)
+
+
+def _fit_check(args, image, calib, shear: float, misfit: float | None, layout: dict, notes: dict):
+    """The check that ``calib`` fits the capture (:data:`FIT_THRESHOLD`), as a function that
+    raises or returns the attributes to record; it computes the misfit when not yet known
+    (FISTA on the bright rows, torch at 1 thread: it may run in a thread beside the solver)."""
+    def check() -> dict:
+        import torch
+        torch.set_num_threads(1)        # per thread: a worker thread does not inherit it
+        value = misfit if misfit is not None else focus_residual(image[bright_rows(image)], calib, shear, **layout)
+        if value > FIT_THRESHOLD:
+            raise ValueError(f"calibration {calib.source} does not fit capture {args.input}: its views disagree "
+                             f"(relative residual {value:.3f} at shear {shear:g}, above {FIT_THRESHOLD} that no "
+                             "shared capture with its own calibration exceeds); give the capture's own calibration, "
+                             "or --no-fit-check to reconstruct anyway")
+        notes["calibration_misfit"] = round(float(value), 4)
+        return {"calibration_misfit": notes["calibration_misfit"]}
+    return check
 
 
 def _model_geometry(args) -> LiftGeometry | None:
-    """The camera of ``--model`` for the learned methods (None for the classical ones)."""
+    """The camera of ``--model`` for the learned methods (None for the classical ones); the
+    model, opened once, is kept in ``args.opened_model`` for the reconstructor."""
     if args.method not in LEARNED:
         if args.model is not None:
             raise ValueError(f"--model is for --method {' or '.join(LEARNED)}, not {args.method}")
@@ -127,9 +140,11 @@ def _model_geometry(args) -> LiftGeometry | None:
         raise ValueError(f"--method {args.method} needs --model (an exported .onnx or a checkpoint)")
     if args.method == "onnx":
         from ..export import OnnxModel
-        return OnnxModel(args.model).geometry
-    from ..train.checkpoints import load_model
-    return load_model(Path(args.model)).geometry
+        args.opened_model = OnnxModel(args.model, threads=args.threads)
+    else:
+        from ..train.checkpoints import load_model
+        args.opened_model = load_model(Path(args.model))
+    return args.opened_model.geometry
 
 
 def _file_frames(args, notes: dict):
@@ -164,7 +179,7 @@ def _file_frames(args, notes: dict):
         psf = np.asarray(psf)
     notes.update(source=str(args.input))
     return dict(frames=RowView(frames, rows), geometry=geometry, psf=psf, rows=rows,
-                iterations=50, support=None, measured=None)
+                iterations=50, support=None, measured=None, fit_check=None)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -189,6 +204,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "after the network (FISTA-L1 warm-started from its output; lowers the data residual)")
     p.add_argument("--montage", help="PNG montage of selected frames and the projections")
     p.add_argument("--chunk", type=int, default=64, help="time rows per reconstruction chunk")
+    p.add_argument("--all-frames", action="store_true",
+                   help="reconstruct every frame; by default the frames without light (below the noise floor "
+                        "of the input's own darkest rows, lift_dl.infer.lit) are written as exact zeros unsolved")
     p.add_argument("--shear", help="captures: refocus shear in pixels per lenslet step, or 'auto' "
                                    "(the default: the shear whose views agree best)")
     p.add_argument("--depth", type=int, help="use column k of the calibration's cntx_depth as centres")
@@ -203,8 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true",
                    help="replace an --output .h5 that holds datasets other than a cube")
     p.add_argument("--threads", type=int, default=1,
-                   help="torch CPU threads (default 1: the per-frame operations are small, and on a busy "
-                        "2-core machine 2 threads ran 6x slower)")
+                   help="CPU threads of the solver: torch's, or onnxruntime's for --method onnx, whose torch "
+                        "steps (fit check, refine) stay at 1 (default 1: the per-frame operations are small, "
+                        "and on a busy 2-core machine 2 torch threads ran 6x slower)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -214,7 +233,9 @@ def run(args) -> dict:
     check_args(args)
     import torch
     before = torch.get_num_threads()
-    torch.set_num_threads(args.threads)
+    # onnxruntime takes --threads; torch's small steps beside it ran 7x slower at 2 threads on
+    # busy cores (the fit check: 8.6 s against 1.3 s at load 8, README "Speed of a whole capture")
+    torch.set_num_threads(1 if args.method == "onnx" else args.threads)
     try:
         return _run(args)
     finally:
@@ -232,10 +253,9 @@ def _run(args) -> dict:
                          "lenslets only (part of the calibrated geometry)")
     support = job["support"] if args.support is None else (None if args.support == "none" else args.support)
     options = dict(chunk=args.chunk, support=support, measured=job["measured"], psf=job["psf"],
-                   rl_iterations=args.rl_iterations, progress=not args.quiet)
+                   rl_iterations=args.rl_iterations, progress=not args.quiet, skip_dark=not args.all_frames)
     if args.method in LEARNED:
-        options.update(model=args.model, refine=args.refine,
-                       **({"threads": args.threads} if args.method == "onnx" else {}))
+        options.update(model=args.opened_model, refine=args.refine)
         notes.update(model=str(args.model), refine=args.refine)
     if args.method == "fista":
         reg = args.reg or ("l1" if is_capture else "tv")
@@ -246,7 +266,14 @@ def _run(args) -> dict:
     recon = make_reconstructor(args.method, geometry, **options)
     notes.update(method=args.method, rows=[rows.start, rows.stop], deconvolve=bool(args.deconvolve),
                  support=support or ("disc" if geometry.support_disc else "none"))
-    stats = write_cube(recon, frames, args.output, notes)
+    if job["fit_check"] is None:
+        stats = write_cube(recon, frames, args.output, notes)
+    else:   # a learned solver: the fit check (0.5-1 s of FISTA) runs beside it; a misfit discards the cube
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(1) as pool:
+            stats = write_cube(recon, frames, args.output, notes, check=pool.submit(job["fit_check"]).result)
+    if recon.lit is not None:
+        notes.update(recon.lit.attrs())
     if args.montage:
         cube_montage(args.output, args.montage, rows,
                      title=f"{Path(args.input).stem}: {args.method}, rows {rows.start}:{rows.stop}")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Callable
 
 import numpy as np
@@ -77,10 +78,11 @@ class SupportOperator(LiftOperator):
 
 @dataclass
 class ReconStats:
-    """What a run did: frames, wall seconds in all and spent in the solver, iterations per
-    frame (iterative backends), and the time per frame."""
+    """What a run did: frames, of them solved (the others signal-free, zeros), wall seconds in
+    all and spent in the solver, iterations per solved frame (iterative backends), time per frame."""
 
     frames: int = 0
+    solved: int = 0
     seconds: float = 0.0
     solve_seconds: float = 0.0
     iterations: list[int] = field(default_factory=list)
@@ -91,8 +93,9 @@ class ReconStats:
 
     def summary(self) -> str:
         it = f", {np.mean(self.iterations):.1f} iterations/frame" if self.iterations else ""
+        dark = f", {self.frames - self.solved} signal-free written as zeros" if self.solved < self.frames else ""
         return (f"{self.frames} frames in {self.seconds:.2f} s ({1e3 * self.seconds_per_frame:.1f} ms/frame, "
-                f"solver {self.solve_seconds:.2f} s{it})")
+                f"solver {self.solve_seconds:.2f} s{it}{dark})")
 
 
 class Reconstructor:
@@ -110,6 +113,9 @@ class Reconstructor:
             FISTA-L1 at ``refine_weight``, x >= 0, warm-started from the backend's images,
             so a learned output is pulled towards what its data say (0: none).
         refine_weight: the L1 weight of those iterations (relative to each frame's data scale).
+        skip_dark: reconstruct only the frames that hold light (:func:`~lift_dl.infer.lit.lit_frames`,
+            on the sinograms of the whole stream) and write exact zeros for the others; the
+            decision is kept in :attr:`lit` after :meth:`stream`.
         dtype: float32 or float64.
         progress: show a tqdm bar over frames.
 
@@ -121,7 +127,7 @@ class Reconstructor:
 
     def __init__(self, geometry: LiftGeometry, *, chunk: int = 32, support=None, measured=None, psf=None,
                  rl_iterations: int = 10, dtype=torch.float32, progress: bool = True, refine: int = 0,
-                 refine_weight: float = 1e-3):
+                 refine_weight: float = 1e-3, skip_dark: bool = False):
         if not isinstance(geometry, LiftGeometry):
             raise TypeError(f"a Reconstructor needs a LiftGeometry, got {type(geometry).__name__}")
         if isinstance(chunk, bool) or int(chunk) != chunk or chunk < 1:
@@ -133,6 +139,7 @@ class Reconstructor:
         if not (math.isfinite(refine_weight) and refine_weight >= 0):
             raise ValueError(f"refine_weight must be finite and >= 0, got {refine_weight!r}")
         self.refine, self.refine_weight = int(refine), float(refine_weight)
+        self.skip_dark, self.lit = bool(skip_dark), None
         if dtype not in (torch.float32, torch.float64):
             raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
         self.geometry, self.chunk, self.dtype = geometry, int(chunk), dtype
@@ -142,8 +149,7 @@ class Reconstructor:
             if support != "disc":
                 raise ValueError(f"support must be None, 'disc' or an ({n}, {n}) mask, got {support!r}")
             support = disc_support(n)
-        self.op = (LiftOperator(geometry) if support is None and measured is None
-                   else SupportOperator(geometry, support, measured))
+        self._masks = (support, measured)
         if psf is not None:
             psf = np.asarray(psf, dtype=np.float64)
             if psf.ndim != 2 or psf.shape[0] > n or psf.shape[1] > n:
@@ -152,6 +158,14 @@ class Reconstructor:
             if not np.all(np.isfinite(psf)) or psf.min() < 0 or not psf.sum() > 0:
                 raise ValueError("psf must be finite, nonnegative and have a positive sum")
         self.psf = psf
+
+    @cached_property
+    def op(self) -> LiftOperator:
+        """The camera's operator (with the support and measured masks), built on first use: a
+        learned backend without ``refine`` never needs it."""
+        support, measured = self._masks
+        return (LiftOperator(self.geometry) if support is None and measured is None
+                else SupportOperator(self.geometry, support, measured))
 
     # -------------------------------------------------------------- backend
     def solve(self, y: torch.Tensor) -> torch.Tensor:
@@ -178,25 +192,48 @@ class Reconstructor:
         arr = np.asarray(block)
         if arr.dtype.kind not in "fiu":
             raise ValueError(f"frames must be real numbers, got dtype {arr.dtype}")
-        y = torch.from_numpy(np.array(arr, dtype=_NUMPY[self.dtype]))  # a copy: inputs may be read-only
-        bad = ~torch.isfinite(y.reshape(y.shape[0], -1)).all(1)
-        if bool(bad.any()):
-            first = start + int(bad.nonzero()[0, 0])
+        arr = np.array(arr, dtype=_NUMPY[self.dtype])  # a copy: inputs may be read-only
+        bad = ~np.isfinite(arr.reshape(arr.shape[0], -1)).all(1)  # numpy: no torch threads for a check
+        if bad.any():
+            first = start + int(np.flatnonzero(bad)[0])
             raise ValueError(f"frame {first} contains NaN or Inf ({int(bad.sum())} bad frames in "
-                             f"rows {start}..{start + y.shape[0] - 1})")
+                             f"rows {start}..{start + arr.shape[0] - 1})")
+        y = torch.from_numpy(arr)
         return self.geometry.sensor_to_sinogram(y) if kind == "lines" else y
 
     # ------------------------------------------------------------------ run
-    def stream(self, frames, write: Callable[[np.ndarray], None] | None = None) -> ReconStats:
-        """Reconstruct ``frames`` chunk by chunk, handing each (t, N, N) block to ``write``."""
+    def stream(self, frames, write: Callable[[np.ndarray], None] | None = None,
+               on_lit: Callable | None = None) -> ReconStats:
+        """Reconstruct ``frames`` chunk by chunk, handing each (t, N, N) block to ``write`` in order.
+
+        With ``skip_dark`` every frame's sinogram is made first (they are 1/20 of the cube's
+        size for a capture), :func:`~lift_dl.infer.lit.lit_frames` picks the lit ones, the
+        backend (and ``refine``, Richardson-Lucy) runs on chunks of lit frames only, and the
+        signal-free frames are written as zeros; ``on_lit`` gets the
+        :class:`~lift_dl.infer.lit.LitFrames` before the first write."""
         shape = tuple(getattr(frames, "shape", np.shape(frames)))
         kind = self.frame_kind(shape)
-        stats = ReconStats()
+        total, n = shape[0], self.geometry.image_size
+        stats = ReconStats(frames=total)
         start_all = time.perf_counter()
-        with tqdm(total=shape[0], unit="frame", desc=f"reconstruct ({self.name})",
+        if self.skip_dark:
+            from .lit import lit_frames
+            y_all = self._sinograms(frames[0:total], 0, kind)
+            self.lit = lit_frames(y_all.numpy(), self.geometry.measured_mask())
+            if on_lit is not None:
+                on_lit(self.lit)
+            rows = np.flatnonzero(self.lit.mask)
+            take = lambda idx: (y_all[idx[0]:idx[-1] + 1] if idx[-1] - idx[0] + 1 == idx.size  # noqa: E731
+                                else y_all[idx])                                  # a run: no copy
+        else:
+            self.lit, rows = None, np.arange(total)
+            take = lambda idx: self._sinograms(frames[idx[0]:idx[-1] + 1], int(idx[0]), kind)  # noqa: E731
+        done = 0                                         # rows handed to write so far
+        with tqdm(total=total, unit="frame", desc=f"reconstruct ({self.name})",
                   disable=not self.progress, leave=False) as bar:
-            for start in range(0, shape[0], self.chunk):
-                y = self._sinograms(frames[start:start + self.chunk], start, kind)
+            for i in range(0, rows.size, self.chunk):
+                idx = rows[i:i + self.chunk]
+                y = take(idx)
                 t0 = time.perf_counter()
                 with torch.no_grad():
                     x = self.solve(y)
@@ -207,12 +244,32 @@ class Reconstructor:
                         x = richardson_lucy(x, self.psf, n_iter=self.rl_iterations)
                 stats.solve_seconds += time.perf_counter() - t0
                 stats.iterations.extend(self.solve_info())
-                stats.frames += y.shape[0]
-                if write is not None:
-                    write(x.numpy().astype(np.float32, copy=False))
-                bar.update(y.shape[0])
+                stats.solved += idx.size
+                done = self._emit(write, x.numpy().astype(np.float32, copy=False), idx, done, int(idx[-1]) + 1, n)
+                bar.update(int(idx[-1]) + 1 - bar.n)
+            self._emit(write, np.zeros((0, n, n), np.float32), rows[:0], done, total, n)
+            bar.update(total - bar.n)
         stats.seconds = time.perf_counter() - start_all
         return stats
+
+    def _emit(self, write, x: np.ndarray, idx: np.ndarray, start: int, stop: int, n: int) -> int:
+        """Write rows ``start:stop`` in order: ``x`` (k, N, N) holds the rows ``idx`` (sorted, in
+        that range), each run of them written as one slice of ``x``; the rows between are zero
+        blocks of at most ``chunk`` (a writer may skip them: :class:`~lift_dl.io.CubeWriter`).
+        Returns ``stop``."""
+        if write is None or stop == start:
+            return stop
+        lit = np.zeros(stop - start, bool)
+        lit[idx - start] = True
+        bounds = np.r_[0, np.flatnonzero(np.diff(lit.view(np.int8))) + 1, stop - start]
+        first = np.cumsum(lit) - 1                       # row -> its index in x (lit rows)
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            if lit[a]:
+                write(x[first[a]:first[a] + b - a])
+            else:
+                for c in range(a, b, self.chunk):
+                    write(np.zeros((min(c + self.chunk, b) - c, n, n), np.float32))
+        return stop
 
     def __call__(self, frames) -> np.ndarray:
         """Reconstruct all frames in memory: (T, ...) -> (T, N, N) float32."""
