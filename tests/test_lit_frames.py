@@ -1,6 +1,7 @@
 """Signal-free frames: lift_dl.infer.lit decides, every backend skips them and writes exact zeros."""
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -162,6 +163,28 @@ def test_straight_fibre_capture_keeps_its_pulse_and_drops_the_dark_tail():
     lit = lit_frames(lay.sinograms(image), lay.measured)
     assert lit.mask[180:440].all()
     assert lit.mask[480:950].mean() < 0.1
+
+
+@pytest.mark.skipif(not (DATA / "LIF").is_dir(), reason=f"the LIFT captures are not at {DATA} (set LIFT_DATA)")
+def test_lift_depth_focuses_only_the_lit_rows_of_a_capture(tmp_path):
+    """``lift depth`` on the straight fibre's pulse end (rows 400-560, every 2nd): the dark tail
+    gets no stack (confidence 0, zero image), the lit rows are focused as with --all-frames."""
+    from lift_dl.lightfield.cli import depth_main
+    d = DATA / "LIF" / "DOF_Ver"
+    common = ["--input", str(d / "LinearFiber" / "LinearFiber.mat"), "--calibration", str(d / "Calib_Res.mat"),
+              "--method", "fbp", "--rows", "400:560", "--every", "2", "--fusion", "argmax", "--no-stack"]
+    assert depth_main(common + ["--output", str(tmp_path / "lit.h5")]) == 0
+    assert depth_main(common + ["--all-frames", "--output", str(tmp_path / "all.h5")]) == 0
+    with h5py.File(tmp_path / "lit.h5") as f, h5py.File(tmp_path / "all.h5") as g:
+        lit = np.zeros(80, bool)
+        for start, stop in json.loads(f.attrs["lit_rows"]):      # attributes that are lists are JSON
+            lit[start:stop] = True
+        assert f.attrs["lit_frames"] == lit.sum() and 10 < lit.sum() < 60 and lit[:10].all()
+        assert "lit_frames" not in g.attrs
+        conf, image = f["confidence"][:], f["all_in_focus"][:]
+        assert not conf[~lit].any() and not image[~lit].any()
+        np.testing.assert_array_equal(image[lit], g["all_in_focus"][:][lit])
+        assert g["confidence"][:][~lit].any()
 
 
 @pytest.mark.skipif(not (DATA / "LIF").is_dir(), reason=f"the LIFT captures are not at {DATA} (set LIFT_DATA)")

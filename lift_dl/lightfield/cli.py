@@ -100,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(dataset spot_fit: depth_std, residual)")
     p.add_argument("--spot-window", type=int, default=9, help="spot window side, pixels (odd)")
     p.add_argument("--no-stack", action="store_true", help="do not store the focal stack")
+    p.add_argument("--all-frames", action="store_true", help="a capture: focus every row, also the signal-free "
+                                                              "ones (default: only the rows that hold light)")
     p.add_argument("--chunk", type=int, default=16, help="frames per block")
     p.add_argument("--output", required=True, help="output .h5")
     p.add_argument("--montage", help="PNG of the results")
@@ -134,9 +136,15 @@ def _inputs(args):
         if args.method == "fista":
             opts.setdefault("iterations", 30 if capture.transient else 50)
         planes = capture_planes(args.method, calib, image.shape[1], shears, support="disc", **opts)
-        return planes, image, None, {"source": str(path), "calibration": calib.source,
-                                     "calibration_shears": cal.tolist(), "rows": [rows.start, rows.stop],
-                                     "every": args.every}
+        attrs = {"source": str(path), "calibration": calib.source, "calibration_shears": cal.tolist(),
+                 "rows": [rows.start, rows.stop], "every": args.every}
+        if not (args.all_frames or args.spots):       # spots are fitted over every frame
+            from ..infer.lit import lit_frames
+            from ..io.capture import CaptureLayout
+            lay = CaptureLayout(calib, image.shape[1], shear=float(np.median(shears)))
+            lit = lit_frames(lay.sinograms(image), lay.measured)
+            attrs.update(lit.attrs(), lit_mask=lit.mask)
+        return planes, image, None, attrs
     from ..io import read_frames
     frames = read_frames(path)
     geometry = None
@@ -174,8 +182,9 @@ def depth_main(argv: list[str]) -> int:
                                coregister=args.coregister, fusion=fusion, min_confidence=args.min_confidence,
                                spots=args.spots, spot_focus=args.spot_focus, spot_window=args.spot_window)
         attrs.update(method=args.method, dof=bool(args.dof))
+        lit = attrs.pop("lit_mask", None)
         summary = run_depth(planes, frames, options, args.output, geometry=geometry, dof=args.dof,
-                            keep_stack=not args.no_stack, chunk=args.chunk, attrs=attrs)
+                            keep_stack=not args.no_stack, chunk=args.chunk, attrs=attrs, lit=lit)
     except (ValueError, FileNotFoundError) as exc:
         print(f"lift depth: error: {exc}", file=sys.stderr)
         return 2
