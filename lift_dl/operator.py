@@ -421,39 +421,50 @@ def _operator_norm(g: LiftGeometry, max_iter: int, tol: float) -> float:
 
 
 
-def tiled_forward_table(g: LiftGeometry, rows: int = _TILE) -> tuple[np.ndarray, np.ndarray]:
-    """A of ``g`` cut into sinogram tiles of ``rows`` consecutive bins of one view.
+def tiled_forward_table(g: LiftGeometry, tile: int = _TILE, fold: int = 1) -> tuple[np.ndarray, ...]:
+    """A of ``g`` as the transpose of :func:`tiled_adjoint_table`'s blocks.
 
-    Returns ``(index, weight)``: ``index`` (tiles, K) int64 holds, per tile, the flat
-    pixels its bins touch (the strip those bins see), padded with pixel 0 at zero
-    weight; ``weight`` (tiles, rows, K) float64 the matching block of A. Tiles run
-    view by view, each view padded to a multiple of ``rows`` bins (zero rows).
+    Returns ``(pixels, weight, sums)``: ``pixels`` (tiles * tile * tile,) int64, the flat input
+    position of every tile pixel (input pixel-unshuffled by ``fold``; pixels of the padding
+    point at 0, their weight is zero); ``weight`` (tiles, V * window, tile * tile) float64, a
+    tile's contributions to its bin windows; ``sums`` (V * B, L) int64, per sinogram entry the
+    flat (tile, window entry) contributions it adds up, padded with an all-zero entry.
     """
-    A = _cached_matrix(g).tocsr()
-    V, B = g.n_views, g.n_bins
-    per_view = -(-B // rows)
-    starts = [(v * B + k * rows, v * B + min(B, (k + 1) * rows)) for v in range(V) for k in range(per_view)]
-    pixels = [np.unique(A.indices[A.indptr[lo]:A.indptr[hi]]) for lo, hi in starts]
-    width = max(max(len(p) for p in pixels), 1)
-    index = np.zeros((len(starts), width), np.int64)
-    weight = np.zeros((len(starts), rows, width))
-    for t, ((lo, hi), cols) in enumerate(zip(starts, pixels)):
-        index[t, :len(cols)] = cols
-        weight[t, :hi - lo, :len(cols)] = A[lo:hi][:, cols].toarray()
-    return index, weight
+    n, f = g.image_size, int(fold)
+    index, weight, _ = tiled_adjoint_table(g, tile)
+    side, k = -(-n // tile), n // f
+    r = (np.arange(side)[:, None, None, None] * tile + np.arange(tile)[None, None, :, None])
+    c = (np.arange(side)[None, :, None, None] * tile + np.arange(tile)[None, None, None, :])
+    r, c = np.broadcast_arrays(r, c)                                    # (side, side, tile, tile)
+    inside = (r < n) & (c < n)
+    pixels = np.where(inside, ((r % f) * f + c % f) * k * k + (r // f) * k + c // f, 0).reshape(-1)
+    live = np.abs(weight).sum(-1).reshape(-1) > 0                       # window entries any pixel reaches
+    if live.all():                                                      # keep one all-zero entry to pad with
+        weight = np.concatenate([weight, np.zeros_like(weight[:, :1])], axis=1)
+        index = np.concatenate([index, index[:, :1]], axis=1)
+        live = np.abs(weight).sum(-1).reshape(-1) > 0
+    zero = int(np.flatnonzero(~live)[0])
+    pos = np.flatnonzero(live)
+    pos = pos[np.argsort(index.reshape(-1)[pos], kind="stable")]
+    target = index.reshape(-1)[pos]
+    counts = np.bincount(target, minlength=g.n_views * g.n_bins)
+    sums = np.full((g.n_views * g.n_bins, max(int(counts.max()), 1)), zero, np.int64)
+    sums[target, np.arange(len(pos)) - (np.cumsum(counts) - counts)[target]] = pos
+    return pixels, weight, sums
 
 
 class TiledForward(nn.Module):
-    """Exact ``A`` as one gather of pixel strips and one batched matmul per sinogram tile.
+    """Exact ``A`` as the transpose of :class:`TiledAdjoint`'s blocks: one gather of tile
+    pixels, one batched matmul per image tile (its contributions to its bin windows) and
+    one gather-sum of the contributions every bin gets.
 
-    Every tile of ``rows`` consecutive bins of a view sees a strip of the image (see
-    :func:`tiled_forward_table`); the strip is gathered and multiplied by the tile's
-    block of A. Gather, matmul and reshapes only (no scatter, no sparse op), so it
-    exports to ONNX like :class:`TiledAdjoint`, and runs as fast there as in torch.
+    Gather, matmul, reduce-sum and reshapes only (no scatter, no sparse op), so it exports
+    to ONNX like :class:`TiledAdjoint`; frames ride along the last axis inside (two 2-D
+    transposes, no high-rank one).
 
     Args:
         geometry: the camera.
-        rows: bins per sinogram tile.
+        tile: image tile side in pixels.
         dtype: dtype of the stored blocks.
         fold: the input is the pixel-unshuffled image (the output of :class:`TiledAdjoint`
             with the same ``fold``); only the gather indices differ, so it costs nothing.
@@ -462,22 +473,22 @@ class TiledForward(nn.Module):
         (..., N, N) -> (..., V, B); with ``fold=f > 1``: (M, f*f, N/f, N/f) -> (M, V, B).
     """
 
-    def __init__(self, geometry: LiftGeometry, rows: int = _TILE, dtype=torch.float32, fold: int = 1):
+    def __init__(self, geometry: LiftGeometry, tile: int = _TILE, dtype=torch.float32, fold: int = 1):
         super().__init__()
         n, f = geometry.image_size, int(fold)
         if f < 1 or n % f:
             raise ValueError(f"fold must be a positive divisor of the image size {n}, got {fold}")
-        index, weight = tiled_forward_table(geometry, int(rows))
-        r, c, k = index // n, index % n, n // f        # pixel (r, c) sits at ((r%f)*f + c%f, r//f, c//f)
-        index = ((r % f) * f + c % f) * k * k + (r // f) * k + c // f
-        self.geometry, self.rows, self.fold = geometry, int(rows), f
-        self.register_buffer("index", torch.from_numpy(index), persistent=False)
+        pixels, weight, sums = tiled_forward_table(geometry, int(tile), f)
+        self.geometry, self.tile, self.fold = geometry, int(tile), f
+        self.register_buffer("pixels", torch.from_numpy(pixels), persistent=False)
         self.register_buffer("weight", torch.from_numpy(weight).to(dtype), persistent=False)
+        self.register_buffer("sums", torch.from_numpy(sums), persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        g, n = self.geometry, self.geometry.image_size
+        g, n, t = self.geometry, self.geometry.image_size, self.tile
         lead = x.shape[:-2] if self.fold == 1 else x.shape[:-3]
         columns = x.reshape(-1, n * n).t()                                          # (N * N, M)
-        blocks = torch.matmul(_as(self.weight, x), columns[self.index])             # (tiles, rows, M)
-        sino = blocks.reshape(g.n_views, -1, blocks.shape[-1])[:, :g.n_bins]       # (V, B, M)
-        return sino.permute(2, 0, 1).reshape(*lead, g.n_views, g.n_bins)
+        cells = columns[self.pixels].reshape(self.weight.shape[0], t * t, -1)       # (tiles, t * t, M)
+        parts = torch.matmul(_as(self.weight, x), cells)                            # (tiles, V * window, M)
+        sino = parts.reshape(-1, parts.shape[-1])[self.sums].sum(1)                 # (V * B, M)
+        return sino.t().reshape(*lead, g.n_views, g.n_bins)

@@ -1,5 +1,6 @@
 """Unrolled model: DANN initialiser + data-consistent gradient stages; warm start from a DANN."""
 import json
+import math
 
 import numpy as np
 import onnx
@@ -10,7 +11,7 @@ from lift_dl.export import OnnxModel, export_onnx
 from lift_dl.geometry import LiftGeometry
 from lift_dl.models import DANN, Unrolled, model_from_config
 from lift_dl.operator import LiftOperator
-from lift_dl.train import load_model, run
+from lift_dl.train import load_checkpoint, load_model, run
 from lift_dl.train.checkpoints import CheckpointError
 
 from test_lpd import DENSE_OPS
@@ -129,3 +130,51 @@ def test_ablation_collects_the_unrolled_model(tmp_path):
     assert [(r["method"], r["psnr"], r["status"]) for r in rows] == [("unrolled", 20.0, "complete"),
                                                                       ("fista", 21.0, "complete"),
                                                                       ("fbp", 22.0, "complete")]
+
+
+def test_initialiser_only_gives_the_dann_output_and_skips_the_stages():
+    m = _perturbed(Unrolled(G32, UNET, **SMALL)).train()
+    dann = DANN(G32, UNET).train()
+    dann.load_state_dict({k: v for k, v in m.state_dict().items() if not k.startswith("stages")})
+    y = LiftOperator(G32).A(torch.rand(3, 32, 32))
+    with m.initialiser_only():
+        x0 = m(y)
+    torch.testing.assert_close(x0, dann(y), rtol=1e-5, atol=1e-6)
+    x0.square().mean().backward()
+    assert all(p.grad is None for p in m.stages.parameters())
+    assert not torch.allclose(m(y), x0)                       # outside it the stages run again
+
+
+def test_lpd_fast_trains_from_random_weights_with_an_initialiser_warm_up(tmp_path):
+    """experiment=lpd_fast (tiny): the first W steps train the initialiser alone (Adam stepped
+    the stages T - W times, the U-net T times), then the whole model; no init_from."""
+    from test_train import make_cfg
+    tiny = ["experiment=lpd_fast", "model.unet.base_width=4", "model.unrolled.width=8", "data.n_train=48",
+            "trainer.max_epochs=2", "trainer.initialiser_steps=4", "eval.bar_widths=[]"]
+    metrics = run(make_cfg(tmp_path / "run", *tiny))
+    assert set(metrics) >= {"unrolled", "fista", "fbp"} and 0 < metrics["unrolled"]["psnr"] < 60
+    state = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.ckpt")
+    names = [k for k, _ in Unrolled(G32, UNET, **SMALL).named_parameters()]   # same order as the run's
+    steps = {k: int(s["step"]) for k, s in zip(names, state["optimizer"]["state"].values())}
+    assert state["progress"]["global_step"] == 12
+    assert {v for k, v in steps.items() if k.startswith("stages")} == {8}
+    assert {v for k, v in steps.items() if k.startswith("unet")} == {12}
+    # epoch 1 ends at step 5, the joint phase's step 1 of 8: its schedule restarted at 0.5 x lr
+    assert state["history"][0]["lr"] == pytest.approx(0.5e-3 * 0.5 * (1 + math.cos(math.pi / 8)))
+    with pytest.raises(ValueError, match="needs a model with an initialiser"):
+        run(make_cfg(tmp_path / "dann", "model=dann_fast", "trainer.initialiser_steps=4"))
+    with pytest.raises(ValueError, match="leaves no step for the whole model"):
+        run(make_cfg(tmp_path / "long", *tiny, "trainer.initialiser_steps=12"))
+
+
+def test_phase_learning_rate_restarts_at_the_joint_phase():
+    from omegaconf import OmegaConf
+    from lift_dl.train.loop import phase_learning_rate
+    cfg = OmegaConf.create({"optim": {"optimizer": {"lr": 1e-3}, "scheduler": "cosine"},
+                            "trainer": {"initialiser_steps": 10, "joint_lr_ratio": 0.5}})
+    assert phase_learning_rate(cfg, 0, 30) == pytest.approx(1e-3)
+    assert phase_learning_rate(cfg, 5, 30) == pytest.approx(0.5e-3)        # half-way down the first cosine
+    assert phase_learning_rate(cfg, 10, 30) == pytest.approx(0.5e-3)       # restart at 0.5 x lr
+    assert phase_learning_rate(cfg, 20, 30) == pytest.approx(0.25e-3)
+    cfg.trainer.initialiser_steps = 0                                     # no warm-up: one schedule
+    assert phase_learning_rate(cfg, 15, 30) == pytest.approx(0.5e-3)

@@ -1,19 +1,21 @@
 # @package _global_
 # The unrolled model (model=unrolled: the DANN fast model, then 3 data-consistent gradient
-# stages) at the paper's 128 x 128, same data as experiment=fast. Start it from a trained
-# experiment=fast checkpoint so the training goes to the stages:
-#   python train.py experiment=lpd_fast trainer.init_from=FAST/checkpoints/best.ckpt hydra.run.dir=RUN
+# stages) at the paper's 128 x 128, same data as experiment=fast, from random weights in one
+# run: the first 2000 steps train the DANN part alone (cheap steps), the last 1000 the whole
+# model, its learning-rate schedule restarted at half the rate (README, unrolled model):
+#   python train.py experiment=lpd_fast hydra.run.dir=RUN
 #   python export/export_onnx.py checkpoint=RUN/checkpoints/best.ckpt output=RUN/lpd.onnx
 #   lift report error-runtime --checkpoint RUN/checkpoints/best.ckpt --data RUN/data/test.h5 --output OUT
-# model=lpd (learned primal-dual, lift_dl/models/lpd.py) trains with the same data.
+# Fine-tuning a trained experiment=fast DANN instead: trainer.init_from=FAST/checkpoints/best.ckpt
+# trainer.initialiser_steps=0. model=lpd (learned primal-dual, lift_dl/models/lpd.py) trains
+# with the same data (trainer.initialiser_steps=0: it has no initialiser).
 defaults:
   - fast
   - override /model: unrolled
 
 data:
-  n_train: 4000         # fresh pairs per epoch, rendered on the fly
-optim:
-  optimizer:
-    lr: 5.0e-4          # the initialiser is already trained
+  n_train: 8000         # fresh pairs per epoch, rendered on the fly
 trainer:
-  max_epochs: 3
+  max_epochs: 6         # 3000 steps of 16 pairs
+  initialiser_steps: 2000
+  joint_lr_ratio: 0.5

@@ -61,17 +61,18 @@ class UNet(nn.Module):
             raise ValueError(f"UNet of depth {self.depth} and downscale {self.downscale} needs H and W divisible "
                              f"by {self.multiple}, got {height} x {width}; change model.unet or the image size")
 
-    def forward(self, x: torch.Tensor, folded: bool = False) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, folded: bool = False, unfold: bool = True) -> torch.Tensor:
         """``folded=True``: ``x`` is already pixel-unshuffled, (B, in_channels * downscale**2,
         H/downscale, W/downscale); the output is (B, out_channels, H, W) either way (the
-        residual is added before the pixel shuffle, the same sum)."""
+        residual is added before the pixel shuffle, the same sum), or, with ``unfold=False``,
+        stays pixel-unshuffled (B, out_channels * downscale**2, H/downscale, W/downscale)."""
         f = self.downscale
         channels = self.in_channels * (f * f if folded else 1)
         if x.dim() != 4 or x.shape[1] != channels:
             raise ValueError(f"UNet expects (B, {channels}, H, W), got {tuple(x.shape)}")
         self.check_size(int(x.shape[-2]) * (f if folded else 1), int(x.shape[-1]) * (f if folded else 1))
         if f > 1 and not folded:
-            return self.forward(nn.functional.pixel_unshuffle(x, f), folded=True)
+            return self.forward(nn.functional.pixel_unshuffle(x, f), folded=True, unfold=unfold)
         skips = []
         h = x
         for k, block in enumerate(self.down):
@@ -82,7 +83,7 @@ class UNet(nn.Module):
             h = block(torch.cat([skips.pop(), upsample(h)], dim=1))
         out = self.head(h)
         out = x + out if self.residual else out
-        return nn.functional.pixel_shuffle(out, f) if folded and f > 1 else out
+        return nn.functional.pixel_shuffle(out, f) if folded and f > 1 and unfold else out
 
     def extra_repr(self) -> str:
         return (f"depth={self.depth}, base_width={self.base_width}, residual={self.residual}, "

@@ -15,7 +15,8 @@ stage starts near the identity (its last layer is scaled down at initialisation)
 """
 from __future__ import annotations
 
-from typing import Any, Mapping
+from contextlib import contextmanager
+from typing import Any, Iterator, Mapping
 
 import torch
 from torch import nn
@@ -37,7 +38,7 @@ def unrolled_config(options: Mapping[str, Any] | None) -> dict[str, int]:
 
 def _stage(width: int, layers: int, fold: int) -> nn.Sequential:
     """Bias-free 3 x 3 conv - ReLU stack on pixel-unshuffled ``[x, gradient]``:
-    (M, 2, N, N) -> the update (M, 1, N, N)."""
+    (M, 2 * fold**2, N/fold, N/fold) -> the update (M, fold**2, N/fold, N/fold)."""
     chans = [2 * fold * fold] + [width] * (layers - 1) + [fold * fold]
     mods: list[nn.Module] = []
     for k in range(layers):
@@ -46,9 +47,15 @@ def _stage(width: int, layers: int, fold: int) -> nn.Sequential:
             mods.append(nn.ReLU(inplace=True))
     with torch.no_grad():
         mods[-1].weight.mul_(0.1)
-    if fold > 1:
-        mods = [nn.PixelUnshuffle(fold), *mods, nn.PixelShuffle(fold)]
     return nn.Sequential(*mods)
+
+
+def _refold(x: torch.Tensor, have: int, want: int) -> torch.Tensor:
+    """(M, have**2, N/have, N/have) -> (M, want**2, N/want, N/want) (pixel shuffles; 1: the image)."""
+    if have == want:
+        return x
+    x = nn.functional.pixel_shuffle(x, have) if have > 1 else x
+    return nn.functional.pixel_unshuffle(x, want) if want > 1 else x
 
 
 class Unrolled(LiftModel):
@@ -80,10 +87,21 @@ class Unrolled(LiftModel):
         # the DANN's parts under the DANN's names: its checkpoint loads into them
         self.adjoint = AdjointLayer(geometry, fold=net.downscale)
         self.unet = net
-        self.project = TiledForward(geometry)
+        self.project = TiledForward(geometry, fold=self._cfg["fold"])
         self.stages = nn.ModuleList([_stage(self._cfg["width"], self._cfg["layers"], self._cfg["fold"])
                                      for _ in range(self._cfg["stages"])])
+        self._skip_stages = False
         self._keep_geometry()
+
+    @contextmanager
+    def initialiser_only(self, on: bool = True) -> Iterator["Unrolled"]:
+        """Inside (``on``), the model returns its initialiser's output x0 and skips the stages:
+        the warm-up phase of training (``trainer.initialiser_steps``)."""
+        before, self._skip_stages = self._skip_stages, bool(on)
+        try:
+            yield self
+        finally:
+            self._skip_stages = before
 
     def config(self) -> dict[str, Any]:
         """Everything needed to rebuild the model: ``Unrolled.from_config(model.config())``."""
@@ -94,23 +112,31 @@ class Unrolled(LiftModel):
     def from_config(cls, cfg: Mapping[str, Any]) -> "Unrolled":
         return cls(LiftGeometry.from_dict(cfg["geometry"]), unet=cfg.get("unet"), **dict(cfg.get("unrolled") or {}))
 
-    def _image(self, b: torch.Tensor) -> torch.Tensor:
-        """(M, 1, N, N) from a calibrated back-projection in the adjoint layer's layout."""
-        f = self.adjoint.fold
-        return nn.functional.pixel_shuffle(b, f) if f > 1 else b.unsqueeze(1)
-
     def _forward(self, data: torch.Tensor) -> torch.Tensor:
+        # x stays pixel-unshuffled by the stage fold f from the U-net's output to the end: A
+        # takes and A^T gives that layout directly, so a stage adds no shuffle or transpose
+        d, f = self.adjoint.fold, self._cfg["fold"]
         y = self.adjoint.to_sinogram(data)                               # (M, V, B)
-        b = self.adjoint.back_project(y)                                 # c A^T y, folded when f > 1
-        b = b.unsqueeze(1) if self.adjoint.fold == 1 else b
+        b = self.adjoint.back_project(y)                                 # c A^T y, folded when d > 1
+        b = b.unsqueeze(1) if d == 1 else b
         scale = b.abs().mean(dim=(-3, -2, -1), keepdim=True)             # (M, 1, 1, 1); 0: all-zero data
         s = torch.where(scale > 0, scale, torch.ones_like(scale))
-        x = self.unet(b / s, folded=self.adjoint.fold > 1)               # (M, 1, N, N), normalised units
+        x = _refold(self.unet(b / s, folded=d > 1, unfold=False), d, f)  # (M, f*f, N/f, N/f), normalised
         y = y / s[..., 0]
-        for stage in self.stages:
-            grad = self._image(self.adjoint.back_project(self.project(x[:, 0]) - y))
+        for stage in ([] if self._skip_stages else self.stages):
+            r = self.adjoint.back_project(self.project(x if f > 1 else x[:, 0]) - y)
+            grad = _refold(r.unsqueeze(1) if d == 1 else r, d, f)
             x = x + stage(torch.cat([x, grad], dim=1))
+        x = nn.functional.pixel_shuffle(x, f) if f > 1 else x
         return x[:, 0] * scale[:, 0]
+
+    def _load_from_state_dict(self, state_dict, prefix, *args):
+        # weights saved before the stages kept x folded: their Sequential began with a PixelUnshuffle
+        if self._cfg["fold"] > 1 and prefix + "stages.0.1.weight" in state_dict:
+            for k in [k for k in state_dict if k.startswith(prefix + "stages.")]:
+                stage, index, rest = k[len(prefix) + 7:].split(".", 2)
+                state_dict[f"{prefix}stages.{stage}.{int(index) - 1}.{rest}"] = state_dict.pop(k)
+        super()._load_from_state_dict(state_dict, prefix, *args)
 
     def extra_repr(self) -> str:
         return ", ".join(f"{k}={v}" for k, v in {**self._cfg, "unet": self._unet_cfg}.items())

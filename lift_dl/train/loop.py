@@ -15,7 +15,8 @@ One call of :func:`run` trains (or continues) the run in ``cfg.run_dir``:
 :mod:`lift_dl.train.losses`; the images of the data are then used only to report PSNR,
 and ``best.ckpt`` is the last epoch); ``trainer.init_from=PATH`` starts a fresh run from
 the weights of another run's checkpoint (fine-tuning; a DANN checkpoint initialises an
-unrolled model's DANN part).
+unrolled model's DANN part); ``trainer.initialiser_steps=N`` trains an unrolled model's
+initialiser alone for the first N steps, then the whole model (one run from random weights).
 """
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ import logging
 import math
 import random
 import time
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -98,6 +100,16 @@ def learning_rate(optim_cfg: DictConfig, step: int, total_steps: int) -> float:
     return base * (low + (1.0 - low) * 0.5 * (1.0 + math.cos(math.pi * frac)))
 
 
+def phase_learning_rate(cfg: DictConfig, step: int, total_steps: int) -> float:
+    """:func:`learning_rate` with ``trainer.initialiser_steps`` = W > 0: the schedule runs over
+    the W warm-up steps, then restarts over the rest at ``trainer.joint_lr_ratio`` times the rate."""
+    warm = int(cfg.trainer.get("initialiser_steps", 0))
+    if step < warm:
+        return learning_rate(cfg.optim, step, warm)
+    ratio = float(cfg.trainer.get("joint_lr_ratio", 1.0)) if warm else 1.0
+    return ratio * learning_rate(cfg.optim, step - warm, total_steps - warm)
+
+
 def check_config(cfg: DictConfig) -> None:
     """Clear errors for values Hydra cannot check itself."""
     def positive_int(value, name, minimum=1):
@@ -117,6 +129,9 @@ def check_config(cfg: DictConfig) -> None:
         positive_int(cfg.threads, "threads")
     if cfg.trainer.get("loss", "supervised") not in LOSSES:
         raise ValueError(f"trainer.loss must be one of {LOSSES}, got {cfg.trainer.loss!r}")
+    positive_int(cfg.trainer.get("initialiser_steps", 0), "trainer.initialiser_steps", 0)
+    if not float(cfg.trainer.get("joint_lr_ratio", 1.0)) > 0:
+        raise ValueError(f"trainer.joint_lr_ratio must be > 0, got {cfg.trainer.joint_lr_ratio!r}")
     init = cfg.trainer.get("init_from")
     if init is not None and not Path(str(init)).is_file():
         raise ValueError(f"trainer.init_from must be null or an existing checkpoint file, got {init!r}")
@@ -289,8 +304,15 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
                         num_workers=int(cfg.data.num_workers), pin_memory=ctx.device.type == "cuda")
     steps_per_epoch = math.ceil(sampler.num_samples / batch_size)
     total_steps = steps_per_epoch * max_epochs
-    net = DistributedDataParallel(model, device_ids=[ctx.device] if ctx.device.type == "cuda" else None) \
-        if ctx.distributed else model
+    warm = int(cfg.trainer.get("initialiser_steps", 0))
+    if warm and not hasattr(model, "initialiser_only"):
+        raise ValueError(f"trainer.initialiser_steps={warm} needs a model with an initialiser (model=unrolled); "
+                         f"this run's model is {model.kind}")
+    if warm >= total_steps:
+        raise ValueError(f"trainer.initialiser_steps={warm} leaves no step for the whole model: the run has "
+                         f"{total_steps} steps ({max_epochs} epochs x {steps_per_epoch})")
+    net = DistributedDataParallel(model, device_ids=[ctx.device] if ctx.device.type == "cuda" else None,
+                                  find_unused_parameters=bool(warm)) if ctx.distributed else model
     writers = _Writers(run_dir, progress.global_step, ctx.is_main and bool(cfg.trainer.tensorboard))
     every = int(cfg.trainer.checkpoint_every_n_steps)
     clip = float(cfg.trainer.gradient_clip_val or 0.0)
@@ -325,15 +347,16 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
         bar = tqdm(total=steps_per_epoch, initial=progress.batch, disable=not show,
                    desc=f"epoch {progress.epoch + 1}/{max_epochs}", dynamic_ncols=True)
         epoch_start = mark = time.perf_counter()
-        seen, lr = 0, learning_rate(cfg.optim, progress.global_step, total_steps)
+        seen, lr = 0, phase_learning_rate(cfg, progress.global_step, total_steps)
         for y, x in loader:
             y, x = y.to(ctx.device, non_blocking=True), x.to(ctx.device, non_blocking=True)
-            lr = learning_rate(cfg.optim, progress.global_step, total_steps)
+            lr = phase_learning_rate(cfg, progress.global_step, total_steps)
             for group in optimizer.param_groups:
                 group["lr"] = lr
             if measurement_only:        # transforms and noise draws: a function of seed and step (resume)
                 mo_loss.generator.manual_seed(int(cfg.seed) * 1_000_003 + progress.global_step)
-            loss = mo_loss(net, y)[0] if measurement_only else sup_loss(net(y), x)
+            with model.initialiser_only() if progress.global_step < warm else nullcontext():
+                loss = mo_loss(net, y)[0] if measurement_only else sup_loss(net(y), x)
             if not D.all_finite(loss, ctx):
                 raise diverged("the training loss")
             optimizer.zero_grad(set_to_none=True)
