@@ -25,6 +25,7 @@ Two evaluation paths hold the same numbers:
 """
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 import weakref
@@ -421,14 +422,17 @@ def _operator_norm(g: LiftGeometry, max_iter: int, tol: float) -> float:
 
 
 
-def tiled_forward_table(g: LiftGeometry, tile: int = _TILE, fold: int = 1) -> tuple[np.ndarray, ...]:
+def tiled_forward_table(g: LiftGeometry, tile: int = _TILE, fold: int = 1,
+                        groups: int = 3) -> tuple[np.ndarray, np.ndarray, list[np.ndarray], np.ndarray]:
     """A of ``g`` as the transpose of :func:`tiled_adjoint_table`'s blocks.
 
-    Returns ``(pixels, weight, sums)``: ``pixels`` (tiles * tile * tile,) int64, the flat input
-    position of every tile pixel (input pixel-unshuffled by ``fold``; pixels of the padding
-    point at 0, their weight is zero); ``weight`` (tiles, V * window, tile * tile) float64, a
-    tile's contributions to its bin windows; ``sums`` (V * B, L) int64, per sinogram entry the
-    flat (tile, window entry) contributions it adds up, padded with an all-zero entry.
+    Returns ``(pixels, weight, sums, order)``: ``pixels`` (tiles * tile * tile,) int64, the flat
+    input position of every tile pixel (input pixel-unshuffled by ``fold``; pixels of the
+    padding point at 0, their weight is zero); ``weight`` (tiles, V * window, tile * tile)
+    float64, a tile's contributions to its bin windows; ``sums``, up to ``groups`` arrays
+    (entries_k, L_k) int64: the sinogram entries sorted by how many (tile, window entry)
+    contributions they add up, cut into groups, each padded to its own longest with an all-zero
+    contribution; ``order`` (V * B,) the place of every sinogram entry in the groups' rows.
     """
     n, f = g.image_size, int(fold)
     index, weight, _ = tiled_adjoint_table(g, tile)
@@ -448,15 +452,30 @@ def tiled_forward_table(g: LiftGeometry, tile: int = _TILE, fold: int = 1) -> tu
     pos = pos[np.argsort(index.reshape(-1)[pos], kind="stable")]
     target = index.reshape(-1)[pos]
     counts = np.bincount(target, minlength=g.n_views * g.n_bins)
-    sums = np.full((g.n_views * g.n_bins, max(int(counts.max()), 1)), zero, np.int64)
-    sums[target, np.arange(len(pos)) - (np.cumsum(counts) - counts)[target]] = pos
-    return pixels, weight, sums
+    lists = np.full((len(counts), max(int(counts.max()), 1)), zero, np.int64)
+    lists[target, np.arange(len(pos)) - (np.cumsum(counts) - counts)[target]] = pos
+    # group boundaries (count thresholds) that gather the fewest padded rows
+    by_count = np.argsort(-counts, kind="stable")
+    ranked = np.maximum(counts[by_count], 1)
+    cuts = np.flatnonzero(np.diff(ranked)) + 1                          # where the count drops
+    best = (ranked[0] * len(ranked), ())
+    for m in range(1, min(groups, len(cuts) + 1)):
+        for chosen in itertools.combinations(cuts, m):
+            b = (0, *chosen)
+            cost = sum(int(ranked[lo]) * (hi - lo) for lo, hi in zip(b, (*chosen, len(ranked))))
+            best = min(best, (cost, chosen))
+    bounds = (0, *best[1], len(ranked))
+    sums = [lists[by_count[lo:hi], :ranked[lo]] for lo, hi in zip(bounds[:-1], bounds[1:])]
+    order = np.empty(len(counts), np.int64)
+    order[by_count] = np.arange(len(counts))
+    return pixels, weight, sums, order
 
 
 class TiledForward(nn.Module):
     """Exact ``A`` as the transpose of :class:`TiledAdjoint`'s blocks: one gather of tile
     pixels, one batched matmul per image tile (its contributions to its bin windows) and
-    one gather-sum of the contributions every bin gets.
+    one gather-sum of the contributions every bin gets (in a few groups of bins with about as
+    many contributions, so little of the gather is padding).
 
     Gather, matmul, reduce-sum and reshapes only (no scatter, no sparse op), so it exports
     to ONNX like :class:`TiledAdjoint`; frames ride along the last axis inside (two 2-D
@@ -478,11 +497,13 @@ class TiledForward(nn.Module):
         n, f = geometry.image_size, int(fold)
         if f < 1 or n % f:
             raise ValueError(f"fold must be a positive divisor of the image size {n}, got {fold}")
-        pixels, weight, sums = tiled_forward_table(geometry, int(tile), f)
-        self.geometry, self.tile, self.fold = geometry, int(tile), f
+        pixels, weight, sums, order = tiled_forward_table(geometry, int(tile), f)
+        self.geometry, self.tile, self.fold, self.groups = geometry, int(tile), f, len(sums)
         self.register_buffer("pixels", torch.from_numpy(pixels), persistent=False)
         self.register_buffer("weight", torch.from_numpy(weight).to(dtype), persistent=False)
-        self.register_buffer("sums", torch.from_numpy(sums), persistent=False)
+        for j, group in enumerate(sums):
+            self.register_buffer(f"sums{j}", torch.from_numpy(np.ascontiguousarray(group)), persistent=False)
+        self.register_buffer("order", torch.from_numpy(order), persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         g, n, t = self.geometry, self.geometry.image_size, self.tile
@@ -490,5 +511,7 @@ class TiledForward(nn.Module):
         columns = x.reshape(-1, n * n).t()                                          # (N * N, M)
         cells = columns[self.pixels].reshape(self.weight.shape[0], t * t, -1)       # (tiles, t * t, M)
         parts = torch.matmul(_as(self.weight, x), cells)                            # (tiles, V * window, M)
-        sino = parts.reshape(-1, parts.shape[-1])[self.sums].sum(1)                 # (V * B, M)
+        flat = parts.reshape(-1, parts.shape[-1])
+        sums = [flat[getattr(self, f"sums{j}")].sum(1) for j in range(self.groups)]
+        sino = torch.cat(sums)[self.order]                                          # (V * B, M)
         return sino.t().reshape(*lead, g.n_views, g.n_bins)
