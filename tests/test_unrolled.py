@@ -146,11 +146,11 @@ def test_initialiser_only_gives_the_dann_output_and_skips_the_stages():
 
 
 def test_lpd_fast_trains_from_random_weights_with_an_initialiser_warm_up(tmp_path):
-    """experiment=lpd_fast (tiny): the first W steps train the initialiser alone (Adam stepped
+    """experiment=lpd_fast (tiny): the first W = 4 of 12 steps train the initialiser alone (Adam stepped
     the stages T - W times, the U-net T times), then the whole model; no init_from."""
     from test_train import make_cfg
     tiny = ["experiment=lpd_fast", "model.unet.base_width=4", "model.unrolled.width=8", "data.n_train=48",
-            "trainer.max_epochs=2", "trainer.initialiser_steps=4", "eval.bar_widths=[]"]
+            "trainer.max_epochs=2", "trainer.initialiser_fraction=0.34", "eval.bar_widths=[]"]
     metrics = run(make_cfg(tmp_path / "run", *tiny))
     assert set(metrics) >= {"unrolled", "fista", "fbp"} and 0 < metrics["unrolled"]["psnr"] < 60
     state = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.ckpt")
@@ -162,19 +162,19 @@ def test_lpd_fast_trains_from_random_weights_with_an_initialiser_warm_up(tmp_pat
     # epoch 1 ends at step 5, the joint phase's step 1 of 8: its schedule restarted at 0.5 x lr
     assert state["history"][0]["lr"] == pytest.approx(0.5e-3 * 0.5 * (1 + math.cos(math.pi / 8)))
     with pytest.raises(ValueError, match="needs a model with an initialiser"):
-        run(make_cfg(tmp_path / "dann", "model=dann_fast", "trainer.initialiser_steps=4"))
-    with pytest.raises(ValueError, match="leaves no step for the whole model"):
-        run(make_cfg(tmp_path / "long", *tiny, "trainer.initialiser_steps=12"))
+        run(make_cfg(tmp_path / "dann", "model=dann_fast", "trainer.initialiser_fraction=0.5"))
+    with pytest.raises(ValueError, match=r"initialiser_fraction must be a number in \[0, 1\)"):
+        run(make_cfg(tmp_path / "long", *tiny, "trainer.initialiser_fraction=1.0"))
 
 
 def test_phase_learning_rate_restarts_at_the_joint_phase():
     from omegaconf import OmegaConf
     from lift_dl.train.loop import phase_learning_rate
     cfg = OmegaConf.create({"optim": {"optimizer": {"lr": 1e-3}, "scheduler": "cosine"},
-                            "trainer": {"initialiser_steps": 10, "joint_lr_ratio": 0.5}})
+                            "trainer": {"initialiser_fraction": 1 / 3, "joint_lr_ratio": 0.5}})
     assert phase_learning_rate(cfg, 0, 30) == pytest.approx(1e-3)
     assert phase_learning_rate(cfg, 5, 30) == pytest.approx(0.5e-3)        # half-way down the first cosine
     assert phase_learning_rate(cfg, 10, 30) == pytest.approx(0.5e-3)       # restart at 0.5 x lr
     assert phase_learning_rate(cfg, 20, 30) == pytest.approx(0.25e-3)
-    cfg.trainer.initialiser_steps = 0                                     # no warm-up: one schedule
+    cfg.trainer.initialiser_fraction = 0.0                                # no warm-up: one schedule
     assert phase_learning_rate(cfg, 15, 30) == pytest.approx(0.5e-3)

@@ -7,8 +7,8 @@
 #   python export/export_onnx.py checkpoint=RUN/checkpoints/best.ckpt output=RUN/lpd.onnx
 #   lift report error-runtime --checkpoint RUN/checkpoints/best.ckpt --data RUN/data/test.h5 --output OUT
 # Fine-tuning a trained experiment=fast DANN instead: trainer.init_from=FAST/checkpoints/best.ckpt
-# trainer.initialiser_steps=0. model=lpd (learned primal-dual, lift_dl/models/lpd.py) trains
-# with the same data (trainer.initialiser_steps=0: it has no initialiser).
+# trainer.initialiser_fraction=0. model=lpd (learned primal-dual, lift_dl/models/lpd.py) trains
+# with the same data (trainer.initialiser_fraction=0: it has no initialiser).
 defaults:
   - fast
   - override /model: unrolled
@@ -17,5 +17,5 @@ data:
   n_train: 8000         # fresh pairs per epoch, rendered on the fly
 trainer:
   max_epochs: 6         # 3000 steps of 16 pairs
-  initialiser_steps: 2000
+  initialiser_fraction: 0.6667   # the first 2000 steps
   joint_lr_ratio: 0.5

@@ -2,7 +2,7 @@
 # give x0, then K stages x <- x + CNN_k([x, c A^T (A x - y)]) on 4 x 4 pixel-unshuffled
 # channels (32 x 32 for a 128 x 128 image: the U-net's own layout, which A takes and A^T gives
 # directly) with the camera's exact A / A^T and small bias-free CNNs. Trains from random weights
-# with trainer.initialiser_steps (the DANN part first, experiment=lpd_fast), or from a
+# with trainer.initialiser_fraction (the DANN part first, experiment=lpd_fast), or from a
 # model=dann_fast checkpoint (trainer.init_from=FAST/checkpoints/best.ckpt); exports to ONNX
 # with dense ops only.
 name: unrolled

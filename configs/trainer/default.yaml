@@ -8,8 +8,8 @@ tensorboard: true               # write TensorBoard events when the package is i
 loss: supervised                # supervised (MSE to the images) | measurement_only (lift_dl/train/losses.py)
 mc_weight: 0.0                  # supervised: + mc_weight * |g A (f(y) - x)|^2, the error the camera sees
 init_from: null                 # a checkpoint whose weights start a fresh run (fine-tuning); null: random
-initialiser_steps: 0            # model=unrolled: the first N steps train the initialiser (the DANN part) alone
-joint_lr_ratio: 1.0             # initialiser_steps > 0: the LR schedule restarts for the whole model at this x lr
+initialiser_fraction: 0.0       # model=unrolled: the first int(F x steps) train the initialiser (DANN part) alone
+joint_lr_ratio: 1.0             # initialiser_fraction > 0: the LR schedule restarts for the whole model at this x lr
 measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus equivariance to rotations/shifts
   mc_weight: 1.0                # |g (A f(y) - y)|^2, g = 1 / mean(A 1)
   ei_weight: 1.0                # |f(A T f(y)) - T f(y)|^2, T a random rotation and shift

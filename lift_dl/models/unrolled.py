@@ -96,7 +96,7 @@ class Unrolled(LiftModel):
     @contextmanager
     def initialiser_only(self, on: bool = True) -> Iterator["Unrolled"]:
         """Inside (``on``), the model returns its initialiser's output x0 and skips the stages:
-        the warm-up phase of training (``trainer.initialiser_steps``)."""
+        the warm-up phase of training (``trainer.initialiser_fraction``)."""
         before, self._skip_stages = self._skip_stages, bool(on)
         try:
             yield self

@@ -15,8 +15,8 @@ One call of :func:`run` trains (or continues) the run in ``cfg.run_dir``:
 :mod:`lift_dl.train.losses`; the images of the data are then used only to report PSNR,
 and ``best.ckpt`` is the last epoch); ``trainer.init_from=PATH`` starts a fresh run from
 the weights of another run's checkpoint (fine-tuning; a DANN checkpoint initialises an
-unrolled model's DANN part); ``trainer.initialiser_steps=N`` trains an unrolled model's
-initialiser alone for the first N steps, then the whole model (one run from random weights).
+unrolled model's DANN part); ``trainer.initialiser_fraction=F`` trains an unrolled model's
+initialiser alone for the first F of the steps, then the whole model (one run from random weights).
 """
 from __future__ import annotations
 
@@ -100,10 +100,16 @@ def learning_rate(optim_cfg: DictConfig, step: int, total_steps: int) -> float:
     return base * (low + (1.0 - low) * 0.5 * (1.0 + math.cos(math.pi * frac)))
 
 
+def initialiser_steps(cfg: DictConfig, total_steps: int) -> int:
+    """Optimiser steps at the start of the run that train the initialiser alone:
+    ``int(trainer.initialiser_fraction * total_steps)``."""
+    return int(float(cfg.trainer.get("initialiser_fraction", 0.0)) * total_steps)
+
+
 def phase_learning_rate(cfg: DictConfig, step: int, total_steps: int) -> float:
-    """:func:`learning_rate` with ``trainer.initialiser_steps`` = W > 0: the schedule runs over
-    the W warm-up steps, then restarts over the rest at ``trainer.joint_lr_ratio`` times the rate."""
-    warm = int(cfg.trainer.get("initialiser_steps", 0))
+    """:func:`learning_rate` with W = :func:`initialiser_steps` > 0: the schedule runs over the
+    W warm-up steps, then restarts over the rest at ``trainer.joint_lr_ratio`` times the rate."""
+    warm = initialiser_steps(cfg, total_steps)
     if step < warm:
         return learning_rate(cfg.optim, step, warm)
     ratio = float(cfg.trainer.get("joint_lr_ratio", 1.0)) if warm else 1.0
@@ -129,7 +135,9 @@ def check_config(cfg: DictConfig) -> None:
         positive_int(cfg.threads, "threads")
     if cfg.trainer.get("loss", "supervised") not in LOSSES:
         raise ValueError(f"trainer.loss must be one of {LOSSES}, got {cfg.trainer.loss!r}")
-    positive_int(cfg.trainer.get("initialiser_steps", 0), "trainer.initialiser_steps", 0)
+    fraction = cfg.trainer.get("initialiser_fraction", 0.0)
+    if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 <= fraction < 1:
+        raise ValueError(f"trainer.initialiser_fraction must be a number in [0, 1), got {fraction!r}")
     if not float(cfg.trainer.get("joint_lr_ratio", 1.0)) > 0:
         raise ValueError(f"trainer.joint_lr_ratio must be > 0, got {cfg.trainer.joint_lr_ratio!r}")
     init = cfg.trainer.get("init_from")
@@ -270,6 +278,10 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
         log.info("distributed training: %d ranks (%s backend), device %s", ctx.world_size,
                  dist.get_backend(), ctx.device)
     model = build_model(cfg, geometry).to(ctx.device)
+    if cfg.trainer.get("initialiser_fraction", 0.0) and not hasattr(model, "initialiser_only"):
+        raise ValueError(f"trainer.initialiser_fraction={cfg.trainer.initialiser_fraction} needs a model with an "
+                         f"initialiser (model=unrolled); this run's model is {model.kind}: set "
+                         "trainer.initialiser_fraction=0")
     optimizer = instantiate(cfg.optim.optimizer)(model.parameters())
     progress, history = Progress(), []
 
@@ -304,13 +316,7 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
                         num_workers=int(cfg.data.num_workers), pin_memory=ctx.device.type == "cuda")
     steps_per_epoch = math.ceil(sampler.num_samples / batch_size)
     total_steps = steps_per_epoch * max_epochs
-    warm = int(cfg.trainer.get("initialiser_steps", 0))
-    if warm and not hasattr(model, "initialiser_only"):
-        raise ValueError(f"trainer.initialiser_steps={warm} needs a model with an initialiser (model=unrolled); "
-                         f"this run's model is {model.kind}")
-    if warm >= total_steps:
-        raise ValueError(f"trainer.initialiser_steps={warm} leaves no step for the whole model: the run has "
-                         f"{total_steps} steps ({max_epochs} epochs x {steps_per_epoch})")
+    warm = initialiser_steps(cfg, total_steps)
     net = DistributedDataParallel(model, device_ids=[ctx.device] if ctx.device.type == "cuda" else None,
                                   find_unused_parameters=bool(warm)) if ctx.distributed else model
     writers = _Writers(run_dir, progress.global_step, ctx.is_main and bool(cfg.trainer.tensorboard))
