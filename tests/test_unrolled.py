@@ -178,3 +178,18 @@ def test_phase_learning_rate_restarts_at_the_joint_phase():
     assert phase_learning_rate(cfg, 20, 30) == pytest.approx(0.25e-3)
     cfg.trainer.initialiser_fraction = 0.0                                # no warm-up: one schedule
     assert phase_learning_rate(cfg, 15, 30) == pytest.approx(0.5e-3)
+
+
+def test_weights_saved_before_the_folded_stages_still_load():
+    """Stages once began with a PixelUnshuffle (conv weights at Sequential index 1, 3, 5)."""
+    m = _perturbed(Unrolled(G32, UNET, **SMALL))
+    old = {}
+    for k, v in m.state_dict().items():
+        if k.startswith("stages."):
+            stage, index, rest = k[7:].split(".", 2)
+            k = f"stages.{stage}.{int(index) + 1}.{rest}"
+        old[k] = v
+    again = Unrolled(G32, UNET, **SMALL)
+    again.load_state_dict(old)
+    y = LiftOperator(G32).A(torch.rand(2, 32, 32))
+    torch.testing.assert_close(again.eval()(y), m(y))
