@@ -28,7 +28,7 @@ from .base import LiftModel, integer_options
 from .dann import unet_config
 from .unet import UNet
 
-UNROLLED_OPTIONS = {"stages": 3, "width": 24, "layers": 3, "fold": 2}
+UNROLLED_OPTIONS = {"stages": 3, "width": 32, "layers": 3, "fold": 4}   # as configs/model/unrolled.yaml
 
 
 def unrolled_config(options: Mapping[str, Any] | None) -> dict[str, int]:
