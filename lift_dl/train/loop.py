@@ -16,7 +16,9 @@ One call of :func:`run` trains (or continues) the run in ``cfg.run_dir``:
 and ``best.ckpt`` is the last epoch); with ``data.measurements`` (data without images)
 validation and ``metrics.json`` give the data residual ``|A f(y) - y| / |y|`` instead;
 ``trainer.init_from=PATH`` starts a fresh run from the weights of another run's checkpoint
-(fine-tuning; a DANN checkpoint initialises an unrolled model's DANN part).
+(fine-tuning; a DANN checkpoint initialises an unrolled model's DANN part);
+``trainer.initialiser_fraction=F`` trains an unrolled model's initialiser alone for the first
+F of the steps, then the whole model (one run from random weights).
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ import logging
 import math
 import random
 import time
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -99,6 +102,22 @@ def learning_rate(optim_cfg: DictConfig, step: int, total_steps: int) -> float:
     return base * (low + (1.0 - low) * 0.5 * (1.0 + math.cos(math.pi * frac)))
 
 
+def initialiser_steps(cfg: DictConfig, total_steps: int) -> int:
+    """Optimiser steps at the start of the run that train the initialiser alone:
+    ``int(trainer.initialiser_fraction * total_steps)``."""
+    return int(float(cfg.trainer.get("initialiser_fraction", 0.0)) * total_steps)
+
+
+def phase_learning_rate(cfg: DictConfig, step: int, total_steps: int) -> float:
+    """:func:`learning_rate` with W = :func:`initialiser_steps` > 0: the schedule runs over the
+    W warm-up steps, then restarts over the rest at ``trainer.joint_lr_ratio`` times the rate."""
+    warm = initialiser_steps(cfg, total_steps)
+    if step < warm:
+        return learning_rate(cfg.optim, step, warm)
+    ratio = float(cfg.trainer.get("joint_lr_ratio", 1.0)) if warm else 1.0
+    return ratio * learning_rate(cfg.optim, step - warm, total_steps - warm)
+
+
 def check_config(cfg: DictConfig) -> None:
     """Clear errors for values Hydra cannot check itself."""
     def positive_int(value, name, minimum=1):
@@ -121,6 +140,11 @@ def check_config(cfg: DictConfig) -> None:
     if cfg.data.get("measurements") and cfg.trainer.get("loss", "supervised") != "measurement_only":
         raise ValueError(f"data.measurements={cfg.data.measurements} holds no images to supervise with: "
                          "pass trainer.loss=measurement_only")
+    fraction = cfg.trainer.get("initialiser_fraction", 0.0)
+    if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 <= fraction < 1:
+        raise ValueError(f"trainer.initialiser_fraction must be a number in [0, 1), got {fraction!r}")
+    if not float(cfg.trainer.get("joint_lr_ratio", 1.0)) > 0:
+        raise ValueError(f"trainer.joint_lr_ratio must be > 0, got {cfg.trainer.joint_lr_ratio!r}")
     init = cfg.trainer.get("init_from")
     if init is not None and not Path(str(init)).is_file():
         raise ValueError(f"trainer.init_from must be null or an existing checkpoint file, got {init!r}")
@@ -263,6 +287,10 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
         log.info("distributed training: %d ranks (%s backend), device %s", ctx.world_size,
                  dist.get_backend(), ctx.device)
     model = build_model(cfg, geometry).to(ctx.device)
+    if cfg.trainer.get("initialiser_fraction", 0.0) and not hasattr(model, "initialiser_only"):
+        raise ValueError(f"trainer.initialiser_fraction={cfg.trainer.initialiser_fraction} needs a model with an "
+                         f"initialiser (model=unrolled); this run's model is {model.kind}: set "
+                         "trainer.initialiser_fraction=0")
     optimizer = instantiate(cfg.optim.optimizer)(model.parameters())
     progress, history = Progress(), []
 
@@ -297,8 +325,9 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
                         num_workers=int(cfg.data.num_workers), pin_memory=ctx.device.type == "cuda")
     steps_per_epoch = math.ceil(sampler.num_samples / batch_size)
     total_steps = steps_per_epoch * max_epochs
-    net = DistributedDataParallel(model, device_ids=[ctx.device] if ctx.device.type == "cuda" else None) \
-        if ctx.distributed else model
+    warm = initialiser_steps(cfg, total_steps)
+    net = DistributedDataParallel(model, device_ids=[ctx.device] if ctx.device.type == "cuda" else None,
+                                  find_unused_parameters=bool(warm)) if ctx.distributed else model
     writers = _Writers(run_dir, progress.global_step, ctx.is_main and bool(cfg.trainer.tensorboard))
     every = int(cfg.trainer.checkpoint_every_n_steps)
     clip = float(cfg.trainer.gradient_clip_val or 0.0)
@@ -333,15 +362,16 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
         bar = tqdm(total=steps_per_epoch, initial=progress.batch, disable=not show,
                    desc=f"epoch {progress.epoch + 1}/{max_epochs}", dynamic_ncols=True)
         epoch_start = mark = time.perf_counter()
-        seen, lr = 0, learning_rate(cfg.optim, progress.global_step, total_steps)
+        seen, lr = 0, phase_learning_rate(cfg, progress.global_step, total_steps)
         for y, x in loader:
             y, x = y.to(ctx.device, non_blocking=True), x.to(ctx.device, non_blocking=True)
-            lr = learning_rate(cfg.optim, progress.global_step, total_steps)
+            lr = phase_learning_rate(cfg, progress.global_step, total_steps)
             for group in optimizer.param_groups:
                 group["lr"] = lr
             if measurement_only:        # transforms and noise draws: a function of seed and step (resume)
                 mo_loss.generator.manual_seed(int(cfg.seed) * 1_000_003 + progress.global_step)
-            loss = mo_loss(net, y)[0] if measurement_only else sup_loss(net(y), x)
+            with model.initialiser_only() if progress.global_step < warm else nullcontext():
+                loss = mo_loss(net, y)[0] if measurement_only else sup_loss(net(y), x)
             if not D.all_finite(loss, ctx):
                 raise diverged("the training loss")
             optimizer.zero_grad(set_to_none=True)
