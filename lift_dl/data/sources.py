@@ -14,6 +14,7 @@ in [0, 1] and labels int64 (n,), and is built by :func:`make_source`:
 ``captured``        displayed images of a monitor capture (:mod:`lift_dl.data.monitor`)
 ``transient``       light-in-flight-like frames: fibres, pulses, spots (:mod:`lift_dl.data.transient`)
 ``nlos_wall``       instantaneous relay-wall images of hidden scenes (:mod:`lift_dl.data.nlos_wall`)
+``general``         a broad procedural mix for generalisation (:mod:`lift_dl.data.general`)
 ==================  ============================================================
 
 The 28 x 28 sources (digits, garments, MNIST, FashionMNIST) are shown in the N x N
@@ -40,7 +41,7 @@ import torch
 
 from . import digits, garments
 from .render import display
-from .source_base import SPLITS, ImageSource, _check_n, _range
+from .source_base import SPLITS, ImageSource, _check_n, _range, _shares, concat_params
 
 
 class CanvasSource(ImageSource):
@@ -294,6 +295,58 @@ class MixSource(ImageSource):
         return images, labels
 
 
+class GeneralSource(MixSource):
+    """The ``general`` source: the weighted families of :mod:`lift_dl.data.general`, then a
+    random look per frame (:class:`~lift_dl.data.general.Look`).
+
+    Args:
+        image_size: N.
+        weights: ``{family: weight}`` over ``general.FAMILIES`` (missing families weigh 0).
+        contrast: (lo, hi) peak value of a frame, log-uniform.
+        background: (lo, hi) background level under the support (fraction of the peak).
+        background_p: probability of a background.
+        full_frame: probability that the support is the whole frame (else a disc of radius
+            0.3-0.75 N around a point near the centre).
+        invert: probability of an inverted frame (dark scene on a bright background).
+
+    Shape:
+        ``sample(n, rng)`` -> images (n, N, N) float32 in [0, 1], labels (n,) int64.
+    """
+
+    name = "general"
+
+    def __init__(self, image_size: int, weights=None, contrast=(0.35, 1.0), background=(0.0, 0.4),
+                 background_p: float = 0.4, full_frame: float = 0.4, invert: float = 0.1):
+        from .general import DEFAULT_WEIGHTS, FAMILIES, Look, procedural_families
+        p = _shares(DEFAULT_WEIGHTS if weights is None else weights, FAMILIES, "general")
+        self.look = Look(image_size, contrast, background, background_p, full_frame, invert)
+        fams = {**procedural_families(int(image_size)), "digits": DigitSource(image_size),
+                "garments": GarmentSource(image_size)}
+        super().__init__(image_size, _built=[(fams[f], w) for f, w in zip(FAMILIES, p)])
+        self.families = fams
+        self.class_names = tuple(f"{f}:{c}" for f in FAMILIES for c in fams[f].class_names)
+        self.options = {"weights": {f: float(x) for f, x in zip(FAMILIES, p)}, **self.look.describe()}
+
+    def for_split(self, split):
+        ImageSource.for_split(self, split)       # every family is synthetic: one source for all splits
+        return self
+
+    def family_of(self, labels: np.ndarray) -> np.ndarray:
+        """Family index (into ``general.FAMILIES``) of each label."""
+        return np.searchsorted(self.offsets, np.asarray(labels), side="right") - 1
+
+    def draw(self, n, rng):
+        return {**super().draw(n, rng), "look": self.look.draw(n, rng)}
+
+    def render(self, params):
+        images, labels = super().render(params)
+        return self.look.apply(images, params["look"]), labels
+
+    def sample_each(self, rngs):
+        images, labels = super().sample_each(rngs)
+        return self.look.apply(images, concat_params([self.look.draw(1, r) for r in rngs])), labels
+
+
 def _registry() -> dict[str, tuple[type, dict]]:
     from .monitor import CapturedSource   # imported here: torch-free until a source is built
     from .nlos_wall import NlosWallSource
@@ -309,11 +362,12 @@ def _registry() -> dict[str, tuple[type, dict]]:
         "captured": (CapturedSource, {}),
         "transient": (TransientSource, {}),
         "nlos_wall": (NlosWallSource, {}),
+        "general": (GeneralSource, {}),
     }
 
 
 SOURCE_NAMES = ("mnist_style", "fashion_style", "mnist", "fashion_mnist", "mix",
-                "shepp_logan", "cameraman", "captured", "transient", "nlos_wall")
+                "shepp_logan", "cameraman", "captured", "transient", "nlos_wall", "general")
 
 
 def _options(cls: type, fixed: dict) -> set[str]:
