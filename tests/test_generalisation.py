@@ -54,7 +54,8 @@ def test_report_files_and_errors(tmp_path):
     assert [(r["set"], r["method"]) for r in table] == [(s, m) for s in ("shepp_logan", "natural")
                                                        for m in ("fista", "lpd", "dann")]
     assert all(0 < float(r["psnr"]) < 60 and float(r["ms_per_frame"]) > 0 for r in table)
-    assert len(rows) == 6 and "lead over FISTA-TV" in (tmp_path / "out" / "generalisation.md").read_text()
+    md = (tmp_path / "out" / "generalisation.md").read_text()
+    assert len(rows) == 6 and "lead over FISTA-TV" in md and "FISTA-TV weights (tuned per set): shepp_logan" in md
     assert (tmp_path / "out" / "generalisation.png").stat().st_size > 5000
     other = _checkpoint(DANN(LiftGeometry.preset("lift7_full", image_size=32), {"depth": 1, "base_width": 4}),
                         tmp_path / "c" / "c" / "best.ckpt")
@@ -62,3 +63,18 @@ def test_report_files_and_errors(tmp_path):
         run([models[0], other], tmp_path / "bad", progress=False)
     with pytest.raises(ValueError, match="unknown generalisation set"):
         run(models, tmp_path / "bad", sets=("mars",), progress=False)
+
+
+def test_fista_tuning_steps_beyond_the_end_of_the_grid():
+    from lift_dl.data.noise import NoiseModel, simulate
+    from lift_dl.operator import LiftOperator
+    from lift_dl.train.evaluation import tune_fista
+
+    op = LiftOperator(G32)
+    x = torch.from_numpy(make_set("shepp_logan", 32, 2, seed=0))
+    y = simulate(op, x, NoiseModel(30.0), torch.Generator().manual_seed(0))
+    best0, table0 = tune_fista(op, y, x, [1e-6, 1e-5], max_iter=30)
+    best, table = tune_fista(op, y, x, [1e-6, 1e-5], max_iter=30, extend=3)
+    assert best0 == 1e-5 and len(table0) == 2                 # too weak: the grid's end wins
+    assert len(table) > 2 and best > 1e-5                     # stepped up the grid (1e-4, 1e-3, ...)
+    assert table[repr(best)] == max(table.values()) and table[repr(best)] > table0[repr(1e-5)]

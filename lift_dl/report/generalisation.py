@@ -17,9 +17,11 @@ noise at ``photons``):
 * ``garments_large_dim``: synthetic garments 1.0-1.25 times as large, 40-80 % contrast.
 
 FISTA-TV's weight is tuned per set on separate frames of that set (an oracle choice
-that favours FISTA). Writes ``generalisation.csv`` (set, method, psnr, ssim,
-ms_per_frame), ``generalisation.md`` (with every model's lead over FISTA-TV) and
-``generalisation.png`` (one row per set: truth, FISTA-TV, each model).
+that favours FISTA), the same way for every set: the best of ``weights``, and while that is
+an end of the grid, one grid step beyond it (up to 3 steps). Writes ``generalisation.csv``
+(set, method, psnr, ssim, ms_per_frame), ``generalisation.md`` (with every model's lead over
+FISTA-TV and the tuned weights) and ``generalisation.png`` (one row per set: truth, FISTA-TV,
+each model).
 """
 from __future__ import annotations
 
@@ -144,7 +146,7 @@ def run(models: Sequence[str], output: str | Path, frames: int = 16, tune_frames
         images = torch.from_numpy(make_set(name, g.image_size, frames + tune_frames, seed))
         y = simulate(op, images, noise, torch.Generator().manual_seed(seed * 1000 + k))
         y_tune, x_tune, y_test, x_test = y[:tune_frames], images[:tune_frames], y[tune_frames:], images[tune_frames:]
-        weight, _ = tune_fista(op, y_tune, x_tune, weights, fista_iter)
+        weight, _ = tune_fista(op, y_tune, x_tune, weights, fista_iter, extend=3)
         recon, ms = timed_batches(lambda b: fista(op, b, reg="tv", weight=weight, max_iter=fista_iter)[0],
                                   y_test, batch_size, cpu, warmup=1)
         shown[name] = {"truth": x_test[0], "fista": recon[0]}
@@ -181,6 +183,8 @@ def write(rows: list[dict], shown: dict, output: str | Path, geometry: LiftGeome
           "| set | method | PSNR (dB) | lead over FISTA-TV (dB) | SSIM | ms/frame |", "|---|---|---|---|---|---|"]
     md += [f"| {r['set']} | {r['method']} | {r['psnr']:.2f} | {r['psnr'] - fista_psnr[r['set']]:+.2f} | "
            f"{r['ssim']:.3f} | {r['ms_per_frame']:.2f} |" for r in rows]
+    md += ["", "FISTA-TV weights (tuned per set): "
+           + ", ".join(f"{r['set']} {r['weight']:.3g}" for r in rows if r["method"] == "fista")]
     atomic_write_text(out / "generalisation.md", "\n".join(md) + "\n")
     columns = list(next(iter(shown.values())))
     fig, axes = plt.subplots(len(shown), len(columns), figsize=(2.1 * len(columns), 2.1 * len(shown)),

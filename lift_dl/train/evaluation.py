@@ -165,17 +165,32 @@ def evaluate_fista(op: LiftOperator, y: torch.Tensor, x: torch.Tensor, weight: f
 
 
 def tune_fista(op: LiftOperator, y: torch.Tensor, x: torch.Tensor, weights: Sequence[float],
-               max_iter: int = 500, tol: float = 1e-4, progress: bool = False) -> tuple[float, dict[str, float]]:
-    """The TV weight of ``weights`` with the best mean PSNR on (``y``, ``x``): (weight, {weight: psnr})."""
-    weights = [float(w) for w in weights]
+               max_iter: int = 500, tol: float = 1e-4, progress: bool = False,
+               extend: int = 0) -> tuple[float, dict[str, float]]:
+    """The TV weight of ``weights`` with the best mean PSNR on (``y``, ``x``): (weight, {weight: psnr}).
+
+    ``extend`` > 0: while the best weight is the smallest or largest tried, try one more step
+    beyond it (the ratio of the two end weights), at most ``extend`` times, so that the choice
+    is not an edge of the grid."""
+    weights = sorted(float(w) for w in weights)
     if not weights or not all(math.isfinite(w) and w >= 0 for w in weights):
         raise ValueError(f"fista weights must be a non-empty list of finite values >= 0, got {weights}")
-    table = {}
-    for w in tqdm(weights, desc="tune fista", disable=not progress, leave=False):
-        with torch.no_grad():
-            out, _ = fista(op, y, reg="tv", weight=w, max_iter=max_iter, tol=tol)
-        table[repr(w)] = score(out, x)["psnr"]
-    best = max(weights, key=lambda w: table[repr(w)])
+    table: dict[str, float] = {}
+
+    def trial(ws):
+        for w in tqdm(ws, desc="tune fista", disable=not progress, leave=False):
+            with torch.no_grad():
+                out, _ = fista(op, y, reg="tv", weight=w, max_iter=max_iter, tol=tol)
+            table[repr(w)] = score(out, x)["psnr"]
+        return max(weights, key=lambda w: table[repr(w)])
+
+    best = trial(weights)
+    for _ in range(extend if len(weights) > 1 and weights[0] > 0 else 0):
+        if best not in (weights[0], weights[-1]):
+            break
+        new = weights[0] ** 2 / weights[1] if best == weights[0] else weights[-1] ** 2 / weights[-2]
+        weights = sorted(weights + [new])
+        best = trial([new])
     return best, table
 
 
