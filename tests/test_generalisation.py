@@ -7,7 +7,7 @@ import torch
 
 from lift_dl.geometry import LiftGeometry
 from lift_dl.models import DANN, LPD
-from lift_dl.report.generalisation import SETS, make_set, run
+from lift_dl.report.generalisation import BANDS, SETS, error_breakdown, make_set, run
 from lift_dl.train.checkpoints import save_checkpoint
 
 G32 = LiftGeometry.preset("lift7_limited", image_size=32)
@@ -57,6 +57,7 @@ def test_report_files_and_errors(tmp_path):
     md = (tmp_path / "out" / "generalisation.md").read_text()
     assert len(rows) == 6 and "lead over FISTA-TV" in md and "FISTA-TV weights (tuned per set): shepp_logan" in md
     assert (tmp_path / "out" / "generalisation.png").stat().st_size > 5000
+    assert (tmp_path / "out" / "generalisation_errors.png").stat().st_size > 5000 and "| outside disc |" in md
     other = _checkpoint(DANN(LiftGeometry.preset("lift7_full", image_size=32), {"depth": 1, "base_width": 4}),
                         tmp_path / "c" / "c" / "best.ckpt")
     with pytest.raises(ValueError, match="all models must share one camera"):
@@ -78,3 +79,16 @@ def test_fista_tuning_steps_beyond_the_end_of_the_grid():
     assert best0 == 1e-5 and len(table0) == 2                 # too weak: the grid's end wins
     assert len(table) > 2 and best > 1e-5                     # stepped up the grid (1e-4, 1e-3, ...)
     assert table[repr(best)] == max(table.values()) and table[repr(best)] > table0[repr(1e-5)]
+
+
+def test_error_breakdown_places_the_error_in_space_and_frequency():
+    truth = torch.full((2, 32, 32), 0.5, dtype=torch.float64)
+    c = torch.arange(32) - 15.5
+    corners = (torch.hypot(c[:, None], c[None, :]) >= 16).double()
+    e = error_breakdown(truth + 0.1 * corners, truth)
+    assert e["outside"] == pytest.approx(1.0) and e["mse"] == pytest.approx(0.01 * corners.mean().item())
+    checker = 0.1 * (-1.0) ** (torch.arange(32)[:, None] + torch.arange(32)[None, :])   # Nyquist: the high band
+    truth = truth + 0.2 * torch.cos(2 * torch.pi * 8 * torch.arange(32) / 32)[None, :]  # 0.25 cycles/px
+    e = error_breakdown(truth + checker, truth)
+    assert BANDS[1] < 0.25 and e["high"] > 0 and e["low"] == pytest.approx(0) and e["mid"] == pytest.approx(0)
+    assert 0.2 < e["outside"] < 0.3                                                       # spread evenly

@@ -20,8 +20,9 @@ FISTA-TV's weight is tuned per set on separate frames of that set (an oracle cho
 that favours FISTA), the same way for every set: the best of ``weights``, and while that is
 an end of the grid, one grid step beyond it (up to 3 steps). Writes ``generalisation.csv``
 (set, method, psnr, ssim, ms_per_frame), ``generalisation.md`` (with every model's lead over
-FISTA-TV and the tuned weights) and ``generalisation.png`` (one row per set: truth, FISTA-TV,
-each model).
+FISTA-TV, the tuned weights and :func:`error_breakdown`: where the error sits, in space and in
+frequency), ``generalisation.png`` (one row per set: truth, FISTA-TV, each model) and
+``generalisation_errors.png`` (each method's mean |error| per pixel).
 """
 from __future__ import annotations
 
@@ -42,7 +43,7 @@ from ..geometry import LiftGeometry
 from ..operator import LiftOperator
 from ..phantoms import random_ellipses, rasterize_ellipses, shepp_logan_ellipses
 from ..recon import fista
-from ..train.evaluation import score, timed_batches, tune_fista
+from ..train.evaluation import missing_wedge, score, timed_batches, tune_fista, wedge_error
 
 SETS = ("natural", "shepp_logan", "ellipses", "digits_small_dim", "garments_large_dim", "natural_full")
 NATURAL = ("camera", "astronaut", "coins", "brick", "grass", "gravel", "moon", "clock", "coffee", "chelsea")
@@ -141,7 +142,7 @@ def run(models: Sequence[str], output: str | Path, frames: int = 16, tune_frames
     names = _method_names(nets, models)
     op, noise = LiftOperator(g), NoiseModel(photons)
     rows, shown = [], {}
-    cpu = torch.device("cpu")
+    cpu, wedge = torch.device("cpu"), missing_wedge(g)
     for k, name in enumerate(tqdm(list(sets), desc="sets", disable=not progress)):
         images = torch.from_numpy(make_set(name, g.image_size, frames + tune_frames, seed))
         y = simulate(op, images, noise, torch.Generator().manual_seed(seed * 1000 + k))
@@ -150,19 +151,46 @@ def run(models: Sequence[str], output: str | Path, frames: int = 16, tune_frames
         recon, ms = timed_batches(lambda b: fista(op, b, reg="tv", weight=weight, max_iter=fista_iter)[0],
                                   y_test, batch_size, cpu, warmup=1)
         shown[name] = {"truth": x_test[0], "fista": recon[0]}
-        rows.append({"set": name, "method": "fista", **_scores(recon, x_test), "ms_per_frame": ms,
+        rows.append({"set": name, "method": "fista", **_scores(recon, x_test, wedge), "ms_per_frame": ms,
                      "weight": weight})
         for method, net in zip(names, nets):
             recon, ms = timed_batches(net, y_test, batch_size, cpu)
             shown[name][method] = recon[0]
-            rows.append({"set": name, "method": method, **_scores(recon, x_test), "ms_per_frame": ms})
+            rows.append({"set": name, "method": method, **_scores(recon, x_test, wedge), "ms_per_frame": ms})
     write(rows, shown, output, g, photons)
     return rows
 
 
-def _scores(pred: torch.Tensor, truth: torch.Tensor) -> dict[str, float]:
+BANDS = (0.0625, 0.1875)   # radial frequency band edges, cycles per pixel (Nyquist 0.5)
+
+
+def error_breakdown(pred: torch.Tensor, truth: torch.Tensor, wedge: torch.Tensor | None = None) -> dict[str, float]:
+    """Where the error of ``pred`` (M, N, N), clamped to [0, 1], against ``truth`` sits: ``mse``;
+    ``outside``, the share of the squared error outside the inscribed disc; ``low``, ``mid``,
+    ``high``, the relative spectral error |F(e)|^2 / |F(truth)|^2 in the radial bands split at
+    BANDS; ``wedge``, the same in the missing wedge (:func:`~lift_dl.train.evaluation.wedge_error`)."""
+    n = truth.shape[-1]
+    err = pred.detach().double().clamp(0, 1) - truth.double()
+    c = torch.arange(n, dtype=torch.float64) - (n - 1) / 2
+    outside = torch.hypot(c[:, None], c[None, :]) >= n / 2
+    sq = err.pow(2)
+    f = torch.fft.fftfreq(n, dtype=torch.float64)
+    radius = torch.hypot(f[:, None], f[None, :])
+    e_f, t_f = torch.fft.fft2(err).abs().pow(2), torch.fft.fft2(truth.double()).abs().pow(2)
+    edges = (0.0, *BANDS, float("inf"))
+    out = {"mse": float(sq.mean()), "outside": float(sq[..., outside].sum() / sq.sum().clamp_min(1e-30))}
+    for name, lo, hi in zip(("low", "mid", "high"), edges[:-1], edges[1:]):
+        band = (radius >= lo) & (radius < hi)
+        out[name] = float(e_f[..., band].sum() / t_f[..., band].sum().clamp_min(1e-30))
+    if wedge is not None:
+        out["wedge"] = wedge_error(pred.clamp(0, 1), truth, wedge)
+    return out
+
+
+def _scores(pred: torch.Tensor, truth: torch.Tensor, wedge: torch.Tensor | None = None) -> dict:
     s = score(pred, truth)
-    return {"psnr": s["psnr"], "ssim": s["ssim"]}
+    return {"psnr": s["psnr"], "ssim": s["ssim"], "errors": error_breakdown(pred, truth, wedge),
+            "error_map": (pred.clamp(0, 1) - truth).abs().mean(0)}
 
 
 def write(rows: list[dict], shown: dict, output: str | Path, geometry: LiftGeometry, photons) -> None:
@@ -185,21 +213,41 @@ def write(rows: list[dict], shown: dict, output: str | Path, geometry: LiftGeome
            f"{r['ssim']:.3f} | {r['ms_per_frame']:.2f} |" for r in rows]
     md += ["", "FISTA-TV weights (tuned per set): "
            + ", ".join(f"{r['set']} {r['weight']:.3g}" for r in rows if r["method"] == "fista")]
+    md += ["", "Where the error sits: MSE; its share outside the inscribed disc; relative spectral error "
+           f"|F(e)|^2 / |F(truth)|^2 below {BANDS[0]}, {BANDS[0]}-{BANDS[1]} and above {BANDS[1]} cycles/pixel, "
+           "and in the missing wedge (`generalisation_errors.png`: mean |error| per pixel).", "",
+           "| set | method | MSE x 1e3 | outside disc | low | mid | high | wedge |", "|---|---|---|---|---|---|---|---|"]
+    md += [f"| {r['set']} | {r['method']} | {1e3 * r['errors']['mse']:.2f} | {r['errors']['outside']:.2f} | "
+           f"{r['errors']['low']:.3f} | {r['errors']['mid']:.3f} | {r['errors']['high']:.3f} | "
+           f"{r['errors'].get('wedge', float('nan')):.3f} |" for r in rows]
     atomic_write_text(out / "generalisation.md", "\n".join(md) + "\n")
-    columns = list(next(iter(shown.values())))
-    fig, axes = plt.subplots(len(shown), len(columns), figsize=(2.1 * len(columns), 2.1 * len(shown)),
-                             squeeze=False)
     by = {(r["set"], r["method"]): r for r in rows}
-    for i, (name, images) in enumerate(shown.items()):
+    _grid({name: {col: (img.clamp(0, 1), col if (name, col) not in by else f"{col}\n{by[name, col]['psnr']:.1f} dB")
+                  for col, img in images.items()} for name, images in shown.items()},
+          out / "generalisation.png", plt, cmap="gray")
+    maps = {}
+    for r in rows:
+        maps.setdefault(r["set"], {})[r["method"]] = r["error_map"]
+    _grid({name: {m: (e, f"{m}\nmean |e| {float(e.mean()):.3f}") for m, e in row.items()} for name, row in maps.items()},
+          out / "generalisation_errors.png", plt, cmap="magma")
+
+
+def _grid(panels: dict[str, dict[str, tuple[torch.Tensor, str]]], path: Path, plt, cmap: str) -> None:
+    """One row per set, one panel per column: (image, title); a row shares its colour range."""
+    columns = list(next(iter(panels.values())))
+    fig, axes = plt.subplots(len(panels), len(columns), figsize=(2.1 * len(columns), 2.1 * len(panels)),
+                             squeeze=False)
+    for i, (name, row) in enumerate(panels.items()):
+        top = max(float(img.max()) for img, _ in row.values()) if cmap != "gray" else 1.0
         for j, col in enumerate(columns):
             ax = axes[i, j]
-            ax.imshow(images[col].clamp(0, 1).numpy(), cmap="gray", vmin=0, vmax=1)
+            img, title = row[col]
+            ax.imshow(img.numpy(), cmap=cmap, vmin=0, vmax=max(top, 1e-6))
             ax.set_xticks([])
             ax.set_yticks([])
-            r = by.get((name, col))
-            ax.set_title(col if r is None else f"{col}\n{r['psnr']:.1f} dB", fontsize=8)
+            ax.set_title(title, fontsize=8)
             if j == 0:
                 ax.set_ylabel(name, fontsize=8)
     fig.tight_layout()
-    atomic_savefig(fig, out / "generalisation.png")
+    atomic_savefig(fig, path)
     plt.close(fig)
