@@ -404,7 +404,7 @@ def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits
     if ev.baselines:
         k = min(int(ev.tune_frames), y_val.shape[0])
         weight, table = tune_fista(op, y_val[:k], x_val[:k], list(ev.fista_weights), int(ev.fista_max_iter),
-                                   float(ev.fista_tol), show)
+                                   float(ev.fista_tol), show, extend=3)   # never an end of the grid
         out["fista"] = {**evaluate_fista(op, y_test, x_test, weight, int(ev.fista_max_iter), float(ev.fista_tol),
                                          int(ev.batch_size), show, wedge, groups), "tuning_psnr": table}
         out["fbp"] = evaluate_fbp(op, y_test, x_test, int(ev.batch_size), show, wedge, groups)
