@@ -33,7 +33,7 @@ def main(argv: list[str]) -> int:
                     "(FISTA-L1 warm-started from the DANN), with and without RL")
     ge = sub.add_parser("generalisation", help="learned models and tuned FISTA-TV on scenes no model trains on")
     ge.add_argument("--model", action="append", required=True, help="a training checkpoint (repeat for more)")
-    ge.add_argument("--output", required=True, help="folder for generalisation.csv/.md/.png")
+    ge.add_argument("--output", required=True, help="folder for generalisation.csv/.md/.png, generalisation_errors.png")
     ge.add_argument("--frames", type=int, default=16, help="test frames per set")
     ge.add_argument("--tune-frames", type=int, default=8, help="frames per set that tune FISTA-TV's weight")
     ge.add_argument("--photons", type=float, default=100.0, help="photons per measurement pixel (0: noiseless)")
@@ -65,7 +65,7 @@ def main(argv: list[str]) -> int:
             for r in rows:
                 print(f"{r['set']:<20} {r['method']:<14} PSNR {r['psnr']:6.2f} dB  SSIM {r['ssim']:.3f}  "
                       f"{r['ms_per_frame']:9.3f} ms/frame")
-            print(f"wrote {args.output}/generalisation.csv, .md, .png")
+            print(f"wrote {args.output}/generalisation.csv, .md, .png, generalisation_errors.png")
         else:
             from .ablation import collect, write_ablation
             rows = collect(args.sweep)
