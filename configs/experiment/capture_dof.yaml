@@ -26,6 +26,7 @@ trainer:
   max_epochs: 6
   checkpoint_every_n_steps: 100
   mc_weight: 1.0         # + |g A (f(y) - x)|^2: the output must explain its data (README captures)
+  image_loss: frame_db   # mean per-frame dB error (-PSNR): sparse frames count as much as dense ones
 optim:
   optimizer:
     lr: 2.0e-3

@@ -7,6 +7,7 @@ progress: true                  # tqdm bars
 tensorboard: true               # write TensorBoard events when the package is importable
 loss: supervised                # supervised (MSE to the images) | measurement_only (lift_dl/train/losses.py)
 mc_weight: 0.0                  # supervised: + mc_weight * |g A (f(y) - x)|^2, the error the camera sees
+image_loss: mse                 # supervised: mse (over the batch) | frame_db (mean per-frame 10 log10 error: -PSNR)
 init_from: null                 # a checkpoint whose weights start a fresh run (fine-tuning); null: random
 measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus equivariance to rotations/shifts
   mc_weight: 1.0                # |g (A f(y) - y)|^2, g = 1 / mean(A 1)

@@ -302,7 +302,8 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
             OmegaConf.to_container(cfg.noise, resolve=True)), OmegaConf.to_container(
             cfg.trainer.get("measurement") or {}, resolve=True))
     else:
-        sup_loss = SupervisedLoss(LiftOperator(geometry), float(cfg.trainer.get("mc_weight", 0.0)))
+        sup_loss = SupervisedLoss(LiftOperator(geometry), float(cfg.trainer.get("mc_weight", 0.0)),
+                                  str(cfg.trainer.get("image_loss", "mse")))
 
     def checkpoint(path: Path) -> None:
         save_checkpoint(path, {"model_config": model.config(), "model": model.state_dict(),

@@ -90,8 +90,11 @@ class MeasurementOnlyLoss:
         return total, {k: float(v.detach()) for k, v in parts.items()}
 
 
+IMAGE_LOSSES = ("mse", "frame_db")
+
+
 class SupervisedLoss:
-    """``loss(pred, x)``: MSE to the images plus ``mc_weight * |g A (pred - x)|^2``.
+    """``loss(pred, x)``: the image error plus ``mc_weight * |g A (pred - x)|^2``.
 
     The second term is the error as the camera sees it (``g`` as above, so both terms are on
     the image's scale): it weighs what the data determine, so the model's output explains
@@ -99,20 +102,34 @@ class SupervisedLoss:
     image prior. It compares with the clean ``A x``, not the noisy data: it never asks the
     model to fit noise or offsets. ``mc_weight=0`` is plain MSE (no operator call).
 
+    ``image_loss``: ``mse`` averages the squared error over the whole batch, so bright, dense
+    frames dominate it; ``frame_db`` averages ``10 log10(e_i + floor)`` over the frames, with
+    ``e_i`` frame i's error (both terms), i.e. minus the mean per-frame PSNR the held-out
+    split is scored by (:func:`~lift_dl.train.evaluation.score`): every frame counts by its
+    relative error, a sparse pulse as much as a garment. ``floor`` (1e-6: 60 dB) bounds the
+    weight of frames that are already almost exact (blank ones).
+
     Shape: pred, x ``(M, N, N)``.
     """
 
-    def __init__(self, op: LiftOperator, mc_weight: float = 0.0):
+    def __init__(self, op: LiftOperator, mc_weight: float = 0.0, image_loss: str = "mse", floor: float = 1e-6):
         if not (isinstance(mc_weight, (int, float)) and not isinstance(mc_weight, bool)
                 and math.isfinite(mc_weight) and mc_weight >= 0):
             raise ValueError(f"trainer.mc_weight must be a finite number >= 0, got {mc_weight!r}")
+        if image_loss not in IMAGE_LOSSES:
+            raise ValueError(f"trainer.image_loss must be one of {IMAGE_LOSSES}, got {image_loss!r}")
+        if not (isinstance(floor, (int, float)) and math.isfinite(floor) and floor > 0):
+            raise ValueError(f"the frame_db floor must be a finite number > 0, got {floor!r}")
         self.op, self.mc_weight = op, float(mc_weight)
+        self.image_loss, self.floor = image_loss, float(floor)
         ones = torch.ones(op.geometry.image_size, op.geometry.image_size, dtype=torch.float64)
         self.data_scale = float(1.0 / op.A(ones).mean())
 
     def __call__(self, pred: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        loss = nn.functional.mse_loss(pred, x)
+        err = (pred - x).pow(2).flatten(1).mean(1)                       # (M,)
         if self.mc_weight > 0:
             diff = self.op.A(pred - x) * self.data_scale
-            loss = loss + self.mc_weight * diff.pow(2).mean()
-        return loss
+            err = err + self.mc_weight * diff.pow(2).flatten(1).mean(1)
+        if self.image_loss == "frame_db":
+            return 10.0 * torch.log10(err + self.floor).mean()
+        return err.mean()

@@ -1,0 +1,78 @@
+"""Issue 12 quality: the per-frame dB loss the held-out split is scored by."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from lift_dl.geometry import LiftGeometry
+from lift_dl.metrics import psnr
+from lift_dl.operator import LiftOperator
+from lift_dl.train.losses import SupervisedLoss
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@pytest.fixture(scope="module")
+def op():
+    return LiftOperator(LiftGeometry.preset("lift7_limited", image_size=24))
+
+
+def _pair(m=3, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.rand(m, 24, 24, generator=gen, dtype=torch.float64)
+    return x + 0.05 * torch.randn(m, 24, 24, generator=gen, dtype=torch.float64), x
+
+
+def test_frame_db_is_minus_the_mean_psnr(op):
+    pred, x = _pair()
+    loss = SupervisedLoss(op, image_loss="frame_db", floor=1e-30)
+    assert float(loss(pred, x)) == pytest.approx(-float(psnr(pred, x).mean()), rel=1e-12)
+    # mse is unchanged: the batch mean (frames of one size: the mean of the frame means)
+    assert float(SupervisedLoss(op)(pred, x)) == pytest.approx(float(torch.nn.functional.mse_loss(pred, x)))
+
+
+def test_frame_db_weighs_frames_by_relative_error_not_brightness(op):
+    """A frame 100x dimmer with the same relative error moves the loss by a constant only,
+    and its gradient per unit of relative error equals the bright frame's; MSE gives it
+    1e-4 of the weight."""
+    pred, x = _pair(2)
+    dim = torch.tensor([1.0, 0.01], dtype=torch.float64)[:, None, None]
+    for mc in (0.0, 1.5):
+        loss = SupervisedLoss(op, mc_weight=mc, image_loss="frame_db", floor=1e-30)
+        shift = float(loss(pred * dim, x * dim) - loss(pred, x))
+        assert shift == pytest.approx(20 * math.log10(0.01) / 2, rel=1e-10)
+        rel = (pred / x).clone().requires_grad_(True)     # pred = rel * x: d loss / d rel per frame
+        loss(rel * x * dim, x * dim).backward()
+        g = rel.grad.flatten(1).norm(dim=1)
+        assert float(g[1] / g[0]) == pytest.approx(float(_grad_norm(loss, pred, x, 1) / _grad_norm(loss, pred, x, 0)),
+                                                   rel=1e-8)
+    rel = (pred / x).clone().requires_grad_(True)
+    SupervisedLoss(op)(rel * x * dim, x * dim).backward()
+    g = rel.grad.flatten(1).norm(dim=1)
+    ref = _grad_norm(SupervisedLoss(op), pred, x, 1) / _grad_norm(SupervisedLoss(op), pred, x, 0)
+    assert float(g[1] / g[0]) == pytest.approx(1e-4 * float(ref), rel=1e-8)
+
+
+def _grad_norm(loss, pred, x, k):
+    rel = (pred / x).clone().requires_grad_(True)
+    loss(rel * x, x).backward()
+    return rel.grad[k].norm()
+
+
+def test_frame_db_floor_keeps_exact_frames_finite(op):
+    x = torch.zeros(2, 24, 24, dtype=torch.float64)
+    pred = x.clone().requires_grad_(True)
+    loss = SupervisedLoss(op, mc_weight=1.0, image_loss="frame_db")
+    value = loss(pred, x)
+    assert float(value.detach()) == pytest.approx(-60.0)
+    value.backward()
+    assert torch.isfinite(pred.grad).all()
+
+
+def test_bad_image_loss_is_named(op):
+    with pytest.raises(ValueError, match="trainer.image_loss must be one of"):
+        SupervisedLoss(op, image_loss="l3")
+    with pytest.raises(ValueError, match="floor must be"):
+        SupervisedLoss(op, image_loss="frame_db", floor=0)
