@@ -76,3 +76,30 @@ def test_bad_image_loss_is_named(op):
         SupervisedLoss(op, image_loss="l3")
     with pytest.raises(ValueError, match="floor must be"):
         SupervisedLoss(op, image_loss="frame_db", floor=0)
+
+
+def test_captures_report_runs_the_rl_iterations_asked_for(tmp_path):
+    """``lift report captures --rl-iterations K``: the + RL methods run K Richardson-Lucy
+    iterations (their cubes change, and move farther from the blurred data), the others do not."""
+    import csv
+
+    from lift_dl.cli import main as lift
+    from lift_dl.export import export_onnx
+    from test_camera import _synthetic_capture, tiny_model
+
+    _, _, lay = _synthetic_capture(tmp_path)
+    export_onnx(tiny_model(lay.geometry), tmp_path / "m.onnx")
+    got = {}
+    for k in (1, 30):
+        out = tmp_path / f"out{k}"
+        assert lift(["report", "captures", "--model", str(tmp_path / "m.onnx"), "--captures", str(tmp_path),
+                     "--output", str(out), "--threads", "1", "--rl-iterations", str(k)]) == 0
+        got[k] = {(r["method"], r["metric"]): float(r["value"]) for r in csv.DictReader(open(out / "captures.csv"))}
+        assert f"RL: {k} iterations" in (out / "captures.md").read_text()
+    for m in ("fista_rl", "dann_rl"):
+        assert got[30][(m, "data_residual")] > got[1][(m, "data_residual")] * 1.01
+    for m in ("fista", "dann"):
+        assert got[30][(m, "data_residual")] == got[1][(m, "data_residual")]
+    with pytest.raises(SystemExit):
+        lift(["report", "captures", "--model", str(tmp_path / "m.onnx"), "--captures", str(tmp_path),
+              "--output", str(tmp_path / "bad"), "--rl-iterations", "0"])

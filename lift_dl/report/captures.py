@@ -4,7 +4,7 @@ For every capture ``.mat`` under a folder (its ``Calib_Res.mat`` beside the capt
 each file's own), reconstructed through the same capture pipeline as ``lift reconstruct``
 at the model's camera (:func:`lift_dl.io.layout_for`, so a model of another calibration
 is refused): FISTA-L1 with the authors' settings (30 iterations for a volume, 50 for a
-line, weight 1e-3), FISTA + Richardson-Lucy (10 iterations, the calibrated PSF), the
+line, weight 1e-3), FISTA + Richardson-Lucy (the calibrated PSF, ``rl_iterations``: 10 as the authors), the
 DANN (onnxruntime) and DANN + Richardson-Lucy; with ``refine=K`` also DANN + K
 data-consistency iterations (``dann_dc``: FISTA-L1 warm-started from the DANN) and that
 + RL. Writes ``captures.csv`` (capture, method,
@@ -152,8 +152,9 @@ def capture_kind(path: Path) -> str:
 # ----------------------------------------------------------------- running
 def reconstruct_capture(path: Path, calibration, model: str, *, rows: slice | None = None,
                         fista_iterations: int | None = None, threads: int = 2, progress: bool = False,
-                        refine: int = 0):
-    """Every method on one capture at the model's camera (``refine`` > 0 adds :data:`REFINED`).
+                        refine: int = 0, rl_iterations: int = 10):
+    """Every method on one capture at the model's camera (``refine`` > 0 adds :data:`REFINED`;
+    the + RL methods run ``rl_iterations`` Richardson-Lucy iterations).
 
     Returns ``(cubes {method: (T, N, N)}, figures {method: {metric: value}}, info)``."""
     capture = load_capture(path, calibration)
@@ -191,7 +192,8 @@ def reconstruct_capture(path: Path, calibration, model: str, *, rows: slice | No
             t = time.perf_counter()
             with torch.no_grad():
                 cubes[f"{name}_rl"] = np.concatenate([
-                    richardson_lucy(torch.from_numpy(cubes[name][s:s + chunk]).clamp_min(0), psf, n_iter=10).numpy()
+                    richardson_lucy(torch.from_numpy(cubes[name][s:s + chunk]).clamp_min(0), psf,
+                                    n_iter=rl_iterations).numpy()
                     for s in range(0, len(sino), chunk)]) if psf is not None else cubes[name]
             seconds[f"{name}_rl"] = seconds[name] + time.perf_counter() - t
         kind = capture_kind(Path(path))
@@ -210,6 +212,7 @@ def reconstruct_capture(path: Path, calibration, model: str, *, rows: slice | No
     finally:
         torch.set_num_threads(before)
     info = {"rows": len(sino), "preprocess_s": prep, "shear": lay.shear, "kind": kind, "refine": int(refine),
+            "rl_iterations": int(rl_iterations),
             "calibration": capture.calibration.source, "camera": lay.geometry.name}
     return cubes, figures, info
 
@@ -254,7 +257,7 @@ def find_captures(folder: Path) -> list[Path]:
 
 
 def run(model: str, captures: str, output: str, *, rows: str | None = None, every: int = 1, threads: int = 2,
-        progress: bool = True, refine: int = 0) -> list[dict]:
+        progress: bool = True, refine: int = 0, rl_iterations: int = 10) -> list[dict]:
     """Write captures.csv / .md / PNGs for every capture under ``captures``; returns the rows."""
     from tqdm.auto import tqdm
     from ..infer.flow import parse_rows
@@ -265,6 +268,8 @@ def run(model: str, captures: str, output: str, *, rows: str | None = None, ever
     calibration = load_calibration(calib_path) if calib_path.is_file() else None
     if isinstance(refine, bool) or int(refine) != refine or refine < 0:
         raise ValueError(f"--refine must be an integer >= 0, got {refine}")
+    if isinstance(rl_iterations, bool) or int(rl_iterations) != rl_iterations or rl_iterations < 1:
+        raise ValueError(f"--rl-iterations must be an integer >= 1, got {rl_iterations}")
     out.mkdir(parents=True, exist_ok=True)
     table, infos = [], {}
     for path in tqdm(find_captures(folder), desc="captures", unit="capture", disable=not progress):
@@ -274,7 +279,7 @@ def run(model: str, captures: str, output: str, *, rows: str | None = None, ever
         sel = parse_rows(rows, n_rows) if rows else slice(0, n_rows)
         sel = slice(sel.start, sel.stop, int(every))
         cubes, figures, info = reconstruct_capture(path, calibration, model, rows=sel, threads=threads,
-                                                   refine=refine)
+                                                   refine=refine, rl_iterations=rl_iterations)
         infos[path.stem] = info
         save_capture_png(cubes, out / f"{path.stem}.png",
                          f"{path.stem} ({info['rows']} rows, shear {info['shear']:g}): {Path(model).name}")
@@ -293,7 +298,8 @@ def markdown(table: list[dict], infos: dict, model: str) -> str:
     """One table per capture: metrics as rows, methods as columns."""
     lines = [f"# Captures reconstructed with {model}", "",
              "Methods: FISTA-L1 (weight 1e-3, 30 iterations for a volume, 50 for a line), FISTA + "
-             "Richardson-Lucy (10 iterations, calibrated PSF), the DANN (onnxruntime) and DANN + RL. The data "
+             "Richardson-Lucy (calibrated PSF; iterations per capture below), the DANN (onnxruntime) and "
+             "DANN + RL. The data "
              "residual of the + RL columns compares the deconvolved image's projection with the blurred data "
              "(RL removes the PSF on purpose): it is not a fit figure. ms per frame and seconds are for the "
              "rows reconstructed (+ RL includes the reconstruction before it). DANN + DC: the DANN followed "
@@ -301,7 +307,8 @@ def markdown(table: list[dict], infos: dict, model: str) -> str:
     for cap, info in infos.items():
         methods = METHODS + (REFINED if info.get("refine") else ())
         lines += [f"## {cap}", "", f"{info['rows']} time rows, shear {info['shear']:g}, calibration "
-                  f"{info['calibration']}; preprocessing {info['preprocess_s']:.2f} s"
+                  f"{info['calibration']}; preprocessing {info['preprocess_s']:.2f} s; "
+                  f"RL: {info.get('rl_iterations', 10)} iterations"
                   + (f"; DANN + DC: {info['refine']} iterations" if info.get("refine") else ""), "",
                   "| metric | " + " | ".join(LABELS[m] for m in methods) + " |",
                   "|---|" + "---|" * len(methods)]

@@ -31,6 +31,8 @@ def main(argv: list[str]) -> int:
     cp.add_argument("--threads", type=int, default=2, help="onnxruntime threads")
     cp.add_argument("--refine", type=int, default=0, help="also DANN + K data-consistency iterations "
                     "(FISTA-L1 warm-started from the DANN), with and without RL")
+    cp.add_argument("--rl-iterations", type=int, default=10, help="Richardson-Lucy iterations of the + RL "
+                    "methods (default 10, the authors')")
     ge = sub.add_parser("generalisation", help="learned models and tuned FISTA-TV on scenes no model trains on")
     ge.add_argument("--model", action="append", required=True, help="a training checkpoint (repeat for more)")
     ge.add_argument("--output", required=True, help="folder for generalisation.csv/.md/.png")
@@ -55,7 +57,8 @@ def main(argv: list[str]) -> int:
         elif args.what == "captures":
             from .captures import run as run_captures
             rows = run_captures(args.model, args.captures, args.output, rows=args.rows, every=args.every,
-                                threads=args.threads, refine=args.refine)
+                                threads=args.threads, refine=args.refine,
+                                rl_iterations=args.rl_iterations)
             print(f"{len({r['capture'] for r in rows})} captures, {len(rows)} figures -> {args.output}/captures.csv, "
                   "captures.md and one PNG per capture")
         elif args.what == "generalisation":
