@@ -103,3 +103,18 @@ def test_captures_report_runs_the_rl_iterations_asked_for(tmp_path):
     with pytest.raises(SystemExit):
         lift(["report", "captures", "--model", str(tmp_path / "m.onnx"), "--captures", str(tmp_path),
               "--output", str(tmp_path / "bad"), "--rl-iterations", "0"])
+
+
+def test_training_with_frame_db_runs_and_a_bad_image_loss_stops_before_any_data(tmp_path):
+    from test_train import make_cfg
+
+    from lift_dl.train import run
+
+    metrics = run(make_cfg(tmp_path / "ok", "trainer.image_loss=frame_db", "trainer.max_epochs=1",
+                           "eval.baselines=false", "eval.bar_widths=[]"))
+    assert math.isfinite(metrics["dann"]["psnr"])
+    rows = (tmp_path / "ok" / "metrics.csv").read_text().splitlines()
+    assert float(rows[1].split(",")[2]) < 0            # train_loss: mean per-frame dB error
+    with pytest.raises(ValueError, match="trainer.image_loss must be one of"):
+        run(make_cfg(tmp_path / "bad", "trainer.image_loss=l1"))
+    assert not (tmp_path / "bad" / "data").exists()

@@ -50,7 +50,7 @@ from ..operator import LiftOperator
 from . import distributed as D
 from .checkpoints import CheckpointError, atomic_write, capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from .data import build_splits
-from .losses import LOSSES, MeasurementOnlyLoss, SupervisedLoss
+from .losses import IMAGE_LOSSES, LOSSES, MeasurementOnlyLoss, SupervisedLoss
 from .record import check_same_config, config_hash, save_hydra_record
 from ..recon import fbp, fista
 from .evaluation import (bar_resolution, evaluate_fbp, evaluate_fista, evaluate_model, missing_wedge, score,
@@ -117,6 +117,8 @@ def check_config(cfg: DictConfig) -> None:
         positive_int(cfg.threads, "threads")
     if cfg.trainer.get("loss", "supervised") not in LOSSES:
         raise ValueError(f"trainer.loss must be one of {LOSSES}, got {cfg.trainer.loss!r}")
+    if cfg.trainer.get("image_loss", "mse") not in IMAGE_LOSSES:
+        raise ValueError(f"trainer.image_loss must be one of {IMAGE_LOSSES}, got {cfg.trainer.image_loss!r}")
     init = cfg.trainer.get("init_from")
     if init is not None and not Path(str(init)).is_file():
         raise ValueError(f"trainer.init_from must be null or an existing checkpoint file, got {init!r}")
