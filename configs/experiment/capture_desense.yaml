@@ -25,6 +25,8 @@ data:
 trainer:
   max_epochs: 6
   checkpoint_every_n_steps: 100
+  mc_weight: 1.0         # + |g A (f(y) - x)|^2, as experiment=capture_dof
+  image_loss: frame_db   # mean per-frame dB error (-PSNR), as experiment=capture_dof
 optim:
   optimizer:
     lr: 2.0e-3
