@@ -75,3 +75,32 @@ def test_bad_files_and_inputs(model, tmp_path):
         OnnxModel(str(ext))
     with pytest.raises(ValueError, match="unknown input layout"):
         export_onnx(model, tmp_path / "x.onnx", layout="streak")
+
+
+def test_padded_dann_exports_without_pad_or_pixel_shuffles(tmp_path):
+    """A camera grid the U-net cannot halve (a calibrated capture camera's 180 / 182) is padded
+    inside the first convolution and cropped inside the head: the exported graph holds no Pad,
+    no pixel (un)shuffle and no Transpose outside the adjoint, and computes what padding, the
+    U-net and cropping compute."""
+    torch.manual_seed(0)
+    g = LiftGeometry.preset("lift7_limited", image_size=36)               # padded to 48
+    m = DANN(g, {"depth": 2, "base_width": 8, "downscale": 4})
+    m.train()
+    with torch.no_grad():
+        for _ in range(3):
+            m(torch.rand(8, 7, g.n_bins) * 5)
+    m.eval()
+    frames = torch.rand(5, 7, g.n_bins) * 3
+    with torch.no_grad():
+        z, s = m.adjoint(frames)
+        lo = (m.padded_size - 36) // 2
+        old = (m.unet(torch.nn.functional.pad(z, (lo, m.padded_size - 36 - lo) * 2))[..., lo:lo + 36, lo:lo + 36]
+               * s)[:, 0]
+        torch.testing.assert_close(m(frames), old, rtol=1e-5, atol=1e-6)
+    path = tmp_path / "padded.onnx"
+    assert export_onnx(m, path)["max_abs_diff"] <= 1e-4
+    nodes = onnx.load(str(path)).graph.node
+    ops = {node.op_type for node in nodes}
+    assert not ops & {"Pad", "DepthToSpace", "SpaceToDepth"}, sorted(ops)
+    assert all(node.name.startswith("/adjoint/") for node in nodes if node.op_type == "Transpose")
+    np.testing.assert_allclose(OnnxModel(str(path))(frames.numpy()), old.numpy(), rtol=1e-5, atol=1e-5)

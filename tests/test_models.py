@@ -44,6 +44,33 @@ def test_unet_downscale_folds_pixels_into_channels():
         net(torch.randn(1, 1, 24, 24))
 
 
+@pytest.mark.parametrize("downscale,channels,residual", [(1, 1, True), (4, 1, True), (2, 2, False)])
+@pytest.mark.parametrize("lo,hi", [(6, 6), (5, 6)])
+def test_unet_forward_padded_is_pad_forward_crop(downscale, channels, residual, lo, hi, one_torch_thread):
+    """The padding and the pixel (un)shuffles folded into the first and last layers compute
+    what padding, the U-net and cropping compute, to float64 rounding, gradients included."""
+    torch.manual_seed(0)
+    net = UNet(depth=2, base_width=4, downscale=downscale, in_channels=channels, out_channels=channels,
+               residual=residual).double()
+    net.train()
+    net(torch.randn(3, channels, 16 * downscale, 16 * downscale, dtype=torch.float64))  # batch-norm statistics
+    for p in net.parameters():
+        torch.nn.init.normal_(p, std=0.5)     # no symmetric (zero) bias that could hide a misplaced tap
+    size = 4 * downscale * 4 - lo - hi
+    x = torch.randn(2, channels, size, size, dtype=torch.float64, requires_grad=True)
+    for mode in (net.eval, net.train):
+        mode()
+        want = net(torch.nn.functional.pad(x, (lo, hi, lo, hi)))[..., lo:lo + size, lo:lo + size]
+        got = net.forward_padded(x, lo, hi)
+        torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-10)
+        gw = torch.autograd.grad(want.square().sum(), [x, net.head.bias, net.down[0][0].weight])
+        gg = torch.autograd.grad(got.square().sum(), [x, net.head.bias, net.down[0][0].weight])
+        for a, b in zip(gg, gw):
+            torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-9)
+    with pytest.raises(ValueError, match=f"divisible by {net.multiple}"):
+        net.forward_padded(x, lo + 1, hi)
+
+
 def test_unet_residual_output_is_input_plus_head():
     net = UNet(depth=2, base_width=4)
     torch.nn.init.zeros_(net.head.weight)

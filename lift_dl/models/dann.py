@@ -75,8 +75,7 @@ class DANN(LiftModel):
     def _forward(self, data: torch.Tensor) -> torch.Tensor:
         z, s = self.adjoint(data)                 # pixel-unshuffled when the U-net downscales
         n = self.geometry.image_size
-        if self.padded_size != n:
+        if self.padded_size != n:      # the padding folded into the U-net's first and last layers
             lo = (self.padded_size - n) // 2
-            z = nn.functional.pad(z, (lo, self.padded_size - n - lo) * 2)
-            return self.unet(z)[..., lo:lo + n, lo:lo + n] * s
+            return self.unet.forward_padded(z, lo, self.padded_size - n - lo) * s
         return self.unet(z, folded=self.adjoint.fold > 1) * s

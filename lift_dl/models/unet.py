@@ -1,8 +1,17 @@
 """U-net with conv-BN-ReLU blocks, skip connections and a residual output."""
 from __future__ import annotations
 
+from functools import lru_cache
+
 import torch
 from torch import nn
+
+
+@lru_cache(maxsize=16)
+def _phase(f: int, lo: int, height: int, width: int) -> torch.Tensor:
+    """(height, width) int64: the sub-pixel ``((r + lo) % f) * f + (c + lo) % f`` of each pixel."""
+    r, c = torch.arange(lo, lo + height), torch.arange(lo, lo + width)
+    return (r % f)[:, None] * f + (c % f)[None, :]
 
 
 def _block(c_in: int, c_out: int) -> nn.Sequential:
@@ -84,6 +93,47 @@ class UNet(nn.Module):
         out = self.head(h)
         out = x + out if self.residual else out
         return nn.functional.pixel_shuffle(out, f) if folded and f > 1 and unfold else out
+
+    def forward_padded(self, x: torch.Tensor, lo: int, hi: int) -> torch.Tensor:
+        """The same as ``forward`` on ``x`` zero-padded by ``lo`` (top, left) and ``hi`` (bottom,
+        right) pixels, cropped back, without the padded, pixel-unshuffled copies: the padding and
+        the unshuffle go into the first convolution (a ``3f x 3f`` kernel at stride ``f``, f =
+        downscale, the 3 x 3 kernel's taps rearranged) and the crop and the pixel shuffle into
+        the head (a stride-``f`` transposed convolution, the 1 x 1 head's weights rearranged,
+        its bias a periodic image). Equal up to float rounding; no weights change.
+
+        Shape: (B, in_channels, H, W) -> (B, out_channels, H, W), H + lo + hi and W + lo + hi
+        divisible by :attr:`multiple`."""
+        f, c_in, c_out = self.downscale, self.in_channels, self.out_channels
+        if x.dim() != 4 or x.shape[1] != c_in:
+            raise ValueError(f"UNet expects (B, {c_in}, H, W), got {tuple(x.shape)}")
+        h_in, w_in = int(x.shape[-2]), int(x.shape[-1])
+        self.check_size(h_in + lo + hi, w_in + lo + hi)
+        first = self.down[0][0]
+        o = first.weight.shape[0]
+        # unshuffled channel c*f*f + a*f + b at tap (di, dj) reads pixel (f*(i + di - 1) + a, f*(j + dj - 1) + b)
+        stem = first.weight.reshape(o, c_in, f, f, 3, 3).permute(0, 1, 4, 2, 5, 3).reshape(o, c_in, 3 * f, 3 * f)
+        p_lo, p_hi = f + lo, f + hi
+        if p_lo == p_hi:
+            h = nn.functional.conv2d(x, stem, stride=f, padding=p_lo)
+        else:
+            h = nn.functional.conv2d(nn.functional.pad(x, (p_lo, p_hi, p_lo, p_hi)), stem, stride=f)
+        skips = [self.down[0][1:](h)]
+        for block in self.down[1:]:
+            skips.append(block(self.pool(skips[-1])))
+        h = skips.pop()
+        for upsample, block in zip(self.upsample, self.up):
+            h = block(torch.cat([skips.pop(), upsample(h)], dim=1))
+        # head channel c*f*f + a*f + b at (i, j) is pixel (f*i + a, f*j + b) of output channel c
+        head = self.head.weight[:, :, 0, 0].t().reshape(-1, c_out, f, f)
+        crop = min(lo, hi)
+        out = nn.functional.conv_transpose2d(h, head, stride=f, padding=crop)
+        if lo != hi:
+            a, b = lo - crop, hi - crop
+            out = out[..., a:out.shape[-2] - b, a:out.shape[-1] - b]
+        # bias of output pixel (r, c): head channel ((r + lo) % f) * f + (c + lo) % f (a constant gather on export)
+        out = out + self.head.bias.reshape(c_out, f * f)[:, _phase(f, lo, h_in, w_in).to(x.device)]
+        return x + out if self.residual else out
 
     def extra_repr(self) -> str:
         return (f"depth={self.depth}, base_width={self.base_width}, residual={self.residual}, "
