@@ -7,6 +7,9 @@
   torch and FISTA-TV (100 iterations), for model=dann and model=dann_fast (or given
   checkpoints), and the peak memory of the streaming path.
 * ``lift bench data``: dataset synthesis and writing (lift_dl.data.bench).
+* ``lift bench capture --input X.mat --model A.onnx [--model B.onnx ...]``: ``lift reconstruct``
+  of a capture with each model, in this process, interleaved, warm, side by side: seconds in
+  all, for the frames and in the solver, CPU seconds, load (e.g. an old export against a new).
 """
 from __future__ import annotations
 
@@ -166,10 +169,59 @@ def bench_inference(image_size: int = 128, frames: int = 1000, fista_frames: int
     return out
 
 
+def bench_capture(capture: str, models: list[str], calibration: str | None = None, threads: int = 2,
+                  repeat: int = 3, rows: str | None = None) -> dict:
+    """``lift reconstruct --method onnx`` of ``capture`` with every model, warm (one run each
+    first, for the lazy imports), ``repeat`` rounds interleaved (A, B, A, B, ...) so the load
+    falls on all alike. Per model and run: ``total_s`` (the command's "in all": after its
+    imports), ``frames_s`` (the streamed reconstruction, lit-frame detection and writing
+    included), ``solve_s`` (the solver), ``cpu_s`` (this process, all threads) and the 1-minute
+    load average after the run (``models[k]["runs"]``); ``best`` holds the best of each figure,
+    ``max_rel_diff`` the cube against the first model's (max |difference| / max |first cube|)."""
+    import os
+    import tempfile
+
+    from .infer.cli import build_parser, run
+
+    parser = build_parser()
+    out: dict = {"capture": str(capture), "threads": threads, "repeat": repeat,
+                 "models": [{"model": str(m), "runs": []} for m in models]}
+    with tempfile.TemporaryDirectory() as tmp:
+        def once(k: int, model: str) -> dict:
+            argv = ["--input", str(capture), "--method", "onnx", "--model", str(model), "--output",
+                    f"{tmp}/cube{k}.h5", "--threads", str(threads), "--quiet", "--overwrite"]
+            argv += ["--calibration", str(calibration)] if calibration else []
+            argv += ["--rows", rows] if rows else []
+            c0 = time.process_time()
+            r = run(parser.parse_args(argv))
+            return {"total_s": r["total_seconds"], "frames_s": r["seconds"], "solve_s": r["solve_seconds"],
+                    "cpu_s": time.process_time() - c0, "frames": r["frames"], "solved": r["solved"],
+                    "load": os.getloadavg()[0]}
+        for k, model in enumerate(models):
+            once(k, model)
+        for _ in range(repeat):
+            for k, model in enumerate(models):
+                out["models"][k]["runs"].append(once(k, model))
+        from .io import read_frames
+        first = np.asarray(read_frames(f"{tmp}/cube0.h5"))
+        scale = float(np.abs(first).max()) or 1.0
+        for k, m in enumerate(out["models"]):
+            # the cube against the first model's: 0 where the models compute the same
+            m["max_rel_diff"] = float(np.abs(np.asarray(read_frames(f"{tmp}/cube{k}.h5")) - first).max()) / scale
+            m["best"] = {key: min(r[key] for r in m["runs"]) for key in ("total_s", "frames_s", "solve_s", "cpu_s")}
+    return out
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="lift bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=["operator", "fista", "inference", "data", "nlos"])
+    p.add_argument("what", choices=["operator", "fista", "inference", "data", "nlos", "capture"])
+    p.add_argument("--input", help="capture: the capture .mat")
+    p.add_argument("--calibration", help="capture: its Calib_Res .mat (default: the capture's own)")
+    p.add_argument("--model", action="append", help="capture: an exported .onnx (repeat to compare)")
+    p.add_argument("--rows", help="capture: time rows a:b (default all)")
+    p.add_argument("--threads", type=int, default=2, help="capture: onnxruntime threads (--threads)")
+    p.add_argument("--repeat", type=int, default=3, help="capture: rounds after the warm-up")
     p.add_argument("--checkpoint", nargs="*", help="inference: trained DANN checkpoints, one camera "
                    "(default: untrained model=dann and model=dann_fast, same speed as trained)")
     p.add_argument("--memory-frames", type=int, nargs="*", default=[1000, 10000])
@@ -180,6 +232,28 @@ def main(argv: list[str]) -> int:
         return importlib.import_module("lift_dl.data.bench").main(rest)
     if args.what == "nlos":
         return importlib.import_module("lift_dl.nlos.bench").main(rest)
+    if args.what == "capture":
+        if not args.input or not args.model:
+            p.error("capture needs --input (a capture .mat) and at least one --model (.onnx)")
+        if args.repeat < 1 or args.threads < 1:
+            p.error("--repeat and --threads must be >= 1")
+        try:
+            r = bench_capture(args.input, args.model, args.calibration, args.threads, args.repeat, args.rows)
+        except (ValueError, OSError) as err:
+            p.exit(2, f"lift bench capture: {err}\n")
+        loads = [run["load"] for m in r["models"] for run in m["runs"]]
+        first = r["models"][0]["runs"][0]
+        print(f"lift reconstruct --method onnx on {args.input}: {first['frames']} rows ({first['solved']} lit), "
+              f"--threads {args.threads}, warm, best of {args.repeat} interleaved, load {min(loads):.1f}-{max(loads):.1f}")
+        print(f"  {'model':<44}{'in all':>8}{'frames':>8}{'solver':>8}{'CPU-s':>8}{'ms/lit frame':>13}"
+              f"{'cube vs 1st':>12}")
+        for m in r["models"]:
+            b = m["best"]
+            print(f"  {m['model'][-44:]:<44}{b['total_s']:8.2f}{b['frames_s']:8.2f}{b['solve_s']:8.2f}"
+                  f"{b['cpu_s']:8.2f}{1e3 * b['solve_s'] / first['solved']:13.2f}{m['max_rel_diff']:12.1e}")
+        print("  (seconds; in all: after the imports; frames: lit-frame detection, solver and writing; "
+              "cube vs 1st: max |difference| / max of the first model's cube)")
+        return 0
     if args.what == "operator":
         print(f"LIFT operator, N={args.image_size}, 7 views over [-45, 45] deg, "
               f"{torch.get_num_threads()} threads (per-frame times, microseconds;")

@@ -10,7 +10,7 @@ import sys
 
 COMMANDS = {
     "demo": ("lift_dl.demo:main", "run the main job on the embedded default"),
-    "bench": ("lift_dl.bench:main", "benchmarks: operator | fista | inference | data"),
+    "bench": ("lift_dl.bench:main", "benchmarks: operator | fista | inference | data | nlos | capture"),
     "check-stability": ("lift_dl.stability:main", "stiff and extreme cases, as a table"),
     "report": ("lift_dl.report.cli:main", "reports: error-runtime | ablation | captures | generalisation"),
     "reconstruct": ("lift_dl.infer.cli:main", "captures or frame files -> datacube (FISTA, FBP, ONNX, torch)"),

@@ -222,3 +222,24 @@ def test_cube_metadata_added_late_goes_into_every_format_but_a_started_tiff(tmp_
     with pytest.raises(ValueError, match="first frame, already written"):
         w.annotate({"lit_frames": 1})
     w.abort()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (DATA / "LIF").is_dir(), reason=f"the LIFT captures are not at {DATA} (set LIFT_DATA)")
+def test_bench_capture_prints_models_side_by_side(tmp_path, capsys):
+    """`lift bench capture` runs `lift reconstruct` per model and compares their cubes: a model
+    against itself gives the same cube (0), no times asserted."""
+    from test_camera import tiny_model
+    from lift_dl.bench import main as bench
+    from lift_dl.export import export_onnx
+    from lift_dl.io.capture import capture_geometry
+    dof = DATA / "LIF" / "DOF_Ver"
+    export_onnx(tiny_model(capture_geometry(dof / "Calib_Res.mat", shear=4.3)), tmp_path / "m.onnx")
+    model = str(tmp_path / "m.onnx")
+    assert bench(["capture", "--input", str(dof / "HelicalFiber" / "HelicalFiber.mat"), "--calibration",
+                  str(dof / "Calib_Res.mat"), "--rows", "300:304", "--model", model, "--model", model,
+                  "--repeat", "1", "--threads", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "4 rows" in out and out.count(model[-44:]) == 2 and "0.0e+00" in out
+    with pytest.raises(SystemExit):
+        bench(["capture", "--input", str(dof / "HelicalFiber" / "HelicalFiber.mat")])

@@ -279,6 +279,7 @@ def _run(args) -> dict:
                      title=f"{Path(args.input).stem}: {args.method}, rows {rows.start}:{rows.stop}")
     return {**notes, "frames": stats.frames, "seconds": stats.seconds,
             "ms_per_frame": 1e3 * stats.seconds_per_frame, "summary": stats.summary(),
+            "solved": stats.solved, "solve_seconds": stats.solve_seconds,
             "total_seconds": time.perf_counter() - start}
 
 
