@@ -68,3 +68,39 @@ def test_rows_errors_name_the_option_of_each_entry_point():
         flow.parse_rows("x", 5)
     with pytest.raises(ValueError, match=r"^rows 9:12 selects no rows of the 5 available$"):
         flow.parse_rows("9:12", 5, "rows")
+
+
+def test_write_behind_keeps_order_bounds_the_queue_and_raises_write_errors():
+    """The cube is written in a worker thread beside the solver: blocks arrive in order, at most
+    ``depth`` wait, a failed write surfaces in the caller, and an error already leaving the
+    ``with`` is not replaced by a write's."""
+    import threading
+    import time
+
+    from lift_dl.infer.flow import WriteBehind
+    got, waiting, gate = [], [], threading.Event()
+
+    def slow(block):
+        gate.wait(5)
+        got.append(int(block[0]))
+
+    with WriteBehind(slow, depth=2) as write:
+        for k in range(2):
+            write(np.full(3, k))
+        waiting.append(threading.Thread(target=write, args=(np.full(3, 2),), daemon=True))
+        waiting[0].start()
+        time.sleep(0.2)
+        assert waiting[0].is_alive() and got == []          # the third waits for the first
+        gate.set()
+        waiting[0].join(5)
+    assert got == [0, 1, 2]
+
+    def broken(block):
+        raise OSError("disk full")
+    with pytest.raises(OSError, match="disk full"):
+        with WriteBehind(broken) as write:
+            write(np.zeros(1))
+    with pytest.raises(KeyError, match="solver"):
+        with WriteBehind(broken) as write:
+            write(np.zeros(1))
+            raise KeyError("solver")

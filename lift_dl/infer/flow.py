@@ -5,6 +5,7 @@ frame file's camera, a capture's PSF, the streamed write of the cube (T, N, N) a
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -99,12 +100,45 @@ def write_cube(recon, frames, path: str | Path, attrs: dict, check=None):
             if check is not None and writer.format in (".tif", ".tiff"):
                 writer.annotate(check())
                 check = None
-            stats = recon.stream(frames, writer.write, on_lit=lambda lit: writer.annotate(lit.attrs()))
+            with WriteBehind(writer.write) as write:
+                stats = recon.stream(frames, write, on_lit=lambda lit: writer.annotate(lit.attrs()))
             if check is not None:
                 writer.annotate(check())
             return stats
     finally:
         close(frames)
+
+
+class WriteBehind:
+    """``write(block)`` run in one worker thread, in order, at most ``depth`` blocks behind the
+    caller: the cube's writing overlaps the next chunk's solver (onnxruntime and torch release
+    the GIL). A write's error is raised by a later call, or on leaving the ``with``, which waits
+    for every write (an error already leaving it is not masked). The blocks must not change
+    after the call (the stream hands fresh arrays)."""
+
+    def __init__(self, write: Callable[[np.ndarray], None], depth: int = 2):
+        from concurrent.futures import ThreadPoolExecutor
+        self._write, self._depth = write, int(depth)
+        self._pool, self._pending = ThreadPoolExecutor(1, thread_name_prefix="cube-write"), []
+
+    def __call__(self, block: np.ndarray) -> None:
+        while self._pending and (self._pending[0].done() or len(self._pending) >= self._depth):
+            self._pending.pop(0).result()
+        self._pending.append(self._pool.submit(self._write, block))
+
+    def __enter__(self) -> "WriteBehind":
+        return self
+
+    def __exit__(self, kind, value, tb) -> None:
+        try:
+            while self._pending:
+                future = self._pending.pop(0)
+                if kind is None:
+                    future.result()
+                else:
+                    future.exception()      # waits; the error already leaving goes on
+        finally:
+            self._pool.shutdown(wait=True)
 
 
 def cube_montage(cube_path: str | Path, png: str | Path, rows: slice, title: str) -> Path:
