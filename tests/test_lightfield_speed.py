@@ -155,3 +155,31 @@ def test_bench_runs_both_paths_and_reports_the_ratio(capsys):
     for key in ("fista_1_frame_s", "onnx_1_frame_s", "fista_3_frames_s", "onnx_3_frames_s"):
         assert res[key] > 0
     assert res["speedup_1_frame"] == pytest.approx(res["fista_1_frame_s"] / res["onnx_1_frame_s"], rel=0.05, abs=0.05)
+
+
+@pytest.mark.slow
+def test_capture_bench_times_several_models_against_one_fista_run(capsys):
+    """The capture bench with two (tiny, untrained) models: one FISTA run, a ratio per model."""
+    import json
+    from pathlib import Path
+    from test_camera import tiny_model
+    from lift_dl.export import export_onnx
+    from lift_dl.io.capture import capture_geometry
+    from lift_dl.lightfield.bench import main
+    des = Path(__file__).resolve().parents[1].parent / "shared" / "lift-data" / "LIF" / "DeSense_Ver"
+    if not des.is_dir():
+        pytest.skip(f"the LIFT captures are not at {des}")
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = []
+        for k in range(2):
+            export_onnx(tiny_model(capture_geometry(des / "Calib_Res.mat", shear=7.75), seed=k), f"{tmp}/m{k}.onnx")
+            paths += ["--model", f"{tmp}/m{k}.onnx"]
+        assert main(["--capture", str(des / "HelicalFiber" / "HelicalFiber.mat"), "--calibration",
+                     str(des / "Calib_Res.mat"), *paths, "--frames", "2", "--repeats", "1", "--iterations", "2",
+                     "--threads", "1", "--chunk", "2"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["onnx_2_model"].endswith("m1.onnx") and res["model"].endswith("m0.onnx")
+    for tag in ("", "_2"):
+        assert res[f"speedup{tag}_2_frames"] == pytest.approx(res["fista_2_frames_s"] / res[f"onnx{tag}_2_frames_s"],
+                                                              rel=0.1, abs=0.1)

@@ -16,7 +16,9 @@ data, all planes of a block in one session call), with the time split into stage
 (data cut, reconstruction, depth), the CPU seconds beside the wall seconds (on a shared
 machine the wall time follows the load, the CPU time less) and the load average. One frame
 is timed twice: best of ``repeats`` on the first lit row, and the median of ``repeats``
-single rows spread over the capture (``*_1_frame_median_*``).
+single rows spread over the capture (``*_1_frame_median_*``). ``--model`` given again times
+more models against the same FISTA run (keys ``onnx_2_*``, ``speedup_2_*``, ...): an old
+export against a new, or two widths, side by side.
 """
 from __future__ import annotations
 
@@ -91,15 +93,16 @@ def capture_bench(args) -> dict:
     cal = calibration_shears(capture.calibration)
     shears = np.linspace(cal.min(), cal.max(), 7)
     options = DepthOptions(fusion="argmax")
-    methods = {"fista": dict(iterations=args.iterations, support="disc", chunk=args.chunk),
-               "onnx": dict(model=args.model, threads=args.threads, chunk=7 * args.chunk)}
+    methods = {"fista": ("fista", dict(iterations=args.iterations, support="disc", chunk=args.chunk))}
+    for k, model in enumerate(args.model):          # onnx, onnx_2, ...: each against the same FISTA run
+        methods[_onnx_key(k)] = ("onnx", dict(model=model, threads=args.threads, chunk=7 * args.chunk))
     res = {"capture": str(args.capture), "capture_rows": len(lines), "lit_rows": len(lit),
            "frames": args.frames, "planes": 7,
-           "threads": args.threads, "model": args.model, "fista_iterations": args.iterations,
-           "chunk_rows": args.chunk}
+           "threads": args.threads, "model": args.model[0], "fista_iterations": args.iterations,
+           "chunk_rows": args.chunk, **{f"{_onnx_key(k)}_model": m for k, m in enumerate(args.model) if k}}
     with tempfile.TemporaryDirectory() as tmp:
-        for name, opts in methods.items():
-            planes = capture_planes(name, capture.calibration, lines.shape[1], shears, **opts)
+        for name, (method, opts) in methods.items():
+            planes = capture_planes(method, capture.calibration, lines.shape[1], shears, **opts)
             out = Path(tmp) / f"{name}.h5"
             one = rows[:1]
             _time(planes, one, out, 1, options, args.chunk)                    # warm-up
@@ -113,11 +116,19 @@ def capture_bench(args) -> dict:
             res[f"{name}_{args.frames}_frames_stages"] = _stages(planes, rows, options, args.chunk)
             res[f"{name}_{args.frames}_frames_s"] = round(time.perf_counter() - t0, 2)
             res[f"{name}_{args.frames}_frames_cpu_s"] = round(time.process_time() - c0, 2)
-    for key in ("1_frame", "1_frame_median", f"{args.frames}_frames"):
-        res[f"speedup_{key}"] = round(res[f"fista_{key}_s"] / res[f"onnx_{key}_s"], 1)
-        res[f"speedup_{key}_cpu"] = round(res[f"fista_{key}_cpu_s"] / res[f"onnx_{key}_cpu_s"], 1)
+    for k in range(len(args.model)):
+        name = _onnx_key(k)
+        tag = name[4:]                                          # "" for the first model, "_2", ...
+        for key in ("1_frame", "1_frame_median", f"{args.frames}_frames"):
+            res[f"speedup{tag}_{key}"] = round(res[f"fista_{key}_s"] / res[f"{name}_{key}_s"], 1)
+            res[f"speedup{tag}_{key}_cpu"] = round(res[f"fista_{key}_cpu_s"] / res[f"{name}_{key}_cpu_s"], 1)
     res["load_average"] = [round(v, 2) for v in os.getloadavg()]
     return res
+
+
+def _onnx_key(k: int) -> str:
+    """The result keys' method name of the k-th ``--model``: ``onnx``, ``onnx_2``, ..."""
+    return "onnx" if k == 0 else f"onnx_{k + 1}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -127,7 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--iterations", type=int, default=30)
-    p.add_argument("--model", help="exported DANN .onnx for lift7_depth at --size (default: untrained)")
+    p.add_argument("--model", action="append", help="exported DANN .onnx for lift7_depth at --size (default: "
+                   "untrained); with --capture the camera's, repeat it to time several models against one "
+                   "FISTA run (keys onnx_2_*, speedup_2_*, ...)")
     p.add_argument("--capture", help="time the capture path on this .mat (needs --model, the camera's ONNX DANN)")
     p.add_argument("--calibration", help="the capture's Calib_Res .mat (default: its own)")
     p.add_argument("--chunk", type=int, default=16, help="capture rows per block (the ONNX runs 7x as many)")
@@ -146,7 +159,9 @@ def main(argv: list[str] | None = None) -> int:
             ).astype(np.float32)
     options = DepthOptions(fusion="argmax")
     with tempfile.TemporaryDirectory() as tmp:
-        model = args.model
+        if args.model and len(args.model) > 1:
+            p.error("several --model are for --capture")
+        model = args.model[0] if args.model else None
         if model is None:
             from ..export import export_onnx
             from ..models import DANN
@@ -156,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         methods = {"fista": dict(iterations=args.iterations, tol=0.0),
                    "onnx": dict(model=model, threads=args.threads)}
         res = {"geometry": g.name, "size": args.size, "planes": len(shears), "threads": args.threads,
-               "trained_model": args.model is not None}
+               "trained_model": bool(args.model)}
         for name, opts in methods.items():
             planes = sinogram_planes(name, g, shears, chunk=64, **opts)
             out = Path(tmp) / f"{name}.h5"
