@@ -96,7 +96,9 @@ def test_padded_dann_exports_without_pad_or_pixel_shuffles(tmp_path):
         lo = (m.padded_size - 36) // 2
         old = (m.unet(torch.nn.functional.pad(z, (lo, m.padded_size - 36 - lo) * 2))[..., lo:lo + 36, lo:lo + 36]
                * s)[:, 0]
-        torch.testing.assert_close(m(frames), old, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(m(frames), old, rtol=1e-5, atol=1e-6)     # eager torch keeps the padded copy
+        folded = (m.unet.forward_padded(z, lo, m.padded_size - 36 - lo) * s)[:, 0]   # what the export traces
+        torch.testing.assert_close(folded, old, rtol=1e-5, atol=1e-6)
     path = tmp_path / "padded.onnx"
     assert export_onnx(m, path)["max_abs_diff"] <= 1e-4
     nodes = onnx.load(str(path)).graph.node

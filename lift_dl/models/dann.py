@@ -75,7 +75,14 @@ class DANN(LiftModel):
     def _forward(self, data: torch.Tensor) -> torch.Tensor:
         z, s = self.adjoint(data)                 # pixel-unshuffled when the U-net downscales
         n = self.geometry.image_size
-        if self.padded_size != n:      # the padding folded into the U-net's first and last layers
+        if self.padded_size != n:
             lo = (self.padded_size - n) // 2
-            return self.unet.forward_padded(z, lo, self.padded_size - n - lo) * s
+            hi = self.padded_size - n - lo
+            if torch.onnx.is_in_onnx_export():
+                # the same function with the padding and the pixel (un)shuffles folded into the U-net's
+                # first and last layers: 8 % less onnxruntime CPU per frame, but 16-22 % more in eager
+                # torch (training and eval, 1 thread: docs/capture.md), which keeps the padded copy
+                return self.unet.forward_padded(z, lo, hi) * s
+            z = nn.functional.pad(z, (lo, hi) * 2)
+            return self.unet(z)[..., lo:lo + n, lo:lo + n] * s
         return self.unet(z, folded=self.adjoint.fold > 1) * s

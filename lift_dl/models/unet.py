@@ -100,7 +100,9 @@ class UNet(nn.Module):
         the unshuffle go into the first convolution (a ``3f x 3f`` kernel at stride ``f``, f =
         downscale, the 3 x 3 kernel's taps rearranged) and the crop and the pixel shuffle into
         the head (a stride-``f`` transposed convolution, the 1 x 1 head's weights rearranged,
-        its bias a periodic image). Equal up to float rounding; no weights change.
+        its bias a periodic image). Equal up to float rounding; no weights change. The form a
+        padded DANN exports: onnxruntime runs it 8 % faster per frame, eager torch 16-22 % slower
+        than the padded copy (docs/capture.md).
 
         Shape: (B, in_channels, H, W) -> (B, out_channels, H, W), H + lo + hi and W + lo + hi
         divisible by :attr:`multiple`."""
