@@ -27,9 +27,11 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 import threading
 import weakref
-from functools import lru_cache
+from concurrent.futures import ThreadPoolExecutor
+from functools import lru_cache, partial
 
 import numpy as np
 import scipy.sparse as sp
@@ -39,7 +41,9 @@ from torch import nn
 
 from .geometry import LiftGeometry
 
-_FRAME_BLOCK = 64  # frames per sparse matmul on CPU (cache-sized blocks)
+_FRAME_BLOCK = 32  # frames per staged block of a large CPU input (the product reads it ~20 times)
+_SHARED_INPUT_BYTES = 8 << 20  # CPU inputs up to this size are read whole by every worker (cache-resident)
+_PIECE_BYTES = 16 << 20  # at most this much result per sparse product call (MKL slows 1.8x above 32 MB)
 _POOLED_BYTES = 32 << 20  # outputs this large reuse freed blocks (glibc unmaps them on free)
 _SPARE_BYTES = 256 << 20  # at most this much freed output memory is kept for reuse
 _TILE = 8  # image tile side (pixels) of the tiled transpose: 8 and 16 run alike, 8 stores half
@@ -130,6 +134,91 @@ def frames_last(x: torch.Tensor) -> torch.Tensor:
     return _frames_last(flat, x.new_empty(flat.shape[1], flat.shape[0])).t().reshape(x.shape)
 
 
+_pools: dict = {}
+_pools_lock = threading.Lock()
+_thread = threading.local()  # per thread: whether it is a worker, its staging buffer
+
+
+def _workers(threads: int) -> ThreadPoolExecutor:
+    """A pool of ``threads`` threads whose torch ops (MKL's sparse product included) run on one
+    OpenMP / MKL thread each, so parts of one product run side by side with no OpenMP team
+    waiting on another (torch releases the GIL inside its ops). One pool per process and
+    thread count: a forked child makes its own."""
+    key = (os.getpid(), threads)
+    with _pools_lock:
+        pool = _pools.get(key)
+        if pool is None:
+            ready = threading.Barrier(threads)
+
+            def start():
+                _thread.worker = True
+                torch.set_num_threads(1)      # this thread's OpenMP and MKL only ...
+                ready.wait()
+            pool = ThreadPoolExecutor(threads, thread_name_prefix="lift-operator")
+            for f in [pool.submit(start) for _ in range(threads)]:   # each blocks: one per thread
+                f.result()
+            torch.set_num_threads(threads)   # ... but it also set the default of new threads: restore
+            _pools.clear()
+            _pools[key] = pool
+    return pool
+
+
+def _run(parts: list) -> None:
+    """Call every function of ``parts``: side by side on the worker pool, or here when only one
+    (or when this thread is itself a worker)."""
+    if len(parts) == 1 or getattr(_thread, "worker", False):
+        for part in parts:
+            part()
+        return
+    inference = torch.is_inference_mode_enabled()   # thread-local: the caller's, for its tensors
+    for f in [_workers(len(parts)).submit(_as_caller, part, inference) for part in parts]:
+        f.result()
+
+
+def _as_caller(part, inference: bool) -> None:
+    with torch.inference_mode(inference), torch.no_grad():   # out= products: no autograd in parts
+        part()
+
+
+def _split(n: int, parts: int, block: int) -> list[tuple[int, int]]:
+    """``range(n)`` cut into at most ``parts`` consecutive non-empty ranges of about equal
+    length, whole multiples of ``block`` where a range holds more than one block."""
+    per = -(-n // parts)
+    if per > block:
+        per = -(-per // block) * block
+    return [(lo, min(n, lo + per)) for lo in range(0, n, per)]
+
+
+def _products(pieces: list, src: torch.Tensor, out: torch.Tensor) -> None:
+    """``out[r0:r1] = piece @ src`` for every ``(r0, r1, piece)`` of :func:`_row_parts`."""
+    for r0, r1, piece in pieces:
+        torch.mm(piece, src, out=out[r0:r1])
+
+
+def _staging(numel: int, dtype: torch.dtype) -> torch.Tensor:
+    """This thread's reusable flat buffer of at least ``numel`` elements."""
+    buf = getattr(_thread, "staging", None)
+    if buf is None or buf.dtype != dtype or buf.numel() < numel:
+        buf = _thread.staging = torch.empty(numel, dtype=dtype)
+    return buf[:numel]
+
+
+def _row_parts(M: torch.Tensor, parts: int) -> list[tuple[int, int, torch.Tensor]]:
+    """CPU CSR ``M`` cut into at most ``parts`` row ranges of about equal non-zeros:
+    ``(r0, r1, M[r0:r1])``, the values and column indices shared with ``M``."""
+    crow, col, val = M.crow_indices(), M.col_indices(), M.values()
+    bounds = np.searchsorted(crow.numpy(), np.linspace(0, int(crow[-1]), parts + 1)[1:-1])
+    cuts = sorted({0, M.shape[0], *bounds.tolist()})
+    out = []
+    for r0, r1 in zip(cuts[:-1], cuts[1:]):
+        a, b = int(crow[r0]), int(crow[r1])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "sparse CSR is beta": we use mm only
+            out.append((r0, r1, torch.sparse_csr_tensor(crow[r0:r1 + 1] - a, col[a:b], val[a:b],
+                                                        size=(r1 - r0, M.shape[1]), check_invariants=False)))
+    return out
+
+
 _spare: list[torch.Tensor] = []
 _spare_lock = threading.RLock()  # reentrant: a finalizer may run inside the lock (GC)
 
@@ -197,6 +286,7 @@ class LiftOperator(nn.Module):
         self.geometry = geometry
         self.matrix = _cached_matrix(geometry)
         self._torch_mats: dict = {}
+        self._row_parts: dict = {}
         self._tiled: dict = {}
 
     # ------------------------------------------------------------- internals
@@ -220,10 +310,15 @@ class LiftOperator(nn.Module):
     def _matmul(self, x2d: torch.Tensor, transpose: bool) -> torch.Tensor:
         """(B, cols) -> (B, rows), returned frames-last in memory (a transposed view of a
         contiguous (rows, B), like channels_last), so one operator's output feeds the next
-        with no transpose. On CPU more than 64 frames go through in blocks of 64: each is
-        staged in a contiguous (cols, 64) buffer, multiplied into a contiguous (rows, 64)
-        buffer and copied into its columns of the output (MKL runs 2-3x slower on strided
-        blocks than on these cache-sized contiguous ones)."""
+        with no transpose. On CPU the product is cut into ``torch.get_num_threads()`` parts
+        that run side by side, one thread each (see ``_workers``):
+
+        * an input of at most 8 MB (A^T of up to ~1100 frames, A of up to 128): every part
+          reads all of it frames-last (transposed first if it is not and is the smaller side)
+          and writes its own rows of the result, in pieces of at most 16 MB;
+        * a larger input: every part takes whole frames, 32 at a time staged in a contiguous
+          (cols, 32) buffer (MKL runs 2-3x slower on strided blocks), and writes its columns
+          of the result."""
         M = self._mats(x2d.device, x2d.dtype)[1 if transpose else 0]
         n = x2d.shape[0]
         if n == 1:
@@ -232,20 +327,23 @@ class LiftOperator(nn.Module):
             return torch.sparse.mm(M, x2d.t()).t()
         rows, cols = M.shape
         out = _output_block(rows, n, x2d.dtype)
-        frames_last = x2d.t().is_contiguous()
-        if n <= _FRAME_BLOCK:                      # one block: straight in and out
-            src = x2d.t() if frames_last else _frames_last(x2d, x2d.new_empty(cols, n))
-            return torch.mm(M, src, out=out).t()
-        src, dst = x2d.new_empty(cols * _FRAME_BLOCK), x2d.new_empty(rows * _FRAME_BLOCK)
-        for i in range(0, n, _FRAME_BLOCK):
-            k = min(_FRAME_BLOCK, n - i)
-            block, into = src[:cols * k].view(cols, k), dst[:rows * k].view(rows, k)
-            if frames_last:
-                block.copy_(x2d[i:i + k].t())
-            else:
-                _frames_last(x2d[i:i + k], block)
-            torch.mm(M, block, out=into)
-            out[:, i:i + k].copy_(into)
+        parts = 1 if getattr(_thread, "worker", False) else max(1, torch.get_num_threads())
+        src = x2d.t()                              # (cols, n)
+        if cols * n * x2d.element_size() <= _SHARED_INPUT_BYTES and (src.is_contiguous() or cols < rows):
+            src = src.contiguous()                 # a 2-D transpose copy if frames-first
+            per_part = -(-rows * n * x2d.element_size() // (parts * _PIECE_BYTES))
+            key = (x2d.dtype, transpose, parts * per_part)
+            if key not in self._row_parts:
+                self._row_parts[key] = _row_parts(M, parts * per_part)
+            pieces = self._row_parts[key]
+            _run([partial(_products, pieces[i:i + per_part], src, out) for i in range(0, len(pieces), per_part)])
+        else:
+            def frames(lo: int, hi: int) -> None:
+                for i in range(lo, hi, _FRAME_BLOCK):
+                    k = min(_FRAME_BLOCK, hi - i)
+                    block = _staging(cols * k, x2d.dtype).view(cols, k).copy_(src[:, i:i + k])
+                    torch.mm(M, block, out=out[:, i:i + k])
+            _run([partial(frames, lo, hi) for lo, hi in _split(n, parts, _FRAME_BLOCK)])
         return out.t()
 
     def _check(self, x: torch.Tensor, tail: tuple[int, ...], what: str) -> torch.Tensor:

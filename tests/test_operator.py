@@ -249,3 +249,68 @@ def test_bad_inputs():
     with pytest.raises(TypeError, match="needs a LiftGeometry"):
         LiftOperator({"image_size": 16})
     assert op.A(torch.ones(16, 16, dtype=torch.int64)).dtype == torch.float32
+
+
+@pytest.mark.parametrize("layout", ["frames_first", "frames_last"])
+@pytest.mark.parametrize("frames", [2, 70, 1100])   # rows cut / frames cut (A of 70 at N=64, A^T of 1100)
+def test_parallel_parts_give_the_same_product_at_any_thread_count(layout, frames, monkeypatch):
+    """The CPU product cut into parts (rows or frames, one per thread, rows in several pieces)
+    gives M @ x, bit for bit the same at 1, 2 and 3 threads."""
+    from lift_dl import operator
+    monkeypatch.setattr(operator, "_PIECE_BYTES", 256 << 10)        # several row pieces per part
+    monkeypatch.setattr(operator, "_SHARED_INPUT_BYTES", 1 << 20)   # both paths at small sizes
+    g = LiftGeometry.preset("lift7_limited", image_size=32)
+    op = LiftOperator(g)
+    base = torch.rand(frames, 1024, dtype=torch.float64)
+    x2d = base if layout == "frames_first" else base.t().contiguous().t()
+    y2d = torch.rand(frames, 7 * g.n_bins, dtype=torch.float64)
+    y2d = y2d if layout == "frames_first" else y2d.t().contiguous().t()
+    threads = torch.get_num_threads()
+    results = []
+    try:
+        for t in (1, 2, 3):
+            torch.set_num_threads(t)
+            results.append((op.A(x2d.reshape(frames, 32, 32)), op.A_adjoint(y2d.reshape(frames, 7, g.n_bins))))
+            assert torch.get_num_threads() == t
+    finally:
+        torch.set_num_threads(threads)
+    a, at = results[0]
+    np.testing.assert_allclose(a.reshape(frames, -1).numpy(), (op.matrix @ x2d.numpy().T).T, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(at.reshape(frames, -1).numpy(), (op.matrix.T @ y2d.numpy().T).T, rtol=1e-12, atol=1e-12)
+    for a2, at2 in results[1:]:
+        assert torch.equal(a2, a) and torch.equal(at2, at)
+        assert a2.reshape(frames, -1).t().is_contiguous() and at2.reshape(frames, -1).t().is_contiguous()
+
+
+def test_parallel_parts_keep_thread_settings_modes_and_fork():
+    """The worker threads leave the caller's thread count (and new threads' default) as it
+    was, follow inference mode, and a forked child makes its own pool (the parent's threads
+    are not in it) instead of waiting on it forever."""
+    import multiprocessing
+    import threading
+    g = LiftGeometry.preset("lift7_limited", image_size=16)
+    op = LiftOperator(g)
+    x = torch.rand(40, 16, 16)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        y = op.A(x)
+        assert torch.get_num_threads() == 2
+        seen = []
+        t = threading.Thread(target=lambda: seen.append(torch.get_num_threads()))
+        t.start()
+        t.join()
+        assert seen == [2]
+        with torch.inference_mode():
+            yi = op.A(x)
+        assert yi.is_inference() and torch.equal(yi, y)
+        with multiprocessing.get_context("fork").Pool(1) as pool:
+            child = pool.apply_async(_child_product, (g, x)).get(timeout=60)
+        np.testing.assert_array_equal(child, y.numpy())
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _child_product(g, x):
+    torch.set_num_threads(2)
+    return LiftOperator(g).A(x).numpy().copy()   # a tensor would travel through torch's shared memory
