@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import time
 
 import numpy as np
@@ -21,28 +22,36 @@ from .geometry import LiftGeometry
 from .operator import LiftOperator
 
 
-def best_time(fn, repeat: int):
-    """``(fn()'s last output, the best of repeat wall-clock seconds)``: other load on the
-    machine only ever adds time."""
-    best, out = float("inf"), None
+def best_times(fn, repeat: int):
+    """``(fn()'s last output, the best of repeat wall-clock seconds, the best of repeat CPU
+    seconds of this process, all its threads)``: other load on the machine only ever adds time."""
+    wall = cpu = float("inf")
+    out = None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return out, best
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
+    return out, wall, cpu
 
 
-def _per_frame(fn, frames: int, repeat: int = 3) -> float:
+def best_time(fn, repeat: int):
+    """``(fn()'s last output, the best of repeat wall-clock seconds)``."""
+    return best_times(fn, repeat)[:2]
+
+
+def _per_frame(fn, frames: int, repeat: int = 3, cpu: bool = False):
     """Best-of-``repeat`` seconds per frame of ``fn()`` (after one warm-up call) that
-    handles ``frames`` frames."""
+    handles ``frames`` frames; with ``cpu``, ``(wall, CPU)`` seconds per frame."""
     fn()
-    return best_time(fn, repeat)[1] / frames
+    _, wall, cpu_s = best_times(fn, repeat)
+    return (wall / frames, cpu_s / frames) if cpu else wall / frames
 
 
 def bench_operator(image_size: int = 128, preset: str = "lift7_limited",
                    frames=(1, 64, 1000), skimage_frames: int = 20, repeat: int = 5) -> list[dict]:
-    """Rows of {T, ours_A_us, ours_AT_us, skimage_radon_us, skimage_iradon_us, ratio}; every
-    figure is the best of ``repeat`` timed calls."""
+    """Rows of {T, ours_A_us, ours_AT_us, ours_cpu_us, skimage_radon_us, skimage_iradon_us,
+    ratio}; every figure is the best of ``repeat`` timed calls (``ours_cpu_us``: CPU time of
+    A + A^T per frame, all threads)."""
     from skimage.transform import iradon, radon
 
     g = LiftGeometry.preset(preset, image_size=image_size)
@@ -60,9 +69,10 @@ def bench_operator(image_size: int = 128, preset: str = "lift7_limited",
     for T in frames:
         x = torch.rand(T, image_size, image_size)
         y = op.A(x)
-        a = _per_frame(lambda: op.A(x), T, repeat)
-        at = _per_frame(lambda: op.A_adjoint(y), T, repeat)
-        rows.append(dict(T=T, ours_A_us=a * 1e6, ours_AT_us=at * 1e6, skimage_radon_us=sk_a * 1e6,
+        a, a_cpu = _per_frame(lambda: op.A(x), T, repeat, cpu=True)
+        at, at_cpu = _per_frame(lambda: op.A_adjoint(y), T, repeat, cpu=True)
+        rows.append(dict(T=T, ours_A_us=a * 1e6, ours_AT_us=at * 1e6, ours_cpu_us=(a_cpu + at_cpu) * 1e6,
+                         skimage_radon_us=sk_a * 1e6,
                          skimage_iradon_us=sk_at * 1e6, ratio=(sk_a + sk_at) / (a + at)))
     return rows
 
@@ -183,12 +193,14 @@ def main(argv: list[str]) -> int:
     if args.what == "operator":
         print(f"LIFT operator, N={args.image_size}, 7 views over [-45, 45] deg, "
               f"{torch.get_num_threads()} threads (per-frame times, microseconds;")
-        print("inputs frames-first as a user passes them, outputs frames-last in memory; best of 5)")
-        print(f"{'T':>6} {'A':>9} {'A^T':>9} {'A+A^T':>9} | {'sk radon':>9} {'sk iradon':>9} | {'ratio':>6}")
+        print("inputs frames-first as a user passes them, outputs frames-last in memory; best of 5;")
+        print(f"CPU: process CPU time of A + A^T, all threads; load average {os.getloadavg()[0]:.2f} at start)")
+        print(f"{'T':>6} {'A':>9} {'A^T':>9} {'A+A^T':>9} {'CPU':>9} | {'sk radon':>9} {'sk iradon':>9} | {'ratio':>6}")
         for r in bench_operator(args.image_size, frames=(1, 64, args.frames)):
             print(f"{r['T']:>6} {r['ours_A_us']:9.1f} {r['ours_AT_us']:9.1f} "
-                  f"{r['ours_A_us'] + r['ours_AT_us']:9.1f} | {r['skimage_radon_us']:9.1f} "
+                  f"{r['ours_A_us'] + r['ours_AT_us']:9.1f} {r['ours_cpu_us']:9.1f} | {r['skimage_radon_us']:9.1f} "
                   f"{r['skimage_iradon_us']:9.1f} | {r['ratio']:5.1f}x")
+        print(f"load average {os.getloadavg()[0]:.2f} at the end")
         return 0
     if args.what == "inference":
         r = bench_inference(args.image_size, args.frames, checkpoints=args.checkpoint,
