@@ -313,9 +313,10 @@ class LiftOperator(nn.Module):
         with no transpose. On CPU the product is cut into ``torch.get_num_threads()`` parts
         that run side by side, one thread each (see ``_workers``):
 
-        * an input of at most 8 MB (A^T of up to ~1100 frames, A of up to 128): every part
-          reads all of it frames-last (transposed first if it is not and is the smaller side)
-          and writes its own rows of the result, in pieces of at most 16 MB;
+        * an input of at most 8 MB, frames-last or the smaller side (at N=128: A^T of up to
+          1150 frames, A of up to 128 frames-last): every part reads all of it frames-last
+          (after one 2-D transpose copy if it is frames-first) and writes its own rows of
+          the result, in pieces of at most 16 MB;
         * a larger input: every part takes whole frames, 32 at a time staged in a contiguous
           (cols, 32) buffer (MKL runs 2-3x slower on strided blocks), and writes its columns
           of the result."""
