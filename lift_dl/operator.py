@@ -152,6 +152,7 @@ def _workers(threads: int) -> ThreadPoolExecutor:
 
             def start():
                 _thread.worker = True
+                torch.get_num_threads()       # torch's once-per-thread set-up first (it would undo the next)
                 torch.set_num_threads(1)      # this thread's OpenMP and MKL only ...
                 ready.wait()
             pool = ThreadPoolExecutor(threads, thread_name_prefix="lift-operator")

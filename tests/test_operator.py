@@ -296,6 +296,8 @@ def test_parallel_parts_keep_thread_settings_modes_and_fork():
         torch.set_num_threads(2)
         y = op.A(x)
         assert torch.get_num_threads() == 2
+        from lift_dl.operator import _workers     # its threads run one OpenMP / MKL thread each
+        assert [f.result() for f in [_workers(2).submit(torch.get_num_threads) for _ in range(4)]] == [1] * 4
         seen = []
         t = threading.Thread(target=lambda: seen.append(torch.get_num_threads()))
         t.start()
