@@ -16,7 +16,9 @@ Two evaluation paths hold the same numbers:
   (..., N, N), the frame index innermost), which is the layout the sparse product reads
   and writes fastest, so A^T of an A (and A of an A^T) reads its input without a copy.
   Such a result is not ``contiguous()``; ``reshape`` works, ``view`` may not. Results
-  above 32 MB reuse memory that earlier results released (see ``_output_block``);
+  above 32 MB reuse memory that earlier results released (see ``_output_block``). On CPU
+  a batched product runs in one part per torch thread on a pool of worker threads with
+  one MKL thread each (see ``LiftOperator._matmul``);
 * a block-dense tiled transpose (``A_adjoint_dense``, :class:`TiledAdjoint`): every
   8 x 8 image tile reads only a short window of consecutive bins per view, so A^T is
   one gather of those windows and one batched matmul per tile. It uses gather, matmul
