@@ -316,3 +316,13 @@ def test_parallel_parts_keep_thread_settings_modes_and_fork():
 def _child_product(g, x):
     torch.set_num_threads(2)
     return LiftOperator(g).A(x).numpy().copy()   # a tensor would travel through torch's shared memory
+
+
+def test_bench_operator_rows_hold_wall_and_cpu_times():
+    from lift_dl.bench import bench_operator
+    rows = bench_operator(image_size=16, frames=(1, 5), skimage_frames=2, repeat=2)
+    assert [r["T"] for r in rows] == [1, 5]
+    for r in rows:
+        assert r["ours_A_us"] > 0 and r["ours_AT_us"] > 0 and r["ours_cpu_us"] > 0
+        assert r["ratio"] == pytest.approx((r["skimage_radon_us"] + r["skimage_iradon_us"])
+                                           / (r["ours_A_us"] + r["ours_AT_us"]))
