@@ -45,6 +45,7 @@ from .geometry import LiftGeometry
 
 _FRAME_BLOCK = 32  # frames per staged block of a large CPU input (the product reads it ~20 times)
 _SHARED_INPUT_BYTES = 8 << 20  # CPU inputs up to this size are read whole by every worker (cache-resident)
+_PARALLEL_FRAMES = 64  # fewer frames run on the calling thread (FISTA's 32-frame blocks: hand-offs cost more)
 _PIECE_BYTES = 16 << 20  # at most this much result per sparse product call (MKL slows 1.8x above 32 MB)
 _POOLED_BYTES = 32 << 20  # outputs this large reuse freed blocks (glibc unmaps them on free)
 _SPARE_BYTES = 256 << 20  # at most this much freed output memory is kept for reuse
@@ -313,8 +314,10 @@ class LiftOperator(nn.Module):
     def _matmul(self, x2d: torch.Tensor, transpose: bool) -> torch.Tensor:
         """(B, cols) -> (B, rows), returned frames-last in memory (a transposed view of a
         contiguous (rows, B), like channels_last), so one operator's output feeds the next
-        with no transpose. On CPU the product is cut into ``torch.get_num_threads()`` parts
-        that run side by side, one thread each (see ``_workers``):
+        with no transpose. On CPU a product of 64 frames or more is cut into
+        ``torch.get_num_threads()`` parts that run side by side, one thread each (see
+        ``_workers``); fewer frames (FISTA's 32-frame blocks) run here, where hand-offs to the
+        workers would cost more than they save on a loaded machine. Either way:
 
         * an input of at most 8 MB, frames-last or the smaller side (at N=128: A^T of up to
           1150 frames, A of up to 128 frames-last): every part reads all of it frames-last
@@ -331,7 +334,7 @@ class LiftOperator(nn.Module):
             return torch.sparse.mm(M, x2d.t()).t()
         rows, cols = M.shape
         out = _output_block(rows, n, x2d.dtype)
-        parts = 1 if getattr(_thread, "worker", False) else max(1, torch.get_num_threads())
+        parts = 1 if getattr(_thread, "worker", False) or n < _PARALLEL_FRAMES else max(1, torch.get_num_threads())
         src = x2d.t()                              # (cols, n)
         if cols * n * x2d.element_size() <= _SHARED_INPUT_BYTES and (src.is_contiguous() or cols < rows):
             src = src.contiguous()                 # a 2-D transpose copy if frames-first

@@ -259,6 +259,7 @@ def test_parallel_parts_give_the_same_product_at_any_thread_count(layout, frames
     from lift_dl import operator
     monkeypatch.setattr(operator, "_PIECE_BYTES", 256 << 10)        # several row pieces per part
     monkeypatch.setattr(operator, "_SHARED_INPUT_BYTES", 1 << 20)   # both paths at small sizes
+    monkeypatch.setattr(operator, "_PARALLEL_FRAMES", 2)            # in parts from 2 frames on
     g = LiftGeometry.preset("lift7_limited", image_size=32)
     op = LiftOperator(g)
     base = torch.rand(frames, 1024, dtype=torch.float64)
@@ -290,7 +291,7 @@ def test_parallel_parts_keep_thread_settings_modes_and_fork():
     import threading
     g = LiftGeometry.preset("lift7_limited", image_size=16)
     op = LiftOperator(g)
-    x = torch.rand(40, 16, 16)
+    x = torch.rand(70, 16, 16)                     # at least 64 frames: in parts
     threads = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
