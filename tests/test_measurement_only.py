@@ -17,6 +17,7 @@ from lift_dl.data.measured import load_measurements, write_measurements_h5
 from lift_dl.geometry import LiftGeometry, disc_support
 from lift_dl.operator import LiftOperator
 from lift_dl.train import run
+from lift_dl.train.evaluation import missing_wedge
 from lift_dl.train.losses import MeasurementOnlyLoss, random_transform
 
 from test_train import make_cfg
@@ -51,6 +52,40 @@ def test_loss_is_zero_for_an_exact_inverse_and_ei_sees_the_wedge():
     assert parts["mc"] < 1e-20 and parts["ei"] > 1e-3
     _, worse = MeasurementOnlyLoss(full, NoiseModel(None), opts)(lambda y: 1.2 * pinv_net(full)(y), full.A(x))
     assert worse["mc"] > 1e-4
+    # the same with the wedge-targeted transforms, mirrors and several transforms per frame
+    more = {**opts, "rotation": "quarter", "angle_spread": 10.0, "mirror": True, "ei_transforms": 3}
+    total, parts = MeasurementOnlyLoss(full, NoiseModel(None), more)(pinv_net(full), full.A(x))
+    assert total < 1e-20 and parts["ei"] < 1e-20
+    _, parts = MeasurementOnlyLoss(lim, NoiseModel(None), more)(pinv_net(lim), lim.A(disc_images(12)))
+    assert parts["ei"] > 1e-3
+
+
+def test_quarter_rotations_are_right_angles_that_carry_the_wedge_into_view():
+    n = 32
+    x = torch.randn(6, n, n, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    quarter = lambda x, mirror: random_transform(x, torch.Generator().manual_seed(1), 0, None,  # noqa: E731
+                                                 "quarter", 0.0, mirror)
+    right = lambda t, x: min(float((t - torch.rot90(x, k, (0, 1))).abs().max()) for k in (1, -1))  # noqa: E731
+    t = quarter(x, False)
+    assert max(right(t[i], x[i]) for i in range(6)) < 1e-5      # exact: pixel centres land on pixel centres
+    t = quarter(x, True)
+    errs = [min(right(t[i], x[i]), right(t[i], x[i].flip(-1))) for i in range(6)]
+    assert max(errs) < 1e-5 and sum(right(t[i], x[i]) > 1e-3 for i in range(6)) > 0   # some frames mirrored
+    # a smooth image whose spectrum lies in the missing wedge: the camera barely sees it, its
+    # quarter-rotated copy it sees about as well as an image of the views' cone
+    g = LiftGeometry.preset("lift7_limited", image_size=n)
+    op, wedge = LiftOperator(g), missing_wedge(g)
+    k = torch.fft.fftfreq(n, dtype=torch.float64)
+    low = k[:, None] ** 2 + k[None, :] ** 2 < 0.15 ** 2
+    xw = torch.fft.ifft2(torch.fft.fft2(x) * (wedge & low)).real
+    seen = lambda z: op.A(z).flatten(1).norm(dim=1) / z.flatten(1).norm(dim=1)  # noqa: E731
+    assert bool((seen(quarter(xw, True)) > 2 * seen(xw)).all())
+    with pytest.raises(ValueError, match="rotation must be one of"):
+        MeasurementOnlyLoss(op, NoiseModel(None), {"rotation": "right"})
+    with pytest.raises(ValueError, match="angle_spread must be in"):
+        MeasurementOnlyLoss(op, NoiseModel(None), {"angle_spread": 120})
+    with pytest.raises(ValueError, match="ei_transforms must be an integer"):
+        MeasurementOnlyLoss(op, NoiseModel(None), {"ei_transforms": 0})
 
 
 def test_transforms_keep_the_disc_and_detach_changes_only_the_gradient():

@@ -22,3 +22,7 @@ measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus
   r2r_alpha: 0.15               # r2r: the input's noise variance grows by 1 / (1 - r2r_alpha)
   ei_detach: true               # no gradient through T f(y) in the equivariance term (false: through it too)
   support: disc                 # T f(y) cut to the inscribed disc the lenslets see (none: the whole square)
+  rotation: any                 # any: uniform angle; quarter: +-90 deg + U(-angle_spread, angle_spread), wedge onto cone
+  angle_spread: 45.0            # rotation=quarter: largest offset from +-90 deg
+  mirror: false                 # half the transforms also mirror left-right (cone and wedge map to themselves)
+  ei_transforms: 1              # transforms of every frame per step (EI batch = ei_transforms x batch)

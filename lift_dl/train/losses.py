@@ -38,21 +38,37 @@ from ..operator import LiftOperator
 LOSSES = ("supervised", "measurement_only")
 #: The options and their plain defaults (configs/trainer/default.yaml sets the recommended ones).
 OPTIONS = {"mc_weight": 1.0, "ei_weight": 1.0, "poisson_weight": 0.0, "max_shift": 8, "ei_noise": True,
-           "noise_aware": "none", "r2r_alpha": 0.15, "ei_detach": False, "support": "none"}
+           "noise_aware": "none", "r2r_alpha": 0.15, "ei_detach": False, "support": "none",
+           "rotation": "any", "angle_spread": 45.0, "mirror": False, "ei_transforms": 1}
 NOISE_AWARE = ("none", "r2r")
 SUPPORTS = ("none", "disc")
+ROTATIONS = ("any", "quarter")
 
 
 def random_transform(x: torch.Tensor, generator: torch.Generator, max_shift: float,
-                     support: torch.Tensor | None = None) -> torch.Tensor:
-    """Each frame of ``x`` (M, N, N) rotated by a uniform angle about the centre and shifted
-    by up to ``max_shift`` pixels in x and y (bilinear, zeros outside), then multiplied by
-    ``support`` (N, N) when given. Differentiable in ``x``."""
+                     support: torch.Tensor | None = None, rotation: str = "any", spread_deg: float = 45.0,
+                     mirror: bool = False) -> torch.Tensor:
+    """Each frame of ``x`` (M, N, N) rotated about the centre and shifted by up to ``max_shift``
+    pixels in x and y (bilinear, zeros outside), then multiplied by ``support`` (N, N) when
+    given. Differentiable in ``x``.
+
+    ``rotation="any"``: a uniform angle in [0, 360) deg; ``"quarter"``: +-90 deg plus a uniform
+    offset in [-spread_deg, spread_deg], the rotations that carry a missing wedge centred 90 deg
+    from the views' cone onto the cone (and the cone onto the wedge). ``mirror``: half the frames
+    are also mirrored left-right first (a reflection maps the cone and the wedge onto themselves).
+    """
     m, n = x.shape[0], x.shape[-1]
     angle = torch.rand(m, generator=generator, dtype=torch.float64) * (2 * math.pi)
     shift = (torch.rand(m, 2, generator=generator, dtype=torch.float64) * 2 - 1) * (2 * max_shift / n)
+    if rotation == "quarter":   # the uniform draw above decides the sign, a second one the offset
+        offset = (torch.rand(m, generator=generator, dtype=torch.float64) * 2 - 1) * math.radians(spread_deg)
+        angle = torch.where(angle < math.pi, 0.5 * math.pi, -0.5 * math.pi) + offset
     cos, sin = torch.cos(angle), torch.sin(angle)
-    theta = torch.stack([torch.stack([cos, -sin, shift[:, 0]], -1), torch.stack([sin, cos, shift[:, 1]], -1)], 1)
+    flip = torch.ones(m, dtype=torch.float64)
+    if mirror:
+        flip = torch.where(torch.rand(m, generator=generator, dtype=torch.float64) < 0.5, -1.0, 1.0)
+    theta = torch.stack([torch.stack([cos * flip, -sin, shift[:, 0]], -1),
+                         torch.stack([sin * flip, cos, shift[:, 1]], -1)], 1)
     grid = nn.functional.affine_grid(theta.to(x.dtype).to(x.device), (m, 1, n, n), align_corners=False)
     out = nn.functional.grid_sample(x[:, None], grid, mode="bilinear", padding_mode="zeros",
                                     align_corners=False)[:, 0]
@@ -69,7 +85,13 @@ def _check_options(opts: Mapping[str, Any]) -> None:
             raise ValueError(f"trainer.measurement.{k} must be a finite number >= 0, got {opts[k]!r}")
     if not (isinstance(opts["r2r_alpha"], (int, float)) and 0 < opts["r2r_alpha"] < 1):
         raise ValueError(f"trainer.measurement.r2r_alpha must be in (0, 1), got {opts['r2r_alpha']!r}")
-    for k, known in (("noise_aware", NOISE_AWARE), ("support", SUPPORTS)):
+    if not (isinstance(opts["angle_spread"], (int, float)) and 0 <= opts["angle_spread"] <= 90):
+        raise ValueError(f"trainer.measurement.angle_spread must be in [0, 90] deg, got {opts['angle_spread']!r}")
+    if isinstance(opts["ei_transforms"], bool) or not isinstance(opts["ei_transforms"], int) or opts["ei_transforms"] < 1:
+        raise ValueError(f"trainer.measurement.ei_transforms must be an integer >= 1, got {opts['ei_transforms']!r}")
+    if not isinstance(opts["mirror"], bool):
+        raise ValueError(f"trainer.measurement.mirror must be true or false, got {opts['mirror']!r}")
+    for k, known in (("noise_aware", NOISE_AWARE), ("support", SUPPORTS), ("rotation", ROTATIONS)):
         if opts[k] not in known:
             raise ValueError(f"trainer.measurement.{k} must be one of {known}, got {opts[k]!r}")
 
@@ -132,8 +154,10 @@ class MeasurementOnlyLoss:
         ax1 = self.op.A(x1)
         parts = {"mc": nn.functional.mse_loss(ax1 * g, y_target * g)}
         if o["ei_weight"] > 0:
-            x2 = random_transform(x1.detach() if o["ei_detach"] else x1, self.generator, float(o["max_shift"]),
-                                  None if self.support is None else self.support.to(x1))
+            x2 = random_transform((x1.detach() if o["ei_detach"] else x1).repeat(o["ei_transforms"], 1, 1),
+                                  self.generator, float(o["max_shift"]),
+                                  None if self.support is None else self.support.to(x1), o["rotation"],
+                                  float(o["angle_spread"]), o["mirror"])
             y2 = self.op.A(x2)
             if o["ei_noise"] and not self.noise.noiseless:
                 y2 = y2 + (self.noise.apply(y2.detach().cpu().double(), self.generator).to(y2) - y2.detach())
