@@ -18,7 +18,8 @@ from lift_dl.geometry import LiftGeometry, disc_support
 from lift_dl.operator import LiftOperator
 from lift_dl.train import run
 from lift_dl.train.evaluation import missing_wedge
-from lift_dl.train.losses import MeasurementOnlyLoss, random_transform
+from lift_dl.recon.regularizers import tv_norm
+from lift_dl.train.losses import MeasurementOnlyLoss, random_transform, tv_penalty
 
 from test_train import make_cfg
 
@@ -105,6 +106,27 @@ def test_transforms_keep_the_disc_and_detach_changes_only_the_gradient():
         grads.append(torch.autograd.grad(value, w)[0])
         values.append(float(value.detach()))
     assert values[0] == pytest.approx(values[1], rel=1e-12) and not torch.isclose(grads[0], grads[1])
+
+
+def test_tv_term_is_the_images_tv_at_the_datas_level():
+    n = 16
+    x = disc_images(n, 3)
+    level = torch.tensor([0.5, 1.0, 2.0], dtype=torch.float64)
+    want = (level * tv_norm(x) / n ** 2).mean()
+    assert float(tv_penalty(x, level, eps=1e-9)) == pytest.approx(float(want), rel=1e-6)
+    assert float(tv_penalty(3 * x, 3 * level)) == pytest.approx(9 * float(tv_penalty(x, level)), rel=1e-12)
+    assert float(tv_penalty(torch.full((2, n, n), 0.3, dtype=torch.float64), level[:2])) == 0.0
+    full = LiftOperator(LiftGeometry.preset("lift7_full", image_size=8))
+    x = disc_images(8)
+    y = full.A(x)
+    opts = {"support": "disc", "max_shift": 1, "ei_noise": False, "tv_weight": 0.5}
+    loss = MeasurementOnlyLoss(full, NoiseModel(None), opts)
+    total, parts = loss(pinv_net(full), y)
+    level = (y * loss.data_scale).mean(dim=(-2, -1))
+    assert parts["tv"] == pytest.approx(float(tv_penalty(x, level)), rel=1e-9)
+    assert float(total) == pytest.approx(0.5 * parts["tv"], rel=1e-9)   # the exact inverse: MC = EI = 0
+    with pytest.raises(ValueError, match="tv_weight must be a finite number"):
+        MeasurementOnlyLoss(full, NoiseModel(None), {"tv_weight": -1})
 
 
 def test_r2r_pair_has_uncorrelated_noise_of_the_right_size():

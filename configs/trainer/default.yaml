@@ -25,4 +25,5 @@ measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus
   rotation: any                 # any: uniform angle; quarter: +-90 deg + U(-angle_spread, angle_spread), wedge onto cone
   angle_spread: 45.0            # rotation=quarter: largest offset from +-90 deg
   mirror: false                 # half the transforms also mirror left-right (cone and wedge map to themselves)
+  tv_weight: 0.0                # + tv_weight * level * mean |grad f(y)| (a TV prior, level = the frame's mean g y)
   ei_transforms: 1              # transforms of every frame per step (EI batch = ei_transforms x batch)

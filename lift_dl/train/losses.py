@@ -39,7 +39,8 @@ LOSSES = ("supervised", "measurement_only")
 #: The options and their plain defaults (configs/trainer/default.yaml sets the recommended ones).
 OPTIONS = {"mc_weight": 1.0, "ei_weight": 1.0, "poisson_weight": 0.0, "max_shift": 8, "ei_noise": True,
            "noise_aware": "none", "r2r_alpha": 0.15, "ei_detach": False, "support": "none",
-           "rotation": "any", "angle_spread": 45.0, "mirror": False, "ei_transforms": 1}
+           "rotation": "any", "angle_spread": 45.0, "mirror": False, "ei_transforms": 1,
+           "tv_weight": 0.0}
 NOISE_AWARE = ("none", "r2r")
 SUPPORTS = ("none", "disc")
 ROTATIONS = ("any", "quarter")
@@ -75,11 +76,24 @@ def random_transform(x: torch.Tensor, generator: torch.Generator, max_shift: flo
     return out if support is None else out * support
 
 
+def tv_penalty(x: torch.Tensor, level: torch.Tensor, eps: float = 1e-3) -> torch.Tensor:
+    """Mean over frames of ``level_i * mean |grad x_i|`` (isotropic TV, forward differences,
+    smoothed by ``eps * level_i`` so it is differentiable at flat regions), for ``x`` (M, N, N)
+    and the frames' intensity ``level`` (M,): degree 2 in the intensity, like the other terms,
+    so its weight does not depend on the data's units (as FISTA-TV's weight relative to the
+    data scale)."""
+    lv = level.clamp_min(1e-12)[:, None, None]
+    dr = nn.functional.pad(torch.diff(x, dim=-2), (0, 0, 0, 1))
+    dc = nn.functional.pad(torch.diff(x, dim=-1), (0, 1))
+    mag = (dr * dr + dc * dc + (eps * lv) ** 2).sqrt() - eps * lv
+    return (lv[:, 0, 0] * mag.flatten(1).mean(1)).mean()
+
+
 def _check_options(opts: Mapping[str, Any]) -> None:
     unknown = sorted(set(opts) - set(OPTIONS))
     if unknown:
         raise ValueError(f"unknown measurement-only option(s) {unknown}; known: {list(OPTIONS)}")
-    for k in ("mc_weight", "ei_weight", "poisson_weight", "max_shift"):
+    for k in ("mc_weight", "ei_weight", "poisson_weight", "tv_weight", "max_shift"):
         if not (isinstance(opts[k], (int, float)) and not isinstance(opts[k], bool)
                 and math.isfinite(opts[k]) and opts[k] >= 0):
             raise ValueError(f"trainer.measurement.{k} must be a finite number >= 0, got {opts[k]!r}")
@@ -168,6 +182,8 @@ class MeasurementOnlyLoss:
             rate = (ax1 * unit).clamp_min(1e-6)
             counts = (y * unit).clamp_min(0)
             parts["poisson"] = (rate - counts * torch.log(rate)).mean() / k.mean()
+        if o["tv_weight"] > 0:
+            parts["tv"] = tv_penalty(x1, (y * g).detach().mean(dim=(-2, -1)).abs())
         total = sum(o[f"{k}_weight"] * v for k, v in parts.items())
         return total, {k: float(v.detach()) for k, v in parts.items()}
 
