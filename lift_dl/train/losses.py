@@ -3,13 +3,18 @@
 The measurement-only loss (Equivariant Imaging, Chen, Tachella & Davies, ICCV 2021;
 its noise-robust form, CVPR 2022) is, for a reconstruction ``x1 = f(y1)``,
 
-    mc_weight * |g (A x1 - y2)|^2  +  ei_weight * |f(A T x1 + n) - T x1|^2  [+ poisson_weight * NLL]
+    mc_weight * |g (A x1 - y2)|^2  +  ei_weight * |f(A T x1 + n) - T x1|^2
+        [+ poisson_weight * NLL]  [+ tv_weight * level * mean |grad x1|]
 
 with ``g`` the model's fixed data scale (``A 1`` has mean ``1/g``) and ``T`` a random
-rotation (any angle) and shift of each frame, kept inside the inscribed disc the lenslets
-see (``support="disc"``). The measurements alone cannot see the missing wedge; the second
+rotation and shift of each frame, kept inside the inscribed disc the lenslets see
+(``support="disc"``). The measurements alone cannot see the missing wedge; the second
 term asks the model to reconstruct rotated copies of its own output, whose wedge lies
-elsewhere. With ``ei_noise`` the measurement of ``T x1`` gets a fresh draw ``n`` of the
+elsewhere. ``rotation="any"`` draws a uniform angle; ``"quarter"`` +-90 deg plus an offset
+up to ``angle_spread``, which carries a wedge centred 90 deg from the views' cone onto the
+cone; ``mirror`` adds left-right reflections; ``ei_transforms`` copies of every frame get
+their own transform per step. The optional TV term (``level`` the frame's mean ``g y``) is a
+hand-made prior like FISTA-TV's, on the same intensity scale as the others. With ``ei_noise`` the measurement of ``T x1`` gets a fresh draw ``n`` of the
 run's noise, as real data would. With ``ei_detach`` ``T x1`` is a fixed target (no gradient
 through it): the term then teaches the model the pseudo-pairs (A T x1 + n, T x1) and cannot be
 lowered by making ``x1`` smoother, easier to reconstruct, at the cost of the data fit.
