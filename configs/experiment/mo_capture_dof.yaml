@@ -23,6 +23,7 @@ trainer:
   max_epochs: 2
   checkpoint_every_n_steps: 50
   measurement:
+    ei_weight: 1.0       # the weight its figures (docs/learned.md) were measured with
     noise_aware: r2r
     support: disc
     max_shift: 4

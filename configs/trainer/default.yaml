@@ -13,7 +13,7 @@ initialiser_fraction: 0.0       # model=unrolled: the first int(F x steps) train
 joint_lr_ratio: 1.0             # initialiser_fraction > 0: the LR schedule restarts for the whole model at this x lr
 measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus equivariance to rotations/shifts
   mc_weight: 10.0               # |g (A f(y) - y)|^2, g = 1 / mean(A 1) (README: 1 let the EI term win over the data)
-  ei_weight: 1.0                # |f(A T f(y)) - T f(y)|^2, T a random rotation and shift
+  ei_weight: 5.0                # |f(A T f(y)) - T f(y)|^2, T a random rotation and shift (docs/learned.md: 5 > 1, 20)
   poisson_weight: 0.0           # Poisson negative log-likelihood of the photon counts (needs noise.photons)
   max_shift: 8                  # largest shift of T, pixels
   ei_noise: true                # the measurement of T f(y) gets a fresh draw of the run's noise
