@@ -13,7 +13,7 @@ initialiser_fraction: 0.0       # model=unrolled: the first int(F x steps) train
 joint_lr_ratio: 1.0             # initialiser_fraction > 0: the LR schedule restarts for the whole model at this x lr
 measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus equivariance to rotations/shifts
   mc_weight: 10.0               # |g (A f(y) - y)|^2, g = 1 / mean(A 1) (README: 1 let the EI term win over the data)
-  ei_weight: 1.0                # |f(A T f(y)) - T f(y)|^2, T a random rotation and shift
+  ei_weight: 5.0                # |f(A T f(y)) - T f(y)|^2, T a random rotation and shift (docs/learned.md: 5 > 1, 20)
   poisson_weight: 0.0           # Poisson negative log-likelihood of the photon counts (needs noise.photons)
   max_shift: 8                  # largest shift of T, pixels
   ei_noise: true                # the measurement of T f(y) gets a fresh draw of the run's noise
@@ -22,3 +22,8 @@ measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus
   r2r_alpha: 0.15               # r2r: the input's noise variance grows by 1 / (1 - r2r_alpha)
   ei_detach: true               # no gradient through T f(y) in the equivariance term (false: through it too)
   support: disc                 # T f(y) cut to the inscribed disc the lenslets see (none: the whole square)
+  rotation: any                 # any: uniform angle; quarter: +-90 deg + U(-angle_spread, angle_spread), wedge onto cone
+  angle_spread: 45.0            # rotation=quarter: largest offset from +-90 deg
+  mirror: false                 # half the transforms also mirror left-right (cone and wedge map to themselves)
+  tv_weight: 0.0                # + tv_weight * level * mean |grad f(y)| (a TV prior, level = the frame's mean g y)
+  ei_transforms: 1              # transforms of every frame per step (EI batch = ei_transforms x batch)
