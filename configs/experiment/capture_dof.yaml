@@ -4,8 +4,11 @@
 #   python export/export_onnx.py checkpoint=RUN/checkpoints/best.ckpt output=RUN/dof.onnx
 #   lift reconstruct --input CAPTURE.mat --calibration Calib_Res.mat --method onnx --model RUN/dof.onnx --output cube.h5
 # Pairs are rendered on the fly through the calibrated camera (its masks and sensor
-# sampling) with the noise estimated from its captures. The schedule (30,000 pairs) is
-# sized for about 20 min on a 2-core CPU; on a GPU raise data.n_train and
+# sampling) with the noise estimated from its captures. The schedule (96,000 fresh pairs,
+# 6,000 steps) took 1,080 CPU-s at threads=1 (44 min wall at load 5-10); scaled from the
+# 30,000-pair run's 202 s on 2 quiet cores, about 11 min there. Held-out split: DANN
+# 33.39 dB / 0.869 against tuned FISTA-TV 30.54 / 0.751 (+2.85 dB; the 30,000-pair,
+# mc_weight 1 recipe: 31.66 / 0.851, +1.12). On a GPU raise data.n_train and
 # trainer.max_epochs (e.g. data.n_train=50000 trainer.max_epochs=20).
 defaults:
   - override /camera: capture_dof
@@ -17,7 +20,7 @@ model:
   unet:
     base_width: 16       # 32 ran 1.8x slower per frame in onnxruntime (27 vs 15 ms under load 17)
 data:
-  n_train: 5000         # fresh pairs per epoch
+  n_train: 16000        # fresh pairs per epoch (was 5,000)
   n_val: 64
   n_test: 100
   batch_size: 16
@@ -25,7 +28,8 @@ data:
 trainer:
   max_epochs: 6
   checkpoint_every_n_steps: 100
-  mc_weight: 1.0         # + |g A (f(y) - x)|^2: the output must explain its data (README captures)
+  mc_weight: 0.0         # no |g A (f(y) - x)|^2 term: 1.0 cost 0.6 dB at 8,000 pairs and did not lower
+                         # the captures' residual (helix 1.36x, straight fibre 1.55x FISTA's without it)
   image_loss: frame_db   # mean per-frame dB error (-PSNR): sparse frames count as much as dense ones
 optim:
   optimizer:
