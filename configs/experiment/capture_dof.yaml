@@ -28,8 +28,9 @@ data:
 trainer:
   max_epochs: 6
   checkpoint_every_n_steps: 100
-  mc_weight: 0.0         # no |g A (f(y) - x)|^2 term: 1.0 cost 0.6 dB at 8,000 pairs and did not lower
-                         # the captures' residual (helix 1.36x, straight fibre 1.55x FISTA's without it)
+  mc_weight: 0.0         # no |g A (f(y) - x)|^2 term: 1.0 cost 0.6 dB at 8,000 pairs, and the captures'
+                         # residual is no higher without it (helix / straight fibre 1.36x / 1.55x FISTA's;
+                         # the 30,000-pair model with it 1.37x / 1.59x)
   image_loss: frame_db   # mean per-frame dB error (-PSNR): sparse frames count as much as dense ones
 optim:
   optimizer:
