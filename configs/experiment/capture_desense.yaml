@@ -4,8 +4,11 @@
 #   python export/export_onnx.py checkpoint=RUN/checkpoints/best.ckpt output=RUN/desense.onnx
 #   lift reconstruct --input CAPTURE.mat --calibration Calib_Res.mat --method onnx --model RUN/desense.onnx --output cube.h5
 # Pairs are rendered on the fly through the calibrated camera (its masks and sensor
-# sampling) with the noise estimated from its captures. The schedule (30,000 pairs) is
-# sized for about 20 min on a 2-core CPU; on a GPU raise data.n_train and
+# sampling) with the noise estimated from its captures. The schedule (96,000 fresh pairs,
+# 6,000 steps, as experiment=capture_dof) took 1,065 CPU-s at threads=1 (34 min wall at load
+# 2-10); about 11 min on 2 quiet cores (see capture_dof). Held-out split: DANN 34.16 dB / 0.879
+# against tuned FISTA-TV 31.65 / 0.825 (+2.51 dB; the 30,000-pair, mc_weight 1 recipe: 32.40 /
+# 0.861, +0.75). On a GPU raise data.n_train and
 # trainer.max_epochs (e.g. data.n_train=50000 trainer.max_epochs=20).
 defaults:
   - override /camera: capture_desense
@@ -17,7 +20,7 @@ model:
   unet:
     base_width: 16       # 32 ran 1.8x slower per frame in onnxruntime (27 vs 15 ms under load 17)
 data:
-  n_train: 5000         # fresh pairs per epoch
+  n_train: 16000        # fresh pairs per epoch (was 5,000), as experiment=capture_dof
   n_val: 64
   n_test: 100
   batch_size: 16
@@ -25,7 +28,7 @@ data:
 trainer:
   max_epochs: 6
   checkpoint_every_n_steps: 100
-  mc_weight: 1.0         # + |g A (f(y) - x)|^2, as experiment=capture_dof
+  mc_weight: 0.0         # no consistency term, as experiment=capture_dof
   image_loss: frame_db   # mean per-frame dB error (-PSNR), as experiment=capture_dof
 optim:
   optimizer:
