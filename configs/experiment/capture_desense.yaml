@@ -6,7 +6,7 @@
 # Pairs are rendered on the fly through the calibrated camera (its masks and sensor
 # sampling) with the noise estimated from its captures. The schedule (96,000 fresh pairs,
 # 6,000 steps, as experiment=capture_dof) took 1,065 CPU-s at threads=1 (34 min wall at load
-# 2-10); about 11 min on 2 quiet cores (see capture_dof). Held-out split: DANN 34.16 dB / 0.879
+# 2-10); about 16-17 min on 2 quiet cores (see capture_dof). Held-out split: DANN 34.16 dB / 0.879
 # against tuned FISTA-TV 31.65 / 0.825 (+2.51 dB; the 30,000-pair, mc_weight 1 recipe: 32.40 /
 # 0.861, +0.75). On a GPU raise data.n_train and
 # trainer.max_epochs (e.g. data.n_train=50000 trainer.max_epochs=20).

@@ -5,8 +5,8 @@
 #   lift reconstruct --input CAPTURE.mat --calibration Calib_Res.mat --method onnx --model RUN/dof.onnx --output cube.h5
 # Pairs are rendered on the fly through the calibrated camera (its masks and sensor
 # sampling) with the noise estimated from its captures. The schedule (96,000 fresh pairs,
-# 6,000 steps) took 1,080 CPU-s at threads=1 (44 min wall at load 5-10); scaled from the
-# 30,000-pair run's 202 s on 2 quiet cores, about 11 min there. Held-out split: DANN
+# 6,000 steps) took 1,080 CPU-s at threads=1 (44 min wall at load 5-10); on 2 quiet cores
+# about 16-17 min (0.147 s per step at threads=2, measured on 100 steps). Held-out split: DANN
 # 33.39 dB / 0.869 against tuned FISTA-TV 30.54 / 0.751 (+2.85 dB; the 30,000-pair,
 # mc_weight 1 recipe: 31.66 / 0.851, +1.12). On a GPU raise data.n_train and
 # trainer.max_epochs (e.g. data.n_train=50000 trainer.max_epochs=20).
