@@ -12,7 +12,7 @@ from lift_dl.operator import LiftOperator
 from lift_dl.phantoms import ellipse_projections, rasterize_ellipses, shepp_logan_ellipses
 from lift_dl.recon import (PsfBlur, angular_weights, blur, data_scale, fbp, fista, gradient,
                            gradient_adjoint, prox_l1, prox_tv, ramp_filter, ramp_kernel,
-                           richardson_lucy, tv_norm)
+                           richardson_lucy, smooth_tv_gradient, tv_norm)
 
 
 def op_for(name="lift7_limited", n=32, **fields):
@@ -116,6 +116,19 @@ def test_gradient_adjoint_is_transpose():
     p = torch.randn(2, 2, 9, 9, dtype=torch.float64)
     lhs, rhs = (gradient(x) * p).sum(), (x * gradient_adjoint(p)).sum()
     assert abs(float(lhs - rhs)) < 1e-12 * float(x.norm() * p.norm())
+
+
+def test_smooth_tv_gradient_is_the_gradient_of_the_smoothed_tv():
+    x = torch.randn(2, 9, 9, dtype=torch.float64, requires_grad=True)
+    g = gradient(x.detach())
+    field = g / (g.pow(2).sum(-3, keepdim=True) + 0.3 ** 2).sqrt()
+    torch.testing.assert_close(smooth_tv_gradient(x.detach(), 0.3), gradient_adjoint(field), rtol=0, atol=1e-12)
+    pad = torch.nn.functional.pad
+    tv = (pad(torch.diff(x, dim=-2), (0, 0, 0, 1)).pow(2) + pad(torch.diff(x, dim=-1), (0, 1)).pow(2)
+          + 0.3 ** 2).sqrt().sum()
+    (grad,) = torch.autograd.grad(tv, x)
+    torch.testing.assert_close(smooth_tv_gradient(x.detach(), 0.3), grad, rtol=0, atol=1e-12)
+    assert float(smooth_tv_gradient(torch.full((5, 5), 2.0), 0.1).abs().max()) == 0.0   # flat: no pull
 
 
 def test_tv_norm_of_an_edge():

@@ -10,7 +10,9 @@ import torch
 from lift_dl.export import OnnxModel, export_onnx
 from lift_dl.geometry import LiftGeometry
 from lift_dl.models import DANN, Unrolled, model_from_config
+from lift_dl.models.unrolled import TV_EPS
 from lift_dl.operator import LiftOperator
+from lift_dl.recon import smooth_tv_gradient
 from lift_dl.train import load_checkpoint, load_model, run
 from lift_dl.train.checkpoints import CheckpointError
 
@@ -30,9 +32,10 @@ def _perturbed(model, amount=0.05):
     return model.eval()
 
 
-def test_shapes_homogeneity_inputs_and_gradients():
+@pytest.mark.parametrize("tv", [0, 1])
+def test_shapes_homogeneity_inputs_and_gradients(tv):
     torch.manual_seed(0)
-    m = Unrolled(G32, UNET, **SMALL)
+    m = Unrolled(G32, UNET, **SMALL, tv=tv)
     y = LiftOperator(G32).A(torch.rand(2, 3, 32, 32))
     out = m(y)
     assert out.shape == (2, 3, 32, 32)
@@ -67,8 +70,29 @@ def test_a_stage_is_a_gradient_step_with_the_exact_operator():
     torch.testing.assert_close(m(y), want, rtol=1e-6, atol=1e-9)   # float32 operator blocks
 
 
+def test_a_tv_stage_sees_the_smoothed_tv_gradient_of_x():
+    """tv=1: stage weights that output -beta * the TV channels give x0 - beta * s * grad TV_eps(x0 / s),
+    s the model's data normalisation (the stages work on x / s)."""
+    m = Unrolled(G32, UNET, stages=1, width=8, layers=3, fold=2, tv=1).double().eval()
+    beta = 0.2
+    with torch.no_grad():
+        conv = [c for c in m.stages[0] if isinstance(c, torch.nn.Conv2d)]
+        for c in conv:
+            c.weight.zero_()
+        for j in range(4):                      # folded channels: x 0-3, gradient 4-7, TV gradient 8-11
+            conv[0].weight[j, 8 + j, 1, 1], conv[0].weight[4 + j, 8 + j, 1, 1] = 1.0, -1.0
+            conv[1].weight[j, j, 1, 1], conv[1].weight[4 + j, 4 + j, 1, 1] = 1.0, 1.0
+            conv[2].weight[j, j, 1, 1], conv[2].weight[j, 4 + j, 1, 1] = -beta, beta
+    y = LiftOperator(G32).A(torch.rand(3, 32, 32, dtype=torch.float64))
+    dann = DANN(G32, UNET).double().eval()
+    dann.load_state_dict({k: v for k, v in m.state_dict().items() if not k.startswith(("stages", "project"))})
+    x0 = dann(y)
+    s = m.adjoint.back_project(y).abs().mean(dim=(-3, -2, -1))[:, None, None]
+    torch.testing.assert_close(m(y), x0 - beta * s * smooth_tv_gradient(x0 / s, TV_EPS), rtol=1e-6, atol=1e-9)
+
+
 def test_config_round_trip_and_bad_options():
-    m = _perturbed(Unrolled(G32, UNET, **SMALL))
+    m = _perturbed(Unrolled(G32, UNET, **SMALL, tv=1))
     again = model_from_config(json.loads(json.dumps(m.config())))
     assert isinstance(again, Unrolled) and again.config() == m.config()
     again.load_state_dict(m.state_dict())
@@ -78,19 +102,23 @@ def test_config_round_trip_and_bad_options():
         Unrolled(G32, UNET, widht=3)
     with pytest.raises(ValueError, match="layers must be an integer >= 2"):
         Unrolled(G32, UNET, layers=1)
+    with pytest.raises(ValueError, match="tv must be 0 or 1"):
+        Unrolled(G32, UNET, tv=2)
     with pytest.raises(ValueError, match="not divisible by model.unrolled.fold=3"):
         Unrolled(G32, UNET, fold=3)
     with pytest.raises(ValueError, match="needs H and W divisible by 64"):
         Unrolled(G32, {"depth": 4, "downscale": 4})
 
 
-def test_exports_with_dense_ops_only_and_matches_torch(tmp_path):
-    m = _perturbed(Unrolled(G32, UNET, **SMALL))
+@pytest.mark.parametrize("tv", [0, 1])
+def test_exports_with_dense_ops_only_and_matches_torch(tmp_path, tv):
+    m = _perturbed(Unrolled(G32, UNET, **SMALL, tv=tv))
     path = tmp_path / "unrolled.onnx"
     frames = LiftOperator(G32).A(torch.rand(9, 32, 32))
     assert export_onnx(m, path, verify_frames=frames)["max_abs_diff"] <= 1e-4
     ops = {n.op_type for n in onnx.load(str(path)).graph.node}
-    allowed = DENSE_OPS | {"BatchNormalization", "MaxPool", "ConvTranspose", "SpaceToDepth", "Sub", "Squeeze"}
+    allowed = DENSE_OPS | {"BatchNormalization", "MaxPool", "ConvTranspose", "SpaceToDepth", "Sub", "Squeeze",
+                           "Pad", "Sqrt"}
     assert ops <= allowed, ops - allowed
     more = LiftOperator(G32).A(torch.rand(5, 32, 32)) * 2.0
     with torch.no_grad():

@@ -12,6 +12,10 @@ with the camera's exact A (:class:`~lift_dl.operator.TiledForward`) and calibrat
 only. The stage CNNs have no biases: each is positively homogeneous, so the stages act
 the same whatever the intensity of the scene (dim or bright, sparse or dense), and a
 stage starts near the identity (its last layer is scaled down at initialisation).
+With ``tv=1`` a stage also sees the gradient of the smoothed total variation of x
+(:func:`~lift_dl.recon.smooth_tv_gradient`, at full resolution), the descent direction of the
+piecewise-constant prior, which its ReLU convolutions cannot form themselves (a division by
+the local gradient magnitude).
 """
 from __future__ import annotations
 
@@ -23,23 +27,29 @@ from torch import nn
 
 from ..geometry import LiftGeometry
 from ..operator import TiledForward
+from ..recon.regularizers import smooth_tv_gradient
 from .adjoint import AdjointLayer
 from .base import LiftModel, integer_options
 from .dann import unet_config
 from .unet import UNet
 
-UNROLLED_OPTIONS = {"stages": 3, "width": 32, "layers": 3, "fold": 4}   # as configs/model/unrolled.yaml
+UNROLLED_OPTIONS = {"stages": 3, "width": 32, "layers": 3, "fold": 4, "tv": 0}   # as configs/model/unrolled.yaml
+#: smoothing of the stages' TV input (``tv=1``), in the model's normalised units (x / mean |c A^T y|)
+TV_EPS = 0.05
 
 
 def unrolled_config(options: Mapping[str, Any] | None) -> dict[str, int]:
     """Every stage option, the given ones over the defaults; raises on unknown or bad values."""
-    return integer_options("unrolled", options, UNROLLED_OPTIONS, {"stages": 0, "layers": 2})
+    cfg = integer_options("unrolled", options, UNROLLED_OPTIONS, {"stages": 0, "layers": 2, "tv": 0})
+    if cfg["tv"] > 1:
+        raise ValueError(f"unrolled tv must be 0 or 1, got {cfg['tv']}")
+    return cfg
 
 
-def _stage(width: int, layers: int, fold: int) -> nn.Sequential:
-    """Bias-free 3 x 3 conv - ReLU stack on pixel-unshuffled ``[x, gradient]``:
-    (M, 2 * fold**2, N/fold, N/fold) -> the update (M, fold**2, N/fold, N/fold)."""
-    chans = [2 * fold * fold] + [width] * (layers - 1) + [fold * fold]
+def _stage(width: int, layers: int, fold: int, inputs: int = 2) -> nn.Sequential:
+    """Bias-free 3 x 3 conv - ReLU stack on pixel-unshuffled ``[x, gradient(, TV gradient)]``:
+    (M, inputs * fold**2, N/fold, N/fold) -> the update (M, fold**2, N/fold, N/fold)."""
+    chans = [inputs * fold * fold] + [width] * (layers - 1) + [fold * fold]
     mods: list[nn.Module] = []
     for k in range(layers):
         mods.append(nn.Conv2d(chans[k], chans[k + 1], 3, padding=1, bias=False))
@@ -69,6 +79,7 @@ class Unrolled(LiftModel):
         layers: convolutions per stage CNN.
         fold: the stage CNNs run at 1/fold resolution on pixel-unshuffled channels (1: full
             resolution); ``image_size`` must be divisible by it.
+        tv: 1: every stage also gets the smoothed-TV gradient of x as input (0: not).
 
     Shape:
         sinogram ``(..., V, B)`` or sensor line ``(..., sensor_length)`` -> ``(..., N, N)``.
@@ -88,8 +99,8 @@ class Unrolled(LiftModel):
         self.adjoint = AdjointLayer(geometry, fold=net.downscale)
         self.unet = net
         self.project = TiledForward(geometry, fold=self._cfg["fold"])
-        self.stages = nn.ModuleList([_stage(self._cfg["width"], self._cfg["layers"], self._cfg["fold"])
-                                     for _ in range(self._cfg["stages"])])
+        self.stages = nn.ModuleList([_stage(self._cfg["width"], self._cfg["layers"], self._cfg["fold"],
+                                            2 + self._cfg["tv"]) for _ in range(self._cfg["stages"])])
         self._skip_stages = False
         self._keep_geometry()
 
@@ -125,8 +136,10 @@ class Unrolled(LiftModel):
         y = y / s[..., 0]
         for stage in ([] if self._skip_stages else self.stages):
             r = self.adjoint.back_project(self.project(x if f > 1 else x[:, 0]) - y)
-            grad = _refold(r.unsqueeze(1) if d == 1 else r, d, f)
-            x = x + stage(torch.cat([x, grad], dim=1))
+            inputs = [x, _refold(r.unsqueeze(1) if d == 1 else r, d, f)]
+            if self._cfg["tv"]:
+                inputs.append(_refold(smooth_tv_gradient(_refold(x, f, 1), TV_EPS), 1, f))
+            x = x + stage(torch.cat(inputs, dim=1))
         x = nn.functional.pixel_shuffle(x, f) if f > 1 else x
         return x[:, 0] * scale[:, 0]
 

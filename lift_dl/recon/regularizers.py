@@ -62,6 +62,19 @@ def tv_norm(x: torch.Tensor) -> torch.Tensor:
     return _magnitude(gradient(x)).sum((-1, -2))
 
 
+def smooth_tv_gradient(x: torch.Tensor, eps: float) -> torch.Tensor:
+    """The gradient of the smoothed TV, sum over pixels of sqrt(|grad x|^2 + eps^2):
+    ``gradient_adjoint(g / sqrt(|g|^2 + eps^2))`` with ``g = gradient(x)``, out of place, so it
+    is differentiable and exports to ONNX (pads, subtractions, sqrt; no in-place writes).
+    (..., N, N) -> (..., N, N)."""
+    pad = torch.nn.functional.pad
+    gr = pad(x[..., 1:, :] - x[..., :-1, :], (0, 0, 0, 1))
+    gc = pad(x[..., :, 1:] - x[..., :, :-1], (0, 1))
+    norm = (gr * gr + gc * gc + eps * eps).sqrt()
+    pr, pc = (gr / norm)[..., :-1, :], (gc / norm)[..., :, :-1]
+    return pad(pr, (0, 0, 1, 0)) - pad(pr, (0, 0, 0, 1)) + pad(pc, (1, 0)) - pad(pc, (0, 1))
+
+
 def l1_norm(x: torch.Tensor) -> torch.Tensor:
     """Sum of |x| over the last two dims. (..., N, N) -> (...)."""
     return x.abs().sum((-1, -2))
