@@ -1,19 +1,23 @@
 # @package _global_
 # The unrolled model trained on the broad `source=general` scenes (lift_dl/data/general.py), for
-# scenes unlike its training data, with 6 refinement stages (lpd_fast has 3). One run from random
-# weights, lpd_fast's schedule: 2000 steps of the initialiser (the DANN part) alone, then 1000 of
-# the whole model at half the rate:
+# scenes unlike its training data: 6 refinement stages (lpd_fast has 3) and the per-frame loss
+# (minus the mean per-frame PSNR). One run from random weights, lpd_fast's schedule: 2000 steps
+# of the initialiser (the DANN part) alone, then 1000 of the whole model at half the rate:
 #   python train.py experiment=lpd_general hydra.run.dir=RUN
 #   lift report generalisation --model RUN/checkpoints/best.ckpt --output OUT
-# Measured with this schedule split into two runs (a DANN, then the stages from it; docs/learned.md,
-# "Six stages"): test split 29.19 dB / 0.790; lead over per-set tuned FISTA-TV: natural +1.33,
-# Shepp-Logan -1.31, ellipses -2.82, digits_small_dim -3.21, garments_large_dim +0.38,
-# natural_full -0.36 dB (3 stages: +1.08 / -1.39 / -3.22 / -3.64 / -0.20 / -0.54). The issue's
-# target, a 3 dB lead on every set, is not met. The one-run form itself was not run.
+# Measured with this schedule split into two runs (an MSE-trained DANN, then the whole model from
+# it; docs/learned.md, "More stages, a TV input, a per-frame loss"): test split 29.67 dB / 0.800;
+# lead over per-set tuned FISTA-TV: natural +1.38, Shepp-Logan -1.12, ellipses -2.46,
+# digits_small_dim -2.11, garments_large_dim +0.20, natural_full -0.31 dB (the previous 3-stage MSE
+# recipe on the same initialiser: +1.08 / -1.39 / -3.22 / -3.64 / -0.20 / -0.54). The issue's
+# target, a 3 dB lead on every set, is not met. The one-run form itself (whose initialiser phase
+# also uses frame_db) was not run.
 defaults:
   - lpd_fast
   - override /source: general
 
 model:
   unrolled:
-    stages: 6           # 3: 0.08-0.58 dB less on every generalisation set, 0.41 dB on the test split
+    stages: 6           # 3 (MSE): 0.08-0.58 dB less on every generalisation set, 0.41 dB on the test split
+trainer:
+  image_loss: frame_db  # mse (6 stages): 0.04-1.10 dB less on five sets, 0.18 dB more on garments_large_dim
