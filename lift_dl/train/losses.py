@@ -3,13 +3,18 @@
 The measurement-only loss (Equivariant Imaging, Chen, Tachella & Davies, ICCV 2021;
 its noise-robust form, CVPR 2022) is, for a reconstruction ``x1 = f(y1)``,
 
-    mc_weight * |g (A x1 - y2)|^2  +  ei_weight * |f(A T x1 + n) - T x1|^2  [+ poisson_weight * NLL]
+    mc_weight * |g (A x1 - y2)|^2  +  ei_weight * |f(A T x1 + n) - T x1|^2
+        [+ poisson_weight * NLL]  [+ tv_weight * level * mean |grad x1|]
 
 with ``g`` the model's fixed data scale (``A 1`` has mean ``1/g``) and ``T`` a random
-rotation (any angle) and shift of each frame, kept inside the inscribed disc the lenslets
-see (``support="disc"``). The measurements alone cannot see the missing wedge; the second
+rotation and shift of each frame, kept inside the inscribed disc the lenslets see
+(``support="disc"``). The measurements alone cannot see the missing wedge; the second
 term asks the model to reconstruct rotated copies of its own output, whose wedge lies
-elsewhere. With ``ei_noise`` the measurement of ``T x1`` gets a fresh draw ``n`` of the
+elsewhere. ``rotation="any"`` draws a uniform angle; ``"quarter"`` +-90 deg plus an offset
+up to ``angle_spread``, which carries a wedge centred 90 deg from the views' cone onto the
+cone; ``mirror`` adds left-right reflections; ``ei_transforms`` copies of every frame get
+their own transform per step. The optional TV term (``level`` the frame's mean ``g y``) is a
+hand-made prior like FISTA-TV's, on the same intensity scale as the others. With ``ei_noise`` the measurement of ``T x1`` gets a fresh draw ``n`` of the
 run's noise, as real data would. With ``ei_detach`` ``T x1`` is a fixed target (no gradient
 through it): the term then teaches the model the pseudo-pairs (A T x1 + n, T x1) and cannot be
 lowered by making ``x1`` smoother, easier to reconstruct, at the cost of the data fit.
@@ -38,38 +43,74 @@ from ..operator import LiftOperator
 LOSSES = ("supervised", "measurement_only")
 #: The options and their plain defaults (configs/trainer/default.yaml sets the recommended ones).
 OPTIONS = {"mc_weight": 1.0, "ei_weight": 1.0, "poisson_weight": 0.0, "max_shift": 8, "ei_noise": True,
-           "noise_aware": "none", "r2r_alpha": 0.15, "ei_detach": False, "support": "none"}
+           "noise_aware": "none", "r2r_alpha": 0.15, "ei_detach": False, "support": "none",
+           "rotation": "any", "angle_spread": 45.0, "mirror": False, "ei_transforms": 1,
+           "tv_weight": 0.0}
 NOISE_AWARE = ("none", "r2r")
 SUPPORTS = ("none", "disc")
+ROTATIONS = ("any", "quarter")
 
 
 def random_transform(x: torch.Tensor, generator: torch.Generator, max_shift: float,
-                     support: torch.Tensor | None = None) -> torch.Tensor:
-    """Each frame of ``x`` (M, N, N) rotated by a uniform angle about the centre and shifted
-    by up to ``max_shift`` pixels in x and y (bilinear, zeros outside), then multiplied by
-    ``support`` (N, N) when given. Differentiable in ``x``."""
+                     support: torch.Tensor | None = None, rotation: str = "any", spread_deg: float = 45.0,
+                     mirror: bool = False) -> torch.Tensor:
+    """Each frame of ``x`` (M, N, N) rotated about the centre and shifted by up to ``max_shift``
+    pixels in x and y (bilinear, zeros outside), then multiplied by ``support`` (N, N) when
+    given. Differentiable in ``x``.
+
+    ``rotation="any"``: a uniform angle in [0, 360) deg; ``"quarter"``: +-90 deg plus a uniform
+    offset in [-spread_deg, spread_deg], the rotations that carry a missing wedge centred 90 deg
+    from the views' cone onto the cone (and the cone onto the wedge). ``mirror``: half the frames
+    are also mirrored left-right first (a reflection maps the cone and the wedge onto themselves).
+    """
     m, n = x.shape[0], x.shape[-1]
     angle = torch.rand(m, generator=generator, dtype=torch.float64) * (2 * math.pi)
     shift = (torch.rand(m, 2, generator=generator, dtype=torch.float64) * 2 - 1) * (2 * max_shift / n)
+    if rotation == "quarter":   # the uniform draw above decides the sign, a second one the offset
+        offset = (torch.rand(m, generator=generator, dtype=torch.float64) * 2 - 1) * math.radians(spread_deg)
+        angle = torch.where(angle < math.pi, 0.5 * math.pi, -0.5 * math.pi) + offset
     cos, sin = torch.cos(angle), torch.sin(angle)
-    theta = torch.stack([torch.stack([cos, -sin, shift[:, 0]], -1), torch.stack([sin, cos, shift[:, 1]], -1)], 1)
+    flip = torch.ones(m, dtype=torch.float64)
+    if mirror:
+        flip = torch.where(torch.rand(m, generator=generator, dtype=torch.float64) < 0.5, -1.0, 1.0)
+    theta = torch.stack([torch.stack([cos * flip, -sin, shift[:, 0]], -1),
+                         torch.stack([sin * flip, cos, shift[:, 1]], -1)], 1)
     grid = nn.functional.affine_grid(theta.to(x.dtype).to(x.device), (m, 1, n, n), align_corners=False)
     out = nn.functional.grid_sample(x[:, None], grid, mode="bilinear", padding_mode="zeros",
                                     align_corners=False)[:, 0]
     return out if support is None else out * support
 
 
+def tv_penalty(x: torch.Tensor, level: torch.Tensor, eps: float = 1e-3) -> torch.Tensor:
+    """Mean over frames of ``level_i * mean |grad x_i|`` (isotropic TV, forward differences,
+    smoothed by ``eps * level_i`` so it is differentiable at flat regions), for ``x`` (M, N, N)
+    and the frames' intensity ``level`` (M,): degree 2 in the intensity, like the other terms,
+    so its weight does not depend on the data's units (as FISTA-TV's weight relative to the
+    data scale)."""
+    lv = level.clamp_min(1e-12)[:, None, None]
+    dr = nn.functional.pad(torch.diff(x, dim=-2), (0, 0, 0, 1))
+    dc = nn.functional.pad(torch.diff(x, dim=-1), (0, 1))
+    mag = (dr * dr + dc * dc + (eps * lv) ** 2).sqrt() - eps * lv
+    return (lv[:, 0, 0] * mag.flatten(1).mean(1)).mean()
+
+
 def _check_options(opts: Mapping[str, Any]) -> None:
     unknown = sorted(set(opts) - set(OPTIONS))
     if unknown:
         raise ValueError(f"unknown measurement-only option(s) {unknown}; known: {list(OPTIONS)}")
-    for k in ("mc_weight", "ei_weight", "poisson_weight", "max_shift"):
+    for k in ("mc_weight", "ei_weight", "poisson_weight", "tv_weight", "max_shift"):
         if not (isinstance(opts[k], (int, float)) and not isinstance(opts[k], bool)
                 and math.isfinite(opts[k]) and opts[k] >= 0):
             raise ValueError(f"trainer.measurement.{k} must be a finite number >= 0, got {opts[k]!r}")
     if not (isinstance(opts["r2r_alpha"], (int, float)) and 0 < opts["r2r_alpha"] < 1):
         raise ValueError(f"trainer.measurement.r2r_alpha must be in (0, 1), got {opts['r2r_alpha']!r}")
-    for k, known in (("noise_aware", NOISE_AWARE), ("support", SUPPORTS)):
+    if not (isinstance(opts["angle_spread"], (int, float)) and 0 <= opts["angle_spread"] <= 90):
+        raise ValueError(f"trainer.measurement.angle_spread must be in [0, 90] deg, got {opts['angle_spread']!r}")
+    if isinstance(opts["ei_transforms"], bool) or not isinstance(opts["ei_transforms"], int) or opts["ei_transforms"] < 1:
+        raise ValueError(f"trainer.measurement.ei_transforms must be an integer >= 1, got {opts['ei_transforms']!r}")
+    if not isinstance(opts["mirror"], bool):
+        raise ValueError(f"trainer.measurement.mirror must be true or false, got {opts['mirror']!r}")
+    for k, known in (("noise_aware", NOISE_AWARE), ("support", SUPPORTS), ("rotation", ROTATIONS)):
         if opts[k] not in known:
             raise ValueError(f"trainer.measurement.{k} must be one of {known}, got {opts[k]!r}")
 
@@ -132,8 +173,10 @@ class MeasurementOnlyLoss:
         ax1 = self.op.A(x1)
         parts = {"mc": nn.functional.mse_loss(ax1 * g, y_target * g)}
         if o["ei_weight"] > 0:
-            x2 = random_transform(x1.detach() if o["ei_detach"] else x1, self.generator, float(o["max_shift"]),
-                                  None if self.support is None else self.support.to(x1))
+            x2 = random_transform((x1.detach() if o["ei_detach"] else x1).repeat(o["ei_transforms"], 1, 1),
+                                  self.generator, float(o["max_shift"]),
+                                  None if self.support is None else self.support.to(x1), o["rotation"],
+                                  float(o["angle_spread"]), o["mirror"])
             y2 = self.op.A(x2)
             if o["ei_noise"] and not self.noise.noiseless:
                 y2 = y2 + (self.noise.apply(y2.detach().cpu().double(), self.generator).to(y2) - y2.detach())
@@ -144,6 +187,8 @@ class MeasurementOnlyLoss:
             rate = (ax1 * unit).clamp_min(1e-6)
             counts = (y * unit).clamp_min(0)
             parts["poisson"] = (rate - counts * torch.log(rate)).mean() / k.mean()
+        if o["tv_weight"] > 0:
+            parts["tv"] = tv_penalty(x1, (y * g).detach().mean(dim=(-2, -1)).abs())
         total = sum(o[f"{k}_weight"] * v for k, v in parts.items())
         return total, {k: float(v.detach()) for k, v in parts.items()}
 
