@@ -5,13 +5,13 @@
 # of the initialiser (the DANN part) alone, then 1000 of the whole model at half the rate:
 #   python train.py experiment=lpd_general hydra.run.dir=RUN
 #   lift report generalisation --model RUN/checkpoints/best.ckpt --output OUT
-# Measured with this schedule split into two runs (an MSE-trained DANN, then the whole model from
-# it; docs/learned.md, "More stages, a TV input, a per-frame loss"): test split 29.67 dB / 0.800;
-# lead over per-set tuned FISTA-TV: natural +1.38, Shepp-Logan -1.12, ellipses -2.46,
-# digits_small_dim -2.11, garments_large_dim +0.20, natural_full -0.31 dB (the previous 3-stage MSE
-# recipe on the same initialiser: +1.08 / -1.39 / -3.22 / -3.64 / -0.20 / -0.54). The issue's
-# target, a 3 dB lead on every set, is not met. The one-run form itself (whose initialiser phase
-# also uses frame_db) was not run.
+# Measured, this command as is (threads=1 data.gen_workers=0 eval.baselines=false; 597 CPU-s,
+# 11:06 wall at load 2-4): test split 29.88 dB / 0.803; lead over per-set tuned FISTA-TV
+# (lift report generalisation): natural +1.54, Shepp-Logan -1.01, ellipses -2.09,
+# digits_small_dim -1.82, garments_large_dim +0.29, natural_full -0.29 dB (the previous 3-stage
+# MSE recipe, as two runs from one MSE DANN: +1.08 / -1.39 / -3.22 / -3.64 / -0.20 / -0.54).
+# The issue's target, a 3 dB lead on every set, is not met. docs/learned.md, "More stages, a TV
+# input, a per-frame loss", compares the variants (two runs: an MSE DANN, then the whole model).
 defaults:
   - lpd_fast
   - override /source: general
