@@ -4,12 +4,12 @@
 #   python export/export_onnx.py checkpoint=RUN/checkpoints/best.ckpt output=RUN/dof.onnx
 #   lift reconstruct --input CAPTURE.mat --calibration Calib_Res.mat --method onnx --model RUN/dof.onnx --output cube.h5
 # Pairs are rendered on the fly through the calibrated camera (its masks and sensor
-# sampling) with the noise estimated from its captures. The schedule (96,000 fresh pairs,
-# 6,000 steps) took 1,080 CPU-s at threads=1 (44 min wall at load 5-10); on 2 quiet cores
-# about 16-17 min (0.147 s per step at threads=2, measured on 100 steps). Held-out split: DANN
-# 33.39 dB / 0.869 against tuned FISTA-TV 30.54 / 0.751 (+2.85 dB; the 30,000-pair,
-# mc_weight 1 recipe: 31.66 / 0.851, +1.12). On a GPU raise data.n_train and
-# trainer.max_epochs (e.g. data.n_train=50000 trainer.max_epochs=20).
+# sampling) with the noise estimated from its captures. The schedule (144,000 fresh pairs,
+# 9,000 steps) took 16 min 56 s wall on 2 quiet cores (1,958 user CPU-s, threads=2, load about 1),
+# inside the 20-minute budget. Held-out split (one run): DANN 33.56 dB / 0.869 against tuned
+# FISTA-TV 30.54 / 0.751 (+3.02 dB); 16,000 pairs per epoch gave 33.39 and 33.29 (+2.85 / +2.75,
+# 11 min 26 s quiet); the 30,000-pair, mc_weight 1 recipe 31.66 / 0.851 (+1.12). On a GPU raise
+# data.n_train and trainer.max_epochs (e.g. data.n_train=50000 trainer.max_epochs=20).
 defaults:
   - override /camera: capture_dof
   - override /source: transient_mix
@@ -20,7 +20,7 @@ model:
   unet:
     base_width: 16       # 32 ran 1.8x slower per frame in onnxruntime (27 vs 15 ms under load 17)
 data:
-  n_train: 16000        # fresh pairs per epoch (was 5,000)
+  n_train: 24000        # fresh pairs per epoch (was 5,000, then 16,000)
   n_val: 64
   n_test: 100
   batch_size: 16
