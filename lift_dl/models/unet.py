@@ -70,6 +70,17 @@ class UNet(nn.Module):
             raise ValueError(f"UNet of depth {self.depth} and downscale {self.downscale} needs H and W divisible "
                              f"by {self.multiple}, got {height} x {width}; change model.unet or the image size")
 
+    def _trunk(self, h: torch.Tensor) -> torch.Tensor:
+        """The U-net after its first block: ``h`` is that block's output, (B, base_width, h, w);
+        returns the last up block's output, (B, base_width, h, w), before the head."""
+        skips = [h]
+        for block in self.down[1:]:
+            skips.append(block(self.pool(skips[-1])))
+        h = skips.pop()
+        for upsample, block in zip(self.upsample, self.up):
+            h = block(torch.cat([skips.pop(), upsample(h)], dim=1))
+        return h
+
     def forward(self, x: torch.Tensor, folded: bool = False, unfold: bool = True) -> torch.Tensor:
         """``folded=True``: ``x`` is already pixel-unshuffled, (B, in_channels * downscale**2,
         H/downscale, W/downscale); the output is (B, out_channels, H, W) either way (the
@@ -82,15 +93,7 @@ class UNet(nn.Module):
         self.check_size(int(x.shape[-2]) * (f if folded else 1), int(x.shape[-1]) * (f if folded else 1))
         if f > 1 and not folded:
             return self.forward(nn.functional.pixel_unshuffle(x, f), folded=True, unfold=unfold)
-        skips = []
-        h = x
-        for k, block in enumerate(self.down):
-            h = block(h if k == 0 else self.pool(h))
-            skips.append(h)
-        skips.pop()
-        for upsample, block in zip(self.upsample, self.up):
-            h = block(torch.cat([skips.pop(), upsample(h)], dim=1))
-        out = self.head(h)
+        out = self.head(self._trunk(self.down[0](x)))
         out = x + out if self.residual else out
         return nn.functional.pixel_shuffle(out, f) if folded and f > 1 and unfold else out
 
@@ -120,12 +123,7 @@ class UNet(nn.Module):
             h = nn.functional.conv2d(x, stem, stride=f, padding=p_lo)
         else:
             h = nn.functional.conv2d(nn.functional.pad(x, (p_lo, p_hi, p_lo, p_hi)), stem, stride=f)
-        skips = [self.down[0][1:](h)]
-        for block in self.down[1:]:
-            skips.append(block(self.pool(skips[-1])))
-        h = skips.pop()
-        for upsample, block in zip(self.upsample, self.up):
-            h = block(torch.cat([skips.pop(), upsample(h)], dim=1))
+        h = self._trunk(self.down[0][1:](h))
         # head channel c*f*f + a*f + b at (i, j) is pixel (f*i + a, f*j + b) of output channel c
         head = self.head.weight[:, :, 0, 0].t().reshape(-1, c_out, f, f)
         crop = min(lo, hi)
