@@ -81,9 +81,9 @@ def export_onnx(model: torch.nn.Module, path: str | os.PathLike, layout: str = "
                          f"{layout!r}, got {tuple(verify_frames.shape)}")
     metadata = {"lift_dl.geometry": g.to_json(), "lift_dl.fingerprint": g.fingerprint(),
                 "lift_dl.input_layout": layout, "lift_dl.input_shape": json.dumps(["frames", *tail]),
-                "lift_dl.output_shape": json.dumps(["frames", g.image_size, g.image_size]),
+                "lift_dl.output_shape": json.dumps(["frames", *model.output_dims]),
                 "lift_dl.normalisation": NORMALISATION, "lift_dl.run_id": str(run_id),
-                "lift_dl.version": _version()}
+                "lift_dl.version": _version(), **model.export_metadata()}
     if path.suffix.lower() != ".onnx":
         raise ValueError(f"output {path} must be an .onnx file" + (" (it is a folder)" if path.is_dir() else ""))
     tmp = str(temp_path(path))   # the usual file mode, not mkstemp's 0600
@@ -190,13 +190,17 @@ class OnnxModel:
         if self.geometry.fingerprint() != meta.get("lift_dl.fingerprint"):
             raise ValueError(f"{p}: geometry metadata does not match its fingerprint; the file was altered")
         self.layout = meta.get("lift_dl.input_layout", "sinogram")
+        planes = json.loads(meta["lift_dl.planes"]) if "lift_dl.planes" in meta else None
+        #: a focal-stack DANN's planes: shears (D,) and bin offsets (D, V); None for one image per frame
+        self.shears = None if planes is None else np.asarray(planes["shears"], dtype=np.float64)
+        self.offsets = None if planes is None else np.asarray(planes["offsets"], dtype=np.float64)
 
     @property
     def input_shape(self) -> tuple[int, ...]:
         return input_shape(self.geometry, self.layout)
 
     def __call__(self, frames: np.ndarray) -> np.ndarray:
-        """(T, *input_shape) float32 -> (T, N, N)."""
+        """(T, *input_shape) float32 -> (T, N, N), or (T, D, N, N) for a focal-stack DANN."""
         frames = np.ascontiguousarray(frames, dtype=np.float32)
         if tuple(frames.shape[1:]) != self.input_shape or frames.ndim != 1 + len(self.input_shape):
             raise ValueError(f"{self.path} expects frames of shape (T, {', '.join(map(str, self.input_shape))}) "

@@ -34,7 +34,7 @@ import torch
 
 from ..geometry import LiftGeometry
 from .depth import DepthOptions, run_depth
-from .refocus import plane_sinograms, sinogram_planes
+from .refocus import plane_data, reconstruct_planes, sinogram_planes
 from .simulate import simulate
 
 
@@ -59,16 +59,14 @@ def _stages(planes, frames, options: DepthOptions, chunk: int) -> dict:
     depth stage (focus measure, depth, fusion)."""
     from .depth import depth_block
     out = {"cut_s": 0.0, "reconstruct_s": 0.0, "depth_s": 0.0}
-    rec = planes[0].reconstructor
-    shared = all(p.reconstructor is rec for p in planes)
-    n = rec.geometry.image_size
+    shared = all(p.reconstructor is planes[0].reconstructor for p in planes)
     for start in range(0, len(frames), chunk):
         block = np.asarray(frames[start:start + chunk])
         t0 = time.perf_counter()
-        sino = plane_sinograms(planes, block) if shared else [p.cut(block) for p in planes]
+        sino = plane_data(planes, block) if shared else [p.cut(block) for p in planes]
         t1 = time.perf_counter()
         if shared:
-            stack = rec(sino.reshape(-1, *sino.shape[2:])).reshape(*sino.shape[:2], n, n)
+            stack = reconstruct_planes(planes, sino)
         else:
             stack = np.stack([p.reconstructor(y) for p, y in zip(planes, sino)], 1)
         t2 = time.perf_counter()

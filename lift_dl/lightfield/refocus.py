@@ -27,6 +27,7 @@ import torch
 
 from ..geometry import LiftGeometry
 from ..infer.reconstructor import Reconstructor, make_reconstructor
+from ..models.focal import shift_taps
 from ..operator import LiftOperator
 
 LEARNED = ("onnx", "torch")
@@ -66,22 +67,15 @@ def shift_sinogram(y: torch.Tensor, offsets) -> torch.Tensor:
 
     Shape: (..., V, B) -> (..., V, B); offsets (V,), or (D, V) for D planes at once:
     y (..., 1, V, B) -> (..., D, V, B) (leading dims broadcast)."""
-    o = torch.as_tensor(np.asarray(offsets, dtype=np.float64), dtype=y.dtype, device=y.device)
+    o = np.asarray(offsets, dtype=np.float64)
     if o.ndim not in (1, 2) or o.shape[-1] != y.shape[-2]:
         raise ValueError(f"offsets must be one per view ({y.shape[-2]}), (V,) or (D, V), got shape {tuple(o.shape)}")
     n = y.shape[-1]
-    pos = torch.arange(n, dtype=y.dtype, device=y.device) + o[..., None]            # (..., V, B)
-    lo = torch.floor(pos).long()
-    frac = pos - lo.to(y.dtype)
+    index, weight = (t.to(y.device) for t in shift_taps(o, n, y.dtype))           # (..., V, B, 2)
     lead = torch.broadcast_shapes(y.shape[:-2], o.shape[:-1])
     padded = torch.nn.functional.pad(y, (1, 1)).expand(*lead, *y.shape[-2:-1], n + 2)  # [k] = y[k - 1]
-    shape = lead + pos.shape[-2:]
-
-    def tap(i):                                               # y[i] for bin indices i, 0 off the ends
-        j = i + 1
-        inside = ((j >= 0) & (j <= n + 1)).to(y.dtype)
-        return padded.gather(-1, j.clamp(0, n + 1).expand(shape)) * inside
-    return (1 - frac) * tap(lo) + frac * tap(lo + 1)
+    shape = lead + index.shape[-3:-1]
+    return sum(padded.gather(-1, index[..., k].expand(shape)) * weight[..., k] for k in (0, 1))
 
 
 @dataclass
@@ -100,13 +94,18 @@ class Plane:
 
 
 def shift_planes(data: Callable[[np.ndarray], np.ndarray], rec: Reconstructor, shears, offsets) -> list[Plane]:
-    """Shift-mode planes: ``data`` cuts frames into ``rec``'s sinograms, ``offsets(s)`` (V,) moves them to shear s."""
+    """Shift-mode planes: ``data`` cuts frames into ``rec``'s sinograms, ``offsets(s)`` (V,) moves them to shear s.
+    A focal-stack DANN (``rec.plane_offsets``) shifts the data itself: its planes must be these."""
     def cutter(off):
         return lambda f: shift_sinogram(torch.from_numpy(np.asarray(data(f), dtype=np.float32)), off).numpy()
-    planes = []
-    for s in shears:
-        off = offsets(s)
-        planes.append(Plane(s, rec, cutter(off), data, off))
+    planes = [Plane(s, rec, cutter(off), data, off) for s, off in ((s, offsets(s)) for s in shears)]
+    own = getattr(rec, "plane_offsets", None)
+    asked = np.stack([p.offsets for p in planes])
+    if own is not None and (own.shape != asked.shape or not np.allclose(own, asked, rtol=0, atol=1e-6)):
+        raise ValueError(f"{getattr(rec.model, 'path', 'the model')} is a focal-stack DANN for its {len(own)} planes "
+                         f"at shears {np.round(rec.plane_shears, 4).tolist()}; the stack asks for {len(shears)} at "
+                         f"{np.round(np.asarray(shears, dtype=float), 4).tolist()}: use those shears (the default "
+                         "7 over the calibrated range for a capture) or a single-plane DANN")
     return planes
 
 
@@ -144,7 +143,7 @@ def sinogram_planes(method: str, geometry: LiftGeometry, shears, *, mode: str | 
     if mode == "operator":
         return [Plane(s, make_reconstructor(method, sheared_geometry(geometry, s, dof), **options),
                       lambda f: f) for s in shears]
-    rec = make_reconstructor(method, geometry, **options)
+    rec = make_reconstructor(method, geometry, **({"focal": True} if method in LEARNED else {}), **options)
     return shift_planes(np.asarray, rec, shears, lambda s: lenslet_offsets(rec.geometry, s, dof))
 
 
@@ -164,7 +163,7 @@ def capture_planes(method: str, calibration, sensor_length: int, shears, *, dept
         if depth is not None or resample_windows:
             raise ValueError(f"a {method} model fixes the capture's windows: depth and resample_windows do not apply")
         options.pop("support", None)
-        rec = make_reconstructor(method, None, **options)
+        rec = make_reconstructor(method, None, focal=True, **options)
         lay = layout_for(rec.geometry, calibration, sensor_length)
         return shift_planes(lay.sinograms, rec, shears, lambda s: lenslet_offsets(lay.geometry, s - lay.shear))
     for s in shears:
@@ -217,13 +216,29 @@ def focal_stack(planes: list[Plane], frames, chunk: int = 16, progress: bool = T
 
 def stack_block(planes: list[Plane], block) -> np.ndarray:
     """One block of frames -> its focal stack (t, D, N, N) float32; planes that share one
-    reconstructor (shift mode) go through it in one batch of t * D sinograms."""
-    rec = planes[0].reconstructor
-    if all(p.reconstructor is rec for p in planes):
-        sino = plane_sinograms(planes, block)                                    # (t, D, V, B)
-        n = rec.geometry.image_size
-        return rec(sino.reshape(-1, *sino.shape[2:])).reshape(*sino.shape[:2], n, n)
+    reconstructor (shift mode) go through it in one batch (:func:`plane_data`, :func:`reconstruct_planes`)."""
+    if all(p.reconstructor is planes[0].reconstructor for p in planes):
+        return reconstruct_planes(planes, plane_data(planes, block))
     return np.stack([p.reconstructor(p.cut(block)) for p in planes], 1)
+
+
+def plane_data(planes: list[Plane], block) -> np.ndarray:
+    """What the planes' shared reconstructor takes for a block of frames: the unshifted
+    sinograms (t, V, B) for a focal-stack DANN (it shifts them itself), else every plane's
+    sinograms (t, D, V, B) (:func:`plane_sinograms`)."""
+    if getattr(planes[0].reconstructor, "plane_offsets", None) is not None:
+        return np.asarray(planes[0].data(block), dtype=np.float32)
+    return plane_sinograms(planes, block)
+
+
+def reconstruct_planes(planes: list[Plane], data: np.ndarray) -> np.ndarray:
+    """:func:`plane_data`'s output through the shared reconstructor: (t, D, N, N) float32, one
+    call (a focal-stack DANN: t frames; otherwise t * D sinograms)."""
+    rec = planes[0].reconstructor
+    if getattr(rec, "plane_offsets", None) is not None:
+        return rec(data)
+    n = rec.geometry.image_size
+    return rec(data.reshape(-1, *data.shape[2:])).reshape(*data.shape[:2], n, n)
 
 
 class LayeredOperator(LiftOperator):

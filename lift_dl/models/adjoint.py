@@ -29,6 +29,8 @@ class AdjointLayer(nn.Module):
             before ``A^T`` (initialised to 1); off by default, ``A^T`` is then fixed.
         fold: give ``z`` pixel-unshuffled by this factor (the input of a U-net with
             ``downscale=fold``).
+        tile: the image tile of :class:`~lift_dl.operator.TiledAdjoint` (None: its default);
+            the same ``A^T`` up to float rounding, only its speed changes.
 
     Shape:
         - Input: sinogram ``(..., V, B)`` or raw sensor line ``(..., sensor_length)``.
@@ -36,13 +38,14 @@ class AdjointLayer(nn.Module):
           dims), or ``(M, fold**2, N/fold, N/fold)``, and ``s`` ``(M, 1, 1, 1)``.
     """
 
-    def __init__(self, geometry: LiftGeometry, learn_view_weights: bool = False, fold: int = 1):
+    def __init__(self, geometry: LiftGeometry, learn_view_weights: bool = False, fold: int = 1,
+                 tile: int | None = None):
         super().__init__()
         if not isinstance(geometry, LiftGeometry):
             raise TypeError(f"AdjointLayer needs a LiftGeometry, got {type(geometry).__name__}")
         self.geometry = geometry
         op = LiftOperator(geometry)
-        self.transpose = TiledAdjoint(geometry, fold=fold)
+        self.transpose = TiledAdjoint(geometry, fold=fold, **({} if tile is None else {"tile": tile}))
         s_index, s_weight = geometry.sensor_table()
         self.register_buffer("sensor_index", torch.from_numpy(s_index), persistent=False)
         self.register_buffer("sensor_weight", torch.from_numpy(s_weight).float(), persistent=False)
@@ -82,7 +85,11 @@ class AdjointLayer(nn.Module):
 
     def forward(self, data: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         b = self.back_project(self.to_sinogram(data))
-        b = b.unsqueeze(1) if self.fold == 1 else b
+        return self.normalise(b.unsqueeze(1) if self.fold == 1 else b)
+
+    @staticmethod
+    def normalise(b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(z, s)``: ``b`` (M, C, H, W) over its per-sample mean absolute value ``s`` (M, 1, 1, 1)."""
         s = b.abs().mean(dim=(-3, -2, -1), keepdim=True)
         z = b / torch.where(s > 0, s, torch.ones_like(s))
         return z, s

@@ -54,11 +54,20 @@ class LiftModel(nn.Module):
             raise ValueError(f"{self.kind.upper()} input contains NaN or Inf ({self.adjoint.describe_input()})")
         return self._shaped(data)
 
+    @property
+    def output_dims(self) -> tuple[int, ...]:
+        """The trailing dims of one frame's output: (N, N) (a focal stack: (D, N, N))."""
+        return (self.geometry.image_size,) * 2
+
+    def export_metadata(self) -> dict[str, str]:
+        """Entries the ONNX export adds to its metadata beyond the geometry (none here)."""
+        return {}
+
     def _shaped(self, data: torch.Tensor) -> torch.Tensor:
         x = self._forward(data)
         g = self.geometry
         lead = data.shape[:-2] if tuple(data.shape[-2:]) == (g.n_views, g.n_bins) else data.shape[:-1]
-        return x.reshape(*lead, g.image_size, g.image_size)
+        return x.reshape(*lead, *self.output_dims)
 
     # The geometry travels with the weights as a uint8 buffer holding its JSON (a
     # tensor, so tracing exporters accept the state dict) and is checked on loading.

@@ -45,10 +45,10 @@ class DANN(LiftModel):
     kind = "dann"
 
     def __init__(self, geometry: LiftGeometry, unet: Mapping[str, Any] | None = None,
-                 learn_view_weights: bool = False):
+                 learn_view_weights: bool = False, *, channels: int = 1, tile: int | None = None):
         super().__init__()
         self._unet_cfg = unet_config(unet)
-        net = UNet(**self._unet_cfg)
+        net = UNet(**self._unet_cfg, in_channels=channels, out_channels=channels)   # channels: a FocalDANN's planes
         n = geometry.image_size
         # A grid the U-net cannot halve often enough (a calibrated camera's 180 or 182) is
         # zero-padded to the next multiple and cropped back: padding keeps every pixel of
@@ -57,7 +57,7 @@ class DANN(LiftModel):
         self.padded_size = -(-n // net.multiple) * net.multiple
         fold = net.downscale if self.padded_size == n else 1
         # adjoint first: the parameter order (and so optimizer state) stays that of earlier versions
-        self.adjoint = AdjointLayer(geometry, learn_view_weights=learn_view_weights, fold=fold)
+        self.adjoint = AdjointLayer(geometry, learn_view_weights=learn_view_weights, fold=fold, tile=tile)
         self.unet = net
         self._learn_view_weights = bool(learn_view_weights)
         self._keep_geometry()
@@ -74,6 +74,11 @@ class DANN(LiftModel):
 
     def _forward(self, data: torch.Tensor) -> torch.Tensor:
         z, s = self.adjoint(data)                 # pixel-unshuffled when the U-net downscales
+        return self._net(z) * s
+
+    def _net(self, z: torch.Tensor) -> torch.Tensor:
+        """The U-net on the normalised back-projection ``z`` (M, C, N, N), or pixel-unshuffled
+        (M, C * f * f, N/f, N/f) when the grid needs no padding; -> (M, C, N, N)."""
         n = self.geometry.image_size
         if self.padded_size != n:
             lo = (self.padded_size - n) // 2
@@ -82,7 +87,7 @@ class DANN(LiftModel):
                 # the same function with the padding and the pixel (un)shuffles folded into the U-net's
                 # first and last layers: 8 % less onnxruntime CPU per frame, but 16-22 % more in eager
                 # torch (training and eval, 1 thread: docs/capture.md), which keeps the padded copy
-                return self.unet.forward_padded(z, lo, hi) * s
+                return self.unet.forward_padded(z, lo, hi)
             z = nn.functional.pad(z, (lo, hi) * 2)
-            return self.unet(z)[..., lo:lo + n, lo:lo + n] * s
-        return self.unet(z, folded=self.adjoint.fold > 1) * s
+            return self.unet(z)[..., lo:lo + n, lo:lo + n]
+        return self.unet(z, folded=self.adjoint.fold > 1)
