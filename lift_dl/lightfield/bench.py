@@ -54,26 +54,29 @@ def _timed(planes, frames, out, repeats: int, options: DepthOptions, chunk: int 
 
 
 def _stages(planes, frames, options: DepthOptions, chunk: int) -> dict:
-    """Seconds of each stage of the depth pipeline over ``frames``: cutting the planes' data,
-    reconstructing them (one call per block where the planes share a reconstructor) and the
-    depth stage (focus measure, depth, fusion)."""
+    """Seconds of each stage of the depth pipeline over ``frames``, wall (``*_s``) and CPU of
+    this process (``*_cpu_s``): cutting the planes' data, reconstructing them (one call per
+    block where the planes share a reconstructor) and the depth stage (focus measure, depth,
+    fusion)."""
     from .depth import depth_block
-    out = {"cut_s": 0.0, "reconstruct_s": 0.0, "depth_s": 0.0}
+    keys = ("cut_s", "reconstruct_s", "depth_s")
+    out = dict.fromkeys(keys + tuple(k[:-2] + "_cpu_s" for k in keys), 0.0)
     shared = all(p.reconstructor is planes[0].reconstructor for p in planes)
     for start in range(0, len(frames), chunk):
         block = np.asarray(frames[start:start + chunk])
-        t0 = time.perf_counter()
+        t = [(time.perf_counter(), time.process_time())]
         sino = plane_data(planes, block) if shared else [p.cut(block) for p in planes]
-        t1 = time.perf_counter()
+        t.append((time.perf_counter(), time.process_time()))
         if shared:
             stack = reconstruct_planes(planes, sino)
         else:
             stack = np.stack([p.reconstructor(y) for p, y in zip(planes, sino)], 1)
-        t2 = time.perf_counter()
+        t.append((time.perf_counter(), time.process_time()))
         depth_block(stack, planes, options)
-        t3 = time.perf_counter()
-        for k, dt in zip(out, (t1 - t0, t2 - t1, t3 - t2)):
-            out[k] += dt
+        t.append((time.perf_counter(), time.process_time()))
+        for i, k in enumerate(keys):
+            out[k] += t[i + 1][0] - t[i][0]
+            out[k[:-2] + "_cpu_s"] += t[i + 1][1] - t[i][1]
     return {k: round(v, 3) for k, v in out.items()}
 
 

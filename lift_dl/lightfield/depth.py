@@ -74,12 +74,10 @@ def depth_block(stack: np.ndarray, planes: list[Plane], options: DepthOptions, *
     shifts = plane_shifts(stack, planes, options.coregister, geometry, dof)
     if options.coregister != "none":
         stack = fm.coregister(stack, shifts)
-    clean = fm.denoise(stack, options.denoise, options.sigma)
-    f = fm.focus_measure(clean, options.measure, options.window)
-    depth, conf, index = fm.depth_from_focus(f, shears, min_confidence=options.min_confidence)
-    if options.fusion == "argmax":
-        aif = fm.all_in_focus_argmax(stack, index)
-    else:
+    f, depth, conf, index, aif = fm.focus_and_depth(stack, shears, measure=options.measure, window=options.window,
+                                                    denoise_method=options.denoise, sigma=options.sigma,
+                                                    min_confidence=options.min_confidence)
+    if options.fusion != "argmax":
         labels = fm.graphcut_labels(f, options.smoothness)
         if options.fusion == "graphcut":
             aif = fm.all_in_focus_argmax(stack, labels)

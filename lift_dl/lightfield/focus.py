@@ -79,7 +79,11 @@ def focus_measure(stack, measure: str = "sml", window: int = 9, step: int = 1,
     Returns:
         (..., D, N, N) float32, nonnegative.
     """
-    x = _stack(stack)
+    return _focus(_stack(stack), measure, window, step, threshold)
+
+
+def _focus(x: torch.Tensor, measure: str, window: int, step: int = 1, threshold: float = 0.0) -> torch.Tensor:
+    """:func:`focus_measure` of a checked float32 stack."""
     if measure not in MEASURES:
         raise ValueError(f"unknown focus measure {measure!r}; known: {', '.join(MEASURES)}")
     if isinstance(window, bool) or int(window) != window or window < 1 or window % 2 == 0:
@@ -128,21 +132,25 @@ def depth_from_focus(focus, planes=None, *, min_confidence: float = 0.05):
 
 def _depth(f: torch.Tensor, planes: torch.Tensor, min_confidence: float):
     """:func:`depth_from_focus` on a checked float32 focus (..., D, N, N) in torch (float32,
-    one max over the planes, the 99th percentile from the top 1 % only)."""
+    one max over the planes, flat ``take`` for the peak's neighbours and the plane table,
+    the 99th percentile from the top 1 % only)."""
     d = f.shape[-3]
     peak, idx = f.max(-3)
     if d > 2:                                                        # parabola through the peak's neighbours
         k = idx.clamp(1, d - 2)                                      # = idx where it is refined
-        fm, fp = f.gather(-3, torch.stack([k - 1, k + 1], -3)).unbind(-3)
+        f = f.contiguous()
+        size = peak.shape[-2] * peak.shape[-1]
+        at = (torch.arange(peak.numel() // size).reshape(peak.shape[:-2] + (1, 1)) * (d * size)
+              + torch.arange(size).reshape(peak.shape[-2:]) + k * size)          # flat index of f[..., k, :, :]
+        fm, fp = f.take(at - size), f.take(at + size)
         denom = fm - 2 * peak + fp
         frac = torch.where((denom < 0) & (idx == k), 0.5 * (fm - fp) / denom, torch.zeros_like(denom))
         pos = idx.to(torch.float32) + frac.clamp(-0.5, 0.5)         # no refinement at the ends
     else:
         pos = idx.to(torch.float32)
     lo = pos.floor().clamp(0, d - 2)
-    start, step = torch.stack([planes[:-1], planes[1:] - planes[:-1]], 1).index_select(
-        0, lo.long().reshape(-1)).reshape(pos.shape + (2,)).unbind(-1)   # np.interp's segment
-    depth = start + (pos - lo) * step
+    seg = lo.long()                                                  # np.interp's segment
+    depth = planes[:-1].take(seg) + (pos - lo) * (planes[1:] - planes[:-1]).take(seg)
     flat = peak.reshape(-1, peak.shape[-2] * peak.shape[-1])
     n = flat.shape[1]
     q = 0.99 * (n - 1)                                               # torch.quantile's linear rule
@@ -154,6 +162,26 @@ def _depth(f: torch.Tensor, planes: torch.Tensor, min_confidence: float):
     conf = (prominence * share).clamp(0, 1)
     depth = torch.where(conf >= min_confidence, depth, torch.full_like(depth, float("nan")))
     return depth, conf, idx
+
+
+def focus_and_depth(stack, planes, *, measure: str = "sml", window: int = 9, denoise_method: str = "none",
+                    sigma: float | None = None, min_confidence: float = 0.05):
+    """The depth stage with one check of the stack: :func:`denoise`, :func:`focus_measure`,
+    :func:`depth_from_focus` and the argmax fusion's image (:func:`all_in_focus_argmax`).
+
+    stack (..., D, N, N), planes (D,) -> ``(focus, depth, confidence, index, fused)``: the
+    focus measure (..., D, N, N) torch float32, then numpy (..., N, N) each (see
+    :func:`depth_from_focus`; ``fused`` the all-in-focus image at the sharpest plane)."""
+    x = _stack(stack)
+    d = x.shape[-3]
+    planes = np.asarray(planes, dtype=np.float64)
+    if planes.shape != (d,):
+        raise ValueError(f"planes must have one value per slice ({d}), got shape {planes.shape}")
+    clean = x if denoise_method == "none" else torch.from_numpy(denoise(x, denoise_method, sigma))
+    f = _focus(clean, measure, window)
+    depth, conf, idx = _depth(f, torch.from_numpy(planes).to(torch.float32), min_confidence)
+    fused = x.gather(-3, idx.unsqueeze(-3)).squeeze(-3)
+    return f, depth.numpy(), conf.numpy(), idx.numpy(), fused.numpy()
 
 
 def all_in_focus_argmax(stack, index) -> np.ndarray:
