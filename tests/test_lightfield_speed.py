@@ -159,7 +159,8 @@ def test_bench_runs_both_paths_and_reports_the_ratio(capsys):
 
 @pytest.mark.slow
 def test_capture_bench_times_several_models_against_one_fista_run(capsys):
-    """The capture bench with two (tiny, untrained) models: one FISTA run, a ratio per model."""
+    """The capture bench with two (tiny, untrained) models, a single-plane DANN and a focal-stack
+    DANN (taken as such with no extra flag): one FISTA run, a ratio per model."""
     import json
     from pathlib import Path
     from test_camera import tiny_model
@@ -172,14 +173,24 @@ def test_capture_bench_times_several_models_against_one_fista_run(capsys):
     import tempfile
     with tempfile.TemporaryDirectory() as tmp:
         paths = []
-        for k in range(2):
-            export_onnx(tiny_model(capture_geometry(des / "Calib_Res.mat", shear=7.75), seed=k), f"{tmp}/m{k}.onnx")
+        from lift_dl.io.capture import load_calibration
+        from lift_dl.lightfield.calibration import calibration_shears
+        from lift_dl.lightfield.distil import stack_planes
+        from lift_dl.models import FocalDANN
+        g = capture_geometry(des / "Calib_Res.mat", shear=7.75)
+        cal = load_calibration(des / "Calib_Res.mat")
+        shears = np.linspace(calibration_shears(cal).min(), calibration_shears(cal).max(), 7)
+        focal = FocalDANN(g, stack_planes(g, cal, 1344, shears)[0], shears,
+                          unet={"depth": 2, "downscale": 4, "base_width": 4}).eval()
+        for k, model in enumerate((tiny_model(g, seed=0), focal)):
+            export_onnx(model, f"{tmp}/m{k}.onnx")
             paths += ["--model", f"{tmp}/m{k}.onnx"]
         assert main(["--capture", str(des / "HelicalFiber" / "HelicalFiber.mat"), "--calibration",
                      str(des / "Calib_Res.mat"), *paths, "--frames", "2", "--repeats", "1", "--iterations", "2",
                      "--threads", "1", "--chunk", "2"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["onnx_2_model"].endswith("m1.onnx") and res["model"].endswith("m0.onnx")
+    assert res["onnx_2_2_frames_stages"]["reconstruct_cpu_s"] > 0
     for tag in ("", "_2"):
         assert res[f"speedup{tag}_2_frames"] == pytest.approx(res["fista_2_frames_s"] / res[f"onnx{tag}_2_frames_s"],
                                                               rel=0.1, abs=0.1)
