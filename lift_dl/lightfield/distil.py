@@ -2,7 +2,7 @@
 trained single-plane DANN of a capture camera (the teacher).
 
 ``python -m lift_dl.lightfield.distil --teacher RUN/desense.onnx --calibration Calib_Res.mat
---output OUT [--width 8] [--frames 2400] [--epochs 8]``
+--output OUT [--width 8] [--frames 2400] [--epochs 8] [--shears a:b:step]``
 
 Frames are rendered through the teacher's camera by its own training source and noise
 (:class:`~lift_dl.data.SyntheticPairs` with the teacher run's ``.hydra/config.yaml``), each
@@ -104,7 +104,13 @@ def distil(args) -> dict:
         OmegaConf.to_container(OmegaConf.load(config).get("noise"), resolve=True)
     calib = load_calibration(args.calibration)
     cal = calibration_shears(calib)
-    shears = np.linspace(cal.min(), cal.max(), args.planes)
+    if args.shears:
+        from .calibration import check_in_range
+        from .cli import parse_shears
+        shears = parse_shears(args.shears)
+        check_in_range(shears, calib)
+    else:
+        shears = np.linspace(cal.min(), cal.max(), args.planes)
     offsets, s_m = stack_planes(g, calib, args.sensor_length, shears)
     t0 = time.perf_counter()
     y = render(g, cfg[0], cfg[1], args.frames + args.val, args.seed, (shears.min(), shears.max()), s_m)
@@ -169,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--calibration", required=True, help="the camera's Calib_Res .mat")
     p.add_argument("--output", required=True, help="run folder for checkpoints/, focal.onnx, metrics.json")
     p.add_argument("--planes", type=int, default=7, help="planes over the calibrated range (lift depth's default: 7)")
+    p.add_argument("--shears", help="the planes instead, a:b:step or a list (as lift depth --shears)")
     p.add_argument("--sensor-length", type=int, default=1344)
     p.add_argument("--width", type=int, default=8, help="U-net base width")
     p.add_argument("--frames", type=int, default=2400)
