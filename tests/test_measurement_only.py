@@ -1,6 +1,7 @@
 """Measurement-only training: the loss (MC + EI + R2R), data without images, capture frames."""
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import math
@@ -19,7 +20,10 @@ from lift_dl.operator import LiftOperator
 from lift_dl.train import run
 from lift_dl.train.evaluation import missing_wedge, transformed_wedge
 from lift_dl.recon.regularizers import tv_norm
-from lift_dl.train.losses import MeasurementOnlyLoss, random_transform, tv_penalty
+from lift_dl.models import DANN
+from lift_dl.train import CheckpointError, load_checkpoint
+from lift_dl.train.checkpoints import save_checkpoint
+from lift_dl.train.losses import MeasurementOnlyLoss, ema_update, make_teacher, random_transform, tv_penalty
 from lift_dl.train.loop import learning_rate
 
 from test_train import make_cfg
@@ -202,6 +206,137 @@ def test_r2r_pair_has_uncorrelated_noise_of_the_right_size():
         MeasurementOnlyLoss(op, noise, {"r2r_alpha": 1.0})
     with pytest.raises(ValueError, match="support must be one of"):
         MeasurementOnlyLoss(op, noise, {"support": "square"})
+
+
+def test_image_metric_is_the_image_error_in_the_row_space_of_a():
+    full = LiftOperator(LiftGeometry.preset("lift7_full", image_size=8))        # A injective
+    d = torch.randn(3, 8, 8, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    exact = MeasurementOnlyLoss(full, NoiseModel(None), {"mc_metric": "image", "mc_eps": 1e-9})
+    assert float(exact.data_error(full.A(d), torch.zeros_like(full.A(d)))) == pytest.approx(
+        float(d.pow(2).mean()), rel=1e-4)
+    lim = LiftOperator(LiftGeometry.preset("lift7_limited", image_size=12))     # rank 110 of 144
+    m = torch.from_numpy(lim.matrix.toarray())
+    z = torch.randn(3, 144, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    seen = z @ torch.linalg.pinv(m) @ m                                          # the row space of A
+    loss = MeasurementOnlyLoss(lim, NoiseModel(None), {"mc_metric": "image", "mc_eps": 1e-9})
+    for part, want in ((seen, float(seen.pow(2).mean())), (z - seen, 0.0)):     # the null space: invisible
+        y = lim.A(part.reshape(3, 12, 12))
+        assert float(loss.data_error(y, torch.zeros_like(y))) == pytest.approx(want, rel=1e-4, abs=1e-10)
+    y = lim.A(seen.reshape(3, 12, 12))                                          # eps damps: never more
+    damped = MeasurementOnlyLoss(lim, NoiseModel(None), {"mc_metric": "image", "mc_eps": 0.1})
+    assert 0.3 * float(seen.pow(2).mean()) < float(damped.data_error(y, torch.zeros_like(y))) < float(
+        seen.pow(2).mean())
+    x = disc_images(8)                                                           # an exact inverse: no loss
+    opts = {"support": "disc", "max_shift": 1, "ei_noise": False, "mc_metric": "image"}
+    total, parts = MeasurementOnlyLoss(full, NoiseModel(None), opts)(pinv_net(full), full.A(x))
+    assert total < 1e-20 and parts["mc"] < 1e-20
+    with pytest.raises(ValueError, match="mc_metric must be one of"):
+        MeasurementOnlyLoss(full, NoiseModel(None), {"mc_metric": "pixels"})
+    for bad in (0, -1e-3, float("inf"), True):
+        with pytest.raises(ValueError, match="trainer.measurement.mc_eps must be a finite number > 0"):
+            MeasurementOnlyLoss(full, NoiseModel(None), {"mc_eps": bad})
+
+
+def test_mean_teacher_update_rule_and_batch_statistics():
+    torch.manual_seed(0)
+    model = DANN(LiftGeometry.preset("lift7_limited", image_size=16), {"depth": 1, "base_width": 4})
+    teacher = make_teacher(model)
+    assert not any(p.requires_grad for p in teacher.parameters())
+    before = {k: v.clone() for k, v in teacher.state_dict().items()}
+    with torch.no_grad():
+        for t in model.state_dict().values():
+            if t.is_floating_point():
+                t.add_(torch.rand_like(t))
+            elif t.ndim == 0:
+                t.add_(7)                                   # the batch norms' batch counts
+    live = model.state_dict()
+    y = torch.rand(4, model.geometry.n_views, model.geometry.n_bins)
+    out = teacher(y)                                        # train mode: normalised by the batch ...
+    assert all(torch.equal(t, before[k]) for k, t in teacher.state_dict().items()
+               if t.is_floating_point())                    # ... and no running statistic moves
+    assert not torch.allclose(out, copy.deepcopy(teacher).eval()(y))   # not by the running statistics
+    ema_update(teacher, model, 0.9, step=100)               # d = min(0.9, 1 - 1/101) = 0.9
+    for k, t in teacher.state_dict().items():
+        want = 0.9 * before[k] + 0.1 * live[k] if t.is_floating_point() else live[k]
+        torch.testing.assert_close(t, want, rtol=1e-6, atol=1e-7)
+    assert any(not torch.equal(teacher.state_dict()[k], live[k]) for k in live)
+    mid = {k: v.clone() for k, v in teacher.state_dict().items()}
+    ema_update(teacher, model, 0.9, step=3)                 # early steps: d = 1 - 1/4 = 0.75
+    torch.testing.assert_close(teacher.unet.head.weight, 0.75 * mid["unet.head.weight"] + 0.25 * live["unet.head.weight"])
+    ema_update(teacher, model, 0.9, step=0)                 # the first step copies the model
+    assert same_state(teacher.state_dict(), live)
+
+
+def same_state(a, b):
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_mean_teacher_makes_the_ei_target_and_gets_no_gradient():
+    n = 16
+    op = LiftOperator(LiftGeometry.preset("lift7_limited", image_size=n))
+    torch.manual_seed(1)
+    model = DANN(op.geometry, {"depth": 1, "base_width": 4})
+    y = op.A(disc_images(n).float())
+    opts = {"support": "disc", "max_shift": 2, "ei_noise": False, "ei_detach": True}
+
+    def loss_and_grads(options, teacher=None):
+        model.zero_grad(set_to_none=True)
+        value, parts = MeasurementOnlyLoss(op, NoiseModel(None), options, seed=3)(model, y, teacher)
+        value.backward()
+        return float(value.detach()), parts, [p.grad.clone() for p in model.parameters() if p.grad is not None]
+
+    plain = loss_and_grads(opts)
+    teacher = make_teacher(model)                           # the same weights: the detached EI target
+    same = loss_and_grads({**opts, "ema": 0.5}, teacher)
+    assert same[0] == pytest.approx(plain[0], rel=1e-6)
+    assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-8) for a, b in zip(same[2], plain[2]))
+    assert all(p.grad is None for p in teacher.parameters())
+    with torch.no_grad():
+        teacher.unet.head.weight.mul_(0.5)                 # another teacher: another target
+    other = loss_and_grads({**opts, "ema": 0.5}, teacher)
+    assert other[1]["mc"] == pytest.approx(plain[1]["mc"], rel=1e-6) and other[1]["ei"] != pytest.approx(
+        plain[1]["ei"], rel=1e-3)
+    assert all(p.grad is None for p in teacher.parameters())
+    with pytest.raises(ValueError, match="needs a teacher"):
+        MeasurementOnlyLoss(op, NoiseModel(None), {**opts, "ema": 0.5})(model, y)
+    with pytest.raises(ValueError, match="needs a teacher"):
+        MeasurementOnlyLoss(op, NoiseModel(None), opts)(model, y, teacher)
+    for bad in (-0.1, 1.0, True, "0.9", float("nan")):
+        with pytest.raises(ValueError, match="trainer.measurement.ema must be a number in"):
+            MeasurementOnlyLoss(op, NoiseModel(None), {"ema": bad})
+
+
+def test_resume_restores_the_mean_teacher(tmp_path, monkeypatch):
+    """A measurement-only run with a teacher dies after its 2nd checkpoint (step 4 of 12);
+    resume=auto ends with the uninterrupted run's weights and teacher."""
+    import lift_dl.train.loop as loop
+    args = ["trainer.loss=measurement_only", "trainer.measurement.max_shift=2", "trainer.measurement.ema=0.8",
+            "eval.baselines=false", "eval.bar_widths=[]", f"data.dir={tmp_path / 'data'}"]
+    run(make_cfg(tmp_path / "whole", *args))
+    whole = load_checkpoint(tmp_path / "whole" / "checkpoints" / "last.ckpt")
+    assert not same_state(whole["teacher"], whole["model"])
+    real, calls = loop.save_checkpoint, []
+
+    def save_then_crash(path, state):
+        real(path, state)
+        calls.append(state["progress"]["global_step"])
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(loop, "save_checkpoint", save_then_crash)
+    with pytest.raises(KeyboardInterrupt):
+        run(make_cfg(tmp_path / "crashed", *args))
+    monkeypatch.setattr(loop, "save_checkpoint", real)
+    last = tmp_path / "crashed" / "checkpoints" / "last.ckpt"
+    state = load_checkpoint(last)
+    assert calls == [2, 4] and "teacher" in state
+    without = {k: v for k, v in state.items() if k not in ("teacher", "format", "version")}
+    save_checkpoint(tmp_path / "no_teacher.ckpt", without)
+    with pytest.raises(CheckpointError, match="holds no mean teacher"):
+        run(make_cfg(tmp_path / "crashed", *args, f"resume={tmp_path / 'no_teacher.ckpt'}"))
+    run(make_cfg(tmp_path / "crashed", *args, "resume=auto"))
+    done = load_checkpoint(last)
+    assert same_state(done["model"], whole["model"]) and same_state(done["teacher"], whole["teacher"])
 
 
 # ------------------------------------------------------------------ data without images

@@ -33,3 +33,8 @@ measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus
                                 #   from the views' cone of f(y) (its rotated wedge is no target); wedge: of these
                                 #   only the output's missing wedge (the cone is the data term's alone)
   lr_scale: 2.0                 # the learning rate of this training is optim.optimizer.lr times lr_scale
+  mc_metric: data               # data: the data term as above; image: |A^T (A A^T + eps)^-1 (A f(y) - y)|^2 per pixel,
+                                #   the image error in the row space of A (eps = mc_eps x mean eigenvalue of A A^T)
+  mc_eps: 0.01
+  ema: 0.0                      # > 0: the EI target comes from a mean teacher, the model's weights averaged
+                                #   with this decay per step (0: from the live model)

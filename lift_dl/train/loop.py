@@ -55,7 +55,7 @@ from ..operator import LiftOperator
 from . import distributed as D
 from .checkpoints import CheckpointError, atomic_write, capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from .data import build_splits
-from .losses import LOSSES, MeasurementOnlyLoss, SupervisedLoss, check_supervised_options
+from .losses import LOSSES, MeasurementOnlyLoss, SupervisedLoss, check_supervised_options, ema_update, make_teacher
 from .record import check_same_config, config_hash, save_hydra_record
 from ..recon import fbp, fista
 from .evaluation import (bar_resolution, data_residual, evaluate_fbp, evaluate_fista, evaluate_model,
@@ -347,16 +347,24 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
         mo_loss = MeasurementOnlyLoss(LiftOperator(geometry), NoiseModel.from_dict(
             OmegaConf.to_container(cfg.noise, resolve=True)), OmegaConf.to_container(
             cfg.trainer.get("measurement") or {}, resolve=True), photons_per_unit=splits.photons_per_unit)
+        ema = float(mo_loss.opts["ema"])
+        teacher = make_teacher(model) if ema > 0 else None     # after init_from / resume loaded the weights
+        if teacher is not None and resume_from is not None:
+            if "teacher" not in state:
+                raise CheckpointError(f"{resume_from} holds no mean teacher (trainer.measurement.ema={ema})")
+            teacher.load_state_dict(state["teacher"])
     else:
         sup_loss = SupervisedLoss(LiftOperator(geometry), float(cfg.trainer.get("mc_weight", 0.0)),
                                   str(cfg.trainer.get("image_loss", "mse")),
                                   edge_weight=float(cfg.trainer.get("edge_weight", 0.0)))
+        teacher = None
 
     def checkpoint(path: Path) -> None:
         save_checkpoint(path, {"model_config": model.config(), "model": model.state_dict(),
                                "optimizer": optimizer.state_dict(), "progress": asdict(progress),
                                "history": history, "rng": capture_rng(),
-                               "config": OmegaConf.to_container(cfg, resolve=True)})
+                               "config": OmegaConf.to_container(cfg, resolve=True),
+                               **({} if teacher is None else {"teacher": teacher.state_dict()})})
 
     def diverged(what: str) -> TrainingDiverged:
         last = ckpt_dir / "last.ckpt"
@@ -382,7 +390,7 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
             if measurement_only:        # transforms and noise draws: a function of seed and step (resume)
                 mo_loss.generator.manual_seed(int(cfg.seed) * 1_000_003 + progress.global_step)
             with model.initialiser_only() if progress.global_step < warm else nullcontext():
-                loss = mo_loss(net, y)[0] if measurement_only else sup_loss(net(y), x)
+                loss = mo_loss(net, y, teacher)[0] if measurement_only else sup_loss(net(y), x)
             if not D.all_finite(loss, ctx):
                 raise diverged("the training loss")
             optimizer.zero_grad(set_to_none=True)
@@ -391,6 +399,8 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
             if not D.all_finite(grad_norm, ctx):
                 raise diverged("the gradient")
             optimizer.step()
+            if teacher is not None:
+                ema_update(teacher, model, ema, progress.global_step)
             value = float(loss.detach())
             progress.batch += 1
             progress.global_step += 1

@@ -6,7 +6,7 @@ its noise-robust form, CVPR 2022) is, for a reconstruction ``x1 = f(y1)``,
     mc_weight * |g (A x1 - y2)|^2  +  ei_weight * |f(A T x1 + n) - T x1|^2
         [+ poisson_weight * NLL]  [+ tv_weight * level * mean |grad x1|]
 
-with ``g`` the model's fixed data scale (``A 1`` has mean ``1/g``) and ``T`` a random
+with ``g`` the model's fixed data scale (``A 1`` has mean ``1/g``; ``mc_metric="data"``) and ``T`` a random
 rotation and shift of each frame, kept inside the inscribed disc the lenslets see
 (``support="disc"``). The measurements alone cannot see the missing wedge; the second
 term asks the model to reconstruct rotated copies of its own output, whose wedge lies
@@ -23,6 +23,15 @@ With ``ei_noise`` the measurement of ``T x1`` gets a fresh draw ``n`` of the run
 real data would. With ``ei_detach`` ``T x1`` is a fixed target (no gradient
 through it): the term then teaches the model the pseudo-pairs (A T x1 + n, T x1) and cannot be
 lowered by making ``x1`` smoother, easier to reconstruct, at the cost of the data fit.
+With ``mc_metric="image"`` the data term is the error of the regularised back-projection of the
+residual instead, ``|A^T (A A^T + eps)^-1 (A x1 - y2)|^2`` per pixel (:func:`image_metric`, ``eps``
+= ``mc_eps`` times the mean eigenvalue of ``A A^T``): as ``eps -> 0`` the image-space error of
+``x1`` in the part of the image the views determine (the row space of ``A``), the error the
+PSNR counts, where the plain data term weighs the low frequencies the views repeat most.
+With ``ema`` > 0 (mean teacher, Tarvainen & Valpola 2017) the EI target is ``T f_ema(y1)``
+instead, from a copy of the model whose weights follow the live ones as an exponential moving
+average (:func:`make_teacher`, :func:`ema_update`): a target that is an average of the recent
+models, with less of the live model's step-to-step noise. The teacher gets no gradient.
 
 Noise (``noise_aware="r2r"``, Recorrupted-to-Recorrupted, Pang et al. CVPR 2021): the
 model sees ``y1 = y + sqrt(a / (1 - a)) z`` and the data term compares with
@@ -35,6 +44,7 @@ per photon.
 """
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any, Mapping
 
@@ -53,11 +63,13 @@ LOSSES = ("supervised", "measurement_only")
 OPTIONS = {"mc_weight": 1.0, "ei_weight": 1.0, "poisson_weight": 0.0, "max_shift": 8, "ei_noise": True,
            "noise_aware": "none", "r2r_alpha": 0.15, "ei_detach": False, "support": "none",
            "rotation": "any", "angle_spread": 45.0, "mirror": False, "ei_transforms": 1,
-           "tv_weight": 0.0, "ei_spectrum": "all", "lr_scale": 1.0}
+           "tv_weight": 0.0, "ei_spectrum": "all", "lr_scale": 1.0, "ema": 0.0, "mc_metric": "data",
+           "mc_eps": 0.01}
 NOISE_AWARE = ("none", "r2r")
 SUPPORTS = ("none", "disc")
 ROTATIONS = ("any", "quarter")
 EI_SPECTRA = ("all", "seen", "wedge")
+MC_METRICS = ("data", "image")
 
 
 def random_transform(x: torch.Tensor, generator: torch.Generator, max_shift: float,
@@ -125,7 +137,10 @@ def _check_options(opts: Mapping[str, Any]) -> None:
         raise ValueError(f"unknown measurement-only option(s) {unknown}; known: {list(OPTIONS)}")
     for k in ("mc_weight", "ei_weight", "poisson_weight", "tv_weight", "max_shift"):
         _check_weight(opts[k], f"trainer.measurement.{k}")
-    _check_weight(opts["lr_scale"], "trainer.measurement.lr_scale", positive=True)
+    for k in ("lr_scale", "mc_eps"):
+        _check_weight(opts[k], f"trainer.measurement.{k}", positive=True)
+    if isinstance(opts["ema"], bool) or not (isinstance(opts["ema"], (int, float)) and 0 <= opts["ema"] < 1):
+        raise ValueError(f"trainer.measurement.ema must be a number in [0, 1) (0: no teacher), got {opts['ema']!r}")
     if not (isinstance(opts["r2r_alpha"], (int, float)) and 0 < opts["r2r_alpha"] < 1):
         raise ValueError(f"trainer.measurement.r2r_alpha must be in (0, 1), got {opts['r2r_alpha']!r}")
     if not (isinstance(opts["angle_spread"], (int, float)) and 0 <= opts["angle_spread"] <= 90):
@@ -135,13 +150,51 @@ def _check_options(opts: Mapping[str, Any]) -> None:
     if not isinstance(opts["mirror"], bool):
         raise ValueError(f"trainer.measurement.mirror must be true or false, got {opts['mirror']!r}")
     for k, known in (("noise_aware", NOISE_AWARE), ("support", SUPPORTS), ("rotation", ROTATIONS),
-                     ("ei_spectrum", EI_SPECTRA)):
+                     ("ei_spectrum", EI_SPECTRA), ("mc_metric", MC_METRICS)):
         if opts[k] not in known:
             raise ValueError(f"trainer.measurement.{k} must be one of {known}, got {opts[k]!r}")
 
 
+def image_metric(op: LiftOperator, eps_rel: float) -> torch.Tensor:
+    """``L`` (K, K) float64, K = views x bins, with ``|r L|^2 = |A^T (A A^T + eps)^-1 r|^2`` for a
+    residual ``r`` (..., K), ``eps = eps_rel * mean eigenvalue of A A^T``: ``L = U diag(sqrt(l) /
+    (l + eps))`` from the eigenvectors ``U`` and eigenvalues ``l`` of ``A A^T``."""
+    m = op.matrix
+    lam, u = torch.linalg.eigh(torch.from_numpy((m @ m.T).toarray()).double())
+    lam = lam.clamp_min(0)
+    return u * (lam.sqrt() / (lam + eps_rel * float(lam.mean())))
+
+
+def make_teacher(model: nn.Module) -> nn.Module:
+    """The mean teacher of ``model``: a copy without gradients whose batch norms normalise by
+    the batch as the live model's do in training, but leave their running statistics alone
+    (momentum 0; :func:`ema_update` sets them)."""
+    teacher = copy.deepcopy(model).requires_grad_(False)
+    for m in teacher.modules():
+        if isinstance(m, nn.modules.batchnorm._BatchNorm):
+            m.momentum = 0.0
+    return teacher
+
+
+@torch.no_grad()
+def ema_update(teacher: nn.Module, model: nn.Module, decay: float, step: int) -> None:
+    """After optimiser step ``step`` (0-based): every floating parameter and buffer of
+    ``teacher`` becomes ``d * teacher + (1 - d) * model`` with ``d = min(decay, 1 - 1 / (step + 1))``
+    (the first step copies the model, and early teachers average over all the steps so far);
+    integer buffers (batch counts) are copied."""
+    d = min(float(decay), 1.0 - 1.0 / (step + 1))
+    live = model.state_dict()
+    for name, t in teacher.state_dict().items():
+        if t.is_floating_point():
+            t.mul_(d).add_(live[name].detach(), alpha=1.0 - d)
+        else:
+            t.copy_(live[name])
+
+
 class MeasurementOnlyLoss:
-    """``loss(net, y) -> (loss, parts)`` from measurements ``y`` (M, V, B) only (see module doc).
+    """``loss(net, y, teacher=None) -> (loss, parts)`` from measurements ``y`` (M, V, B) only
+    (see module doc); ``teacher``: the mean teacher (:func:`make_teacher`) that makes the EI
+    target when ``ema`` > 0.
 
     Args:
         op: the camera's operator (exact sparse A, differentiable).
@@ -168,6 +221,7 @@ class MeasurementOnlyLoss:
         ones = torch.ones(n, n, dtype=torch.float64)
         self.data_scale = float(1.0 / op.A(ones).mean())
         self.support = torch.from_numpy(disc_support(n)) if opts["support"] == "disc" else None
+        self.mc_map = image_metric(op, float(opts["mc_eps"])) if opts["mc_metric"] == "image" else None
         self.generator = torch.Generator().manual_seed(int(seed))
 
     def variance(self, y: torch.Tensor) -> torch.Tensor:
@@ -191,6 +245,16 @@ class MeasurementOnlyLoss:
         z = torch.randn(y.shape, generator=self.generator, dtype=torch.float64).to(y) * self.variance(y).sqrt()
         return y + math.sqrt(a / (1 - a)) * z, y - math.sqrt((1 - a) / a) * z
 
+    def data_error(self, ax: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """The data term of ``A x`` against ``y`` (M, V, B): the mean squared error of ``g A x``
+        against ``g y`` (``mc_metric="data"``), or per image pixel, that of the regularised
+        back-projection of ``A x - y`` (``"image"``, :func:`image_metric`)."""
+        if self.mc_map is None:
+            return nn.functional.mse_loss(ax * self.data_scale, y * self.data_scale)
+        r = (ax - y).flatten(1) @ self.mc_map.to(ax)
+        n = self.op.geometry.image_size
+        return r.pow(2).sum() / (ax.shape[0] * n * n)
+
     def ei_error(self, pred: torch.Tensor, target: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
         """The equivariance error of ``pred`` against ``target = T x1`` (M, N, N), ``theta`` the maps
         of ``T``: the mean squared error (``ei_spectrum="all"``), or its part at the frequencies of
@@ -207,14 +271,22 @@ class MeasurementOnlyLoss:
         err = torch.fft.fft2(pred - target, norm="ortho")
         return (err.real.pow(2) + err.imag.pow(2))[seen].sum() / pred.numel()
 
-    def __call__(self, net: nn.Module, y: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+    def __call__(self, net: nn.Module, y: torch.Tensor,
+                 teacher: nn.Module | None = None) -> tuple[torch.Tensor, dict[str, float]]:
         o, g = self.opts, self.data_scale
+        if (teacher is not None) != (o["ema"] > 0):
+            raise ValueError("trainer.measurement.ema > 0 needs a teacher network and ema = 0 takes none")
         y_in, y_target = self.recorrupt(y)
         x1 = net(y_in)
         ax1 = self.op.A(x1)
-        parts = {"mc": nn.functional.mse_loss(ax1 * g, y_target * g)}
+        parts = {"mc": self.data_error(ax1, y_target)}
         if o["ei_weight"] > 0:
-            x2, theta = random_transform((x1.detach() if o["ei_detach"] else x1).repeat(o["ei_transforms"], 1, 1),
+            if teacher is not None:
+                with torch.no_grad():
+                    source = teacher(y_in)
+            else:
+                source = x1.detach() if o["ei_detach"] else x1
+            x2, theta = random_transform(source.repeat(o["ei_transforms"], 1, 1),
                                          self.generator, float(o["max_shift"]),
                                          None if self.support is None else self.support.to(x1), o["rotation"],
                                          float(o["angle_spread"]), o["mirror"])
