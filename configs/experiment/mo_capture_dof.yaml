@@ -26,6 +26,7 @@ trainer:
     ei_weight: 1.0       # the weight, EI error and learning rate its figures (docs/learned.md) were measured with
     ei_spectrum: all
     lr_scale: 1.0
+    mc_metric: data
     noise_aware: r2r
     support: disc
     max_shift: 4

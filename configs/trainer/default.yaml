@@ -14,7 +14,7 @@ init_from: null                 # a checkpoint whose weights start a fresh run (
 initialiser_fraction: 0.0       # model=unrolled: the first int(F x steps) train the initialiser (DANN part) alone
 joint_lr_ratio: 1.0             # initialiser_fraction > 0: the LR schedule restarts for the whole model at this x lr
 measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus equivariance to rotations/shifts
-  mc_weight: 10.0               # |g (A f(y) - y)|^2, g = 1 / mean(A 1) (README: 1 let the EI term win over the data)
+  mc_weight: 10.0               # the data term (mc_metric; with data, 1 let the EI term win over the data)
   ei_weight: 10.0               # |f(A T f(y)) - T f(y)|^2, T a random rotation and shift (docs/learned.md: rounds 3, 4)
   poisson_weight: 0.0           # Poisson negative log-likelihood of the photon counts (needs noise.photons)
   max_shift: 8                  # largest shift of T, pixels
@@ -33,8 +33,9 @@ measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus
                                 #   from the views' cone of f(y) (its rotated wedge is no target); wedge: of these
                                 #   only the output's missing wedge (the cone is the data term's alone)
   lr_scale: 2.0                 # the learning rate of this training is optim.optimizer.lr times lr_scale
-  mc_metric: data               # data: the data term as above; image: |A^T (A A^T + eps)^-1 (A f(y) - y)|^2 per pixel,
-                                #   the image error in the row space of A (eps = mc_eps x mean eigenvalue of A A^T)
+  mc_metric: image              # image: |A^T (A A^T + eps)^-1 (A f(y) - y)|^2 per pixel, the image error in the row
+                                #   space of A (eps = mc_eps x mean eigenvalue of A A^T; docs/learned.md round 5);
+                                #   data: |g (A f(y) - y)|^2 as above
   mc_eps: 0.01
   ema: 0.0                      # > 0: the EI target comes from a mean teacher, the model's weights averaged
                                 #   with this decay per step (0: from the live model)
