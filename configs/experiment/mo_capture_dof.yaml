@@ -27,6 +27,7 @@ trainer:
     ei_spectrum: all
     lr_scale: 1.0
     mc_metric: data
+    ei_transforms: 1
     noise_aware: r2r
     support: disc
     max_shift: 4
