@@ -28,8 +28,8 @@ measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus
   angle_spread: 45.0            # rotation=quarter: largest offset from +-90 deg
   mirror: false                 # half the transforms also mirror left-right (cone and wedge map to themselves)
   tv_weight: 0.0                # + tv_weight * level * mean |grad f(y)| (a TV prior, level = the frame's mean g y)
-  ei_transforms: 2              # transforms of every frame per step (EI batch = ei_transforms x batch; 2: +0.19 dB
-                                #   at 128 px for +41 % CPU, docs/learned.md round 5)
+  ei_transforms: 3              # transforms of every frame per step (EI batch = ei_transforms x batch; 3 against 1:
+                                #   +0.32 dB at 128 px for +91 % user CPU, docs/learned.md round 5)
   ei_spectrum: seen             # all: the EI error everywhere; seen: only at the frequencies of T f(y) that come
                                 #   from the views' cone of f(y) (its rotated wedge is no target); wedge: of these
                                 #   only the output's missing wedge (the cone is the data term's alone)
