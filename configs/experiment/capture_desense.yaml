@@ -6,8 +6,9 @@
 # Pairs are rendered on the fly through the calibrated camera (its masks and sensor
 # sampling) with the noise estimated from its captures, and the mix's scattered-light halos
 # (glow 0.02). The schedule (144,000 fresh pairs, 9,000 steps, as experiment=capture_dof) took
-# 16 min 46 s wall on 2 quiet cores at lr 2e-3 (1,965 user CPU-s, threads=2, load about 2); lr 3e-3
-# with 100 warm-up steps (session 9) changes no op per step: 1,544 user CPU-s at threads=1.
+# 16 min 46 s wall on 2 quiet cores at lr 2e-3 (1,965 user CPU-s, threads=2, load about 2); at lr 3e-3
+# with 100 warm-up steps (session 9, same ops per step) 16 min 45 s (1,963 user CPU-s, threads=2,
+# +3.37 dB on seed 0's split; the threads=1 run below +3.44).
 # Held out (lr 3e-3): seed 0 DANN 34.67 dB / 0.880 against tuned FISTA-TV 31.23 / 0.813 (+3.44 dB;
 # lr 2e-3: +3.05), seed=1 (its own split) 32.43 / 0.833 against 29.99 / 0.767 (+2.43; lr 2e-3:
 # +2.35): +3 dB not reliably met. The gap is the split's draw (each model leads by ~1 dB less on
