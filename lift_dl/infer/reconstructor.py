@@ -124,6 +124,10 @@ class Reconstructor:
     """
 
     name = "base"
+    #: a focal-stack DANN's planes, bin offsets (D, V) and shears (D,) (:mod:`.learned`); None:
+    #: one image per frame
+    plane_offsets: np.ndarray | None = None
+    plane_shears: np.ndarray | None = None
 
     def __init__(self, geometry: LiftGeometry, *, chunk: int = 32, support=None, measured=None, psf=None,
                  rl_iterations: int = 10, dtype=torch.float32, progress: bool = True, refine: int = 0,

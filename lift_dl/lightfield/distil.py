@@ -51,8 +51,8 @@ def render(geometry, source: dict, noise: dict, n: int, seed: int, depth_range: 
         idx = np.arange(start, min(start + batch, n))
         y = pairs.batch(np.concatenate([idx, n + idx]))[0].reshape(2, len(idx), geometry.n_views, geometry.n_bins)
         depth = rng.uniform(*depth_range, (2, len(idx)))
-        moved = torch.stack([torch.stack([shift_sinogram(y[k, i], -(depth[k, i] - model_shear) * u)
-                                          for i in range(len(idx))]) for k in range(2)])
+        moved = shift_sinogram(y.reshape(-1, *y.shape[2:]),                          # one offset row per sinogram
+                               (-(depth - model_shear)[..., None] * u).reshape(-1, len(u))).reshape(y.shape)
         second = torch.from_numpy(rng.random(len(idx)) < 0.5).to(moved.dtype)[:, None, None]
         out.append(moved[0] + second * moved[1])
     return torch.cat(out)
@@ -100,8 +100,8 @@ def distil(args) -> dict:
     config = Path(args.config) if args.config else Path(args.teacher).parent / ".hydra" / "config.yaml"
     if not config.is_file():
         raise ValueError(f"the teacher run's config {config} does not exist (pass --config)")
-    cfg = OmegaConf.to_container(OmegaConf.load(config).get("source"), resolve=True), \
-        OmegaConf.to_container(OmegaConf.load(config).get("noise"), resolve=True)
+    run_cfg = OmegaConf.load(config)
+    source, noise = (OmegaConf.to_container(run_cfg.get(k), resolve=True) for k in ("source", "noise"))
     calib = load_calibration(args.calibration)
     cal = calibration_shears(calib)
     if args.shears:
@@ -113,13 +113,15 @@ def distil(args) -> dict:
         shears = np.linspace(cal.min(), cal.max(), args.planes)
     offsets, s_m = stack_planes(g, calib, args.sensor_length, shears)
     t0 = time.perf_counter()
-    y = render(g, cfg[0], cfg[1], args.frames + args.val, args.seed, (shears.min(), shears.max()), s_m)
+    y = render(g, source, noise, args.frames + args.val, args.seed, (shears.min(), shears.max()), s_m)
     t_render = time.perf_counter() - t0
     target = teacher_planes(teacher, y, offsets)
     t_teacher = time.perf_counter() - t0 - t_render
     y_val, x_val, y, x = y[args.frames:], target[args.frames:], y[:args.frames], target[:args.frames]
 
-    model = FocalDANN(g, offsets, shears, unet={**_teacher_unet(args), "base_width": args.width})
+    unet = OmegaConf.to_container(run_cfg.model.unet, resolve=True)       # the teacher's depth, downscale, residual
+    model = FocalDANN(g, offsets, shears, unet={**{k: unet[k] for k in ("depth", "residual", "downscale") if k in unet},
+                                                "base_width": args.width})
     loss_fn = SupervisedLoss(LiftOperator(g), image_loss="frame_db")
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
     steps = args.epochs * math.ceil(args.frames / args.batch)
@@ -158,14 +160,6 @@ def distil(args) -> dict:
                "train_s": round(time.perf_counter() - t1, 1), "onnx_max_abs_diff": record["max_abs_diff"]}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
     return metrics
-
-
-def _teacher_unet(args) -> dict:
-    """The teacher's U-net options (depth, downscale, residual) from its run's config."""
-    from omegaconf import OmegaConf
-    config = Path(args.config) if args.config else Path(args.teacher).parent / ".hydra" / "config.yaml"
-    unet = OmegaConf.to_container(OmegaConf.load(config).model.unet, resolve=True)
-    return {k: unet[k] for k in ("depth", "residual", "downscale") if k in unet}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -99,7 +99,7 @@ def shift_planes(data: Callable[[np.ndarray], np.ndarray], rec: Reconstructor, s
     def cutter(off):
         return lambda f: shift_sinogram(torch.from_numpy(np.asarray(data(f), dtype=np.float32)), off).numpy()
     planes = [Plane(s, rec, cutter(off), data, off) for s, off in ((s, offsets(s)) for s in shears)]
-    own = getattr(rec, "plane_offsets", None)
+    own = rec.plane_offsets
     asked = np.stack([p.offsets for p in planes])
     if own is not None and (own.shape != asked.shape or not np.allclose(own, asked, rtol=0, atol=1e-6)):
         raise ValueError(f"{getattr(rec.model, 'path', 'the model')} is a focal-stack DANN for its {len(own)} planes "
@@ -226,7 +226,7 @@ def plane_data(planes: list[Plane], block) -> np.ndarray:
     """What the planes' shared reconstructor takes for a block of frames: the unshifted
     sinograms (t, V, B) for a focal-stack DANN (it shifts them itself), else every plane's
     sinograms (t, D, V, B) (:func:`plane_sinograms`)."""
-    if getattr(planes[0].reconstructor, "plane_offsets", None) is not None:
+    if planes[0].reconstructor.plane_offsets is not None:
         return np.asarray(planes[0].data(block), dtype=np.float32)
     return plane_sinograms(planes, block)
 
@@ -235,7 +235,7 @@ def reconstruct_planes(planes: list[Plane], data: np.ndarray) -> np.ndarray:
     """:func:`plane_data`'s output through the shared reconstructor: (t, D, N, N) float32, one
     call (a focal-stack DANN: t frames; otherwise t * D sinograms)."""
     rec = planes[0].reconstructor
-    if getattr(rec, "plane_offsets", None) is not None:
+    if rec.plane_offsets is not None:
         return rec(data)
     n = rec.geometry.image_size
     return rec(data.reshape(-1, *data.shape[2:])).reshape(*data.shape[:2], n, n)

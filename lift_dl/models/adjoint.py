@@ -29,8 +29,6 @@ class AdjointLayer(nn.Module):
             before ``A^T`` (initialised to 1); off by default, ``A^T`` is then fixed.
         fold: give ``z`` pixel-unshuffled by this factor (the input of a U-net with
             ``downscale=fold``).
-        tile: the image tile of :class:`~lift_dl.operator.TiledAdjoint` (None: its default);
-            the same ``A^T`` up to float rounding, only its speed changes.
 
     Shape:
         - Input: sinogram ``(..., V, B)`` or raw sensor line ``(..., sensor_length)``.
@@ -38,14 +36,13 @@ class AdjointLayer(nn.Module):
           dims), or ``(M, fold**2, N/fold, N/fold)``, and ``s`` ``(M, 1, 1, 1)``.
     """
 
-    def __init__(self, geometry: LiftGeometry, learn_view_weights: bool = False, fold: int = 1,
-                 tile: int | None = None):
+    def __init__(self, geometry: LiftGeometry, learn_view_weights: bool = False, fold: int = 1):
         super().__init__()
         if not isinstance(geometry, LiftGeometry):
             raise TypeError(f"AdjointLayer needs a LiftGeometry, got {type(geometry).__name__}")
         self.geometry = geometry
         op = LiftOperator(geometry)
-        self.transpose = TiledAdjoint(geometry, fold=fold, **({} if tile is None else {"tile": tile}))
+        self.transpose = TiledAdjoint(geometry, fold=fold)
         s_index, s_weight = geometry.sensor_table()
         self.register_buffer("sensor_index", torch.from_numpy(s_index), persistent=False)
         self.register_buffer("sensor_weight", torch.from_numpy(s_weight).float(), persistent=False)

@@ -45,7 +45,7 @@ class DANN(LiftModel):
     kind = "dann"
 
     def __init__(self, geometry: LiftGeometry, unet: Mapping[str, Any] | None = None,
-                 learn_view_weights: bool = False, *, channels: int = 1, tile: int | None = None):
+                 learn_view_weights: bool = False, *, channels: int = 1):
         super().__init__()
         self._unet_cfg = unet_config(unet)
         net = UNet(**self._unet_cfg, in_channels=channels, out_channels=channels)   # channels: a FocalDANN's planes
@@ -57,7 +57,7 @@ class DANN(LiftModel):
         self.padded_size = -(-n // net.multiple) * net.multiple
         fold = net.downscale if self.padded_size == n else 1
         # adjoint first: the parameter order (and so optimizer state) stays that of earlier versions
-        self.adjoint = AdjointLayer(geometry, learn_view_weights=learn_view_weights, fold=fold, tile=tile)
+        self.adjoint = AdjointLayer(geometry, learn_view_weights=learn_view_weights, fold=fold)
         self.unet = net
         self._learn_view_weights = bool(learn_view_weights)
         self._keep_geometry()
