@@ -15,6 +15,7 @@ seed: 0
 threads: null       # torch CPU threads for this run (null: torch's default)
 device: auto        # auto (CUDA when present, else CPU) | cpu | cuda | cuda:N
 resume: null        # null: fresh run | auto: continue run_dir's checkpoints/last.ckpt | path/to/file.ckpt
+evaluate: null      # path/to/file.ckpt: train nothing; that model, tuned FISTA-TV and FBP on this run's splits
 run_dir: ${hydra:runtime.output_dir}
 
 eval:               # final test-split comparison -> metrics.json

@@ -235,6 +235,26 @@ def test_resume_auto_on_a_finished_run_returns_its_metrics(finished_run, shared_
     assert (run_dir / "checkpoints" / "last.ckpt").stat().st_mtime_ns == before
 
 
+def test_evaluate_a_checkpoint_on_its_splits_and_on_a_larger_test_split(finished_run, shared_data, tmp_path):
+    """evaluate=CKPT trains nothing and scores as the run itself did (the same split: the same
+    figures, FISTA-TV tuned on validation as the run tuned it); a larger data.n_test of the same
+    seed gives that many test frames."""
+    run_dir, metrics = finished_run
+    best = run_dir / "checkpoints" / "best.ckpt"
+    again = run(make_cfg(tmp_path / "same", f"data.dir={shared_data}", f"evaluate={best}"))
+    for method in ("dann", "fista", "fbp"):
+        assert again[method]["psnr"] == metrics[method]["psnr"] and again[method]["ssim"] == metrics[method]["ssim"]
+    assert again["fista"]["weight"] == metrics["fista"]["weight"] and again["evaluated"] == str(best)
+    assert not (tmp_path / "same" / "checkpoints").exists()
+    assert json.loads((tmp_path / "same" / "metrics.json").read_text()) == json.loads(json.dumps(again))
+    larger = run(make_cfg(tmp_path / "larger", f"evaluate={best}", "data.n_test=12", "eval.bar_widths=[]"))
+    assert larger["n_test"] == 12 and larger["fista"]["weight"] == metrics["fista"]["weight"]   # same val split
+    with pytest.raises(CheckpointError, match="trained for geometry lift7_limited"):
+        run(make_cfg(tmp_path / "other", "camera=lift7_full", f"evaluate={best}"))
+    with pytest.raises(ValueError, match="evaluate must be"):
+        run(make_cfg(tmp_path / "missing", f"evaluate={tmp_path / 'nowhere.ckpt'}"))
+
+
 def test_fresh_run_refuses_to_overwrite_and_foreign_resume_fails(finished_run, shared_data):
     run_dir, _ = finished_run
     with pytest.raises(ValueError, match="resume=auto"):

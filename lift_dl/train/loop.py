@@ -16,7 +16,9 @@ One call of :func:`run` trains (or continues) the run in ``cfg.run_dir``:
 and ``best.ckpt`` is the last epoch); with ``data.measurements`` (data without images)
 validation and ``metrics.json`` give the data residual ``|A f(y) - y| / |y|`` instead;
 ``trainer.init_from=PATH`` starts a fresh run from the weights of another run's checkpoint
-(fine-tuning; a DANN checkpoint initialises an unrolled model's DANN part);
+(fine-tuning; a DANN checkpoint initialises an unrolled model's DANN part); ``evaluate=PATH``
+trains nothing: the checkpoint's model, tuned FISTA-TV and FBP on the run's own splits (e.g. a
+larger ``data.n_test``) -> ``metrics.json``, as a finished run evaluates;
 ``trainer.initialiser_fraction=F`` trains an unrolled model's initialiser alone for the first
 F of the steps, then the whole model (one run from random weights).
 """
@@ -136,6 +138,8 @@ def check_config(cfg: DictConfig) -> None:
         positive_int(cfg.data[split], f"data.{split}")
     if cfg.optim.scheduler not in SCHEDULERS:
         raise ValueError(f"optim.scheduler must be one of {SCHEDULERS}, got {cfg.optim.scheduler!r}")
+    if cfg.get("evaluate") is not None and not Path(str(cfg.evaluate)).is_file():
+        raise ValueError(f"evaluate must be null or an existing checkpoint file, got {cfg.evaluate!r}")
     if cfg.resume not in (None, "auto") and not Path(str(cfg.resume)).is_file():
         raise ValueError(f"resume must be null, 'auto' or an existing checkpoint file, got {cfg.resume!r}")
     if cfg.get("threads") is not None:
@@ -303,6 +307,8 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
     optimizer = instantiate(cfg.optim.optimizer)(model.parameters())
     progress, history = Progress(), []
 
+    if cfg.get("evaluate") is not None:
+        return _evaluate_checkpoint(cfg, ctx, geometry, model, Path(str(cfg.evaluate)))
     resume_from = _checkpoint_to_resume(cfg, ckpt_dir)
     init = cfg.trainer.get("init_from")
     if resume_from is None and init is not None:
@@ -444,6 +450,24 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
                         "device": str(ctx.device)}
     atomic_write(metrics_path, lambda f: f.write(json.dumps(metrics, indent=2).encode()))
     log.info("test split (%d frames), %s:%s", splits.test[0].shape[0], metrics_path, summary(metrics))
+    return metrics
+
+
+def _evaluate_checkpoint(cfg: DictConfig, ctx: D.DistContext, geometry: LiftGeometry, model: LiftModel,
+                         path: Path) -> dict[str, Any]:
+    """``evaluate=PATH``: :func:`final_evaluation` of that checkpoint (made for this run's camera)
+    on this run's val / test splits, written to ``run_dir/metrics.json``; nothing trains."""
+    if ctx.distributed:
+        raise ValueError("evaluate=PATH runs in one process: start it with python, not torchrun")
+    _check_compatible(load_checkpoint(path, map_location=ctx.device), model, path, same_model=False)
+    run_dir = Path(str(cfg.run_dir))
+    save_hydra_record(cfg, run_dir)
+    splits = build_splits(cfg, geometry, run_dir, ctx)
+    metrics = {**final_evaluation(cfg, geometry, path, splits, ctx.device), "evaluated": str(path),
+               "config_hash": config_hash(OmegaConf.to_container(cfg, resolve=True))}
+    atomic_write(run_dir / "metrics.json", lambda f: f.write(json.dumps(metrics, indent=2).encode()))
+    log.info("%s on the test split (%d frames), %s:%s", path, splits.test[0].shape[0], run_dir / "metrics.json",
+             summary(metrics))
     return metrics
 
 
