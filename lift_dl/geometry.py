@@ -310,6 +310,13 @@ class LiftGeometry:
         """Shift of every view in bins (misalignment + shear * u), shape (views,)."""
         return np.asarray(self.shifts) + self.shear * np.asarray(self.lenslet_positions)
 
+    def point_bins(self, x, y) -> np.ndarray:
+        """Continuous bin index of the image points (x, y) (pixels from the centre, x right,
+        y up) in every view, the inverse of :meth:`bin_centers`: (...,) -> (..., views)."""
+        th = self.view_angles()
+        x, y = (np.asarray(v, dtype=np.float64)[..., None] for v in (x, y))
+        return (x * np.cos(th) + y * np.sin(th)) / self.bin_spacing() + (self.n_bins - 1) / 2 + self.bin_offsets()
+
     def bin_centers(self) -> np.ndarray:
         """t of every bin centre (pixel units), shape (views, bins)."""
         b = np.arange(self.n_bins, dtype=np.float64) - (self.n_bins - 1) / 2

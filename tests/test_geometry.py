@@ -62,6 +62,17 @@ def test_shift_and_shear_move_bins():
     np.testing.assert_allclose(d, expected[:, None] * np.ones((1, 11)))
 
 
+def test_point_bins_inverts_bin_centers():
+    """A point at t = bin_centers[v, b] along view v's direction lies in bin b of that view,
+    with resampling, misalignment shifts and a shear."""
+    g = LiftGeometry.preset("lift7_limited", image_size=32, n_bins=11,
+                            shifts=[1.5, 0, 0, 0.25, 0, 0, -2], shear=0.5)
+    th, t = g.view_angles(), g.bin_centers()                                     # (V,), (V, B)
+    b = g.point_bins(t * np.cos(th)[:, None], t * np.sin(th)[:, None])           # (V, B, V)
+    views = np.arange(g.n_views)
+    np.testing.assert_allclose(b[views, :, views], np.broadcast_to(np.arange(11.0), (g.n_views, 11)), atol=1e-12)
+
+
 def test_dove_prism_and_rotation():
     g = LiftGeometry.preset("lift7_limited", image_size=32)
     d = g.with_dove_prism()

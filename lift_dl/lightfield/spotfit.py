@@ -60,12 +60,8 @@ class SpotFit:
 def point_bins(geometry: LiftGeometry, X, Y, shear, *, ref_shear: float = 0.0, dof: bool = False) -> np.ndarray:
     """Continuous bin of points (X, Y) at shears s in every view of ``geometry`` (whose own
     offsets hold shear ``ref_shear``): (...,) inputs -> (..., V)."""
-    th = geometry.view_angles()
-    dt = geometry.bin_spacing()
     u = lenslet_offsets(geometry, 1.0, dof)
-    X, Y, s = (np.asarray(v, dtype=np.float64)[..., None] for v in (X, Y, shear))
-    return ((geometry.n_bins - 1) / 2 + geometry.bin_offsets() + (s - ref_shear) * u
-            + (X * np.cos(th) + Y * np.sin(th)) / dt)
+    return geometry.point_bins(X, Y) + (np.asarray(shear, dtype=np.float64)[..., None] - ref_shear) * u
 
 
 def _check(geometry: LiftGeometry, y, measured) -> tuple[np.ndarray, np.ndarray]:

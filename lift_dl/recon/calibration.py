@@ -43,15 +43,6 @@ class Calibration:
     point_image: torch.Tensor
 
 
-def _point_bins(g: LiftGeometry, point: tuple[float, float]) -> np.ndarray:
-    """Continuous bin index of the point (row, col) in every view of the shift-free camera."""
-    n = g.image_size
-    x, y = point[1] - (n - 1) / 2, (n - 1) / 2 - point[0]
-    theta = g.view_angles()
-    t = x * np.cos(theta) + y * np.sin(theta)
-    return t / g.bin_spacing() + (g.n_bins - 1) / 2 + g.shear * np.asarray(g.lenslet_positions)
-
-
 def estimate_shifts(geometry: LiftGeometry, capture, point: tuple[float, float],
                     window: float = 6.0, max_shift: float | None = None, n_refine: int = 50) -> np.ndarray:
     """Per-lenslet shifts (sensor pixels) from a point-source capture.
@@ -89,7 +80,8 @@ def estimate_shifts(geometry: LiftGeometry, capture, point: tuple[float, float],
     max_lag = int(np.ceil(g.n_bins / 4 if max_shift is None else max_shift))
     lags = np.arange(-max_lag, max_lag + 1)
     score = np.stack([(y * np.roll(ideal, k, axis=1)).sum(1) for k in lags], 1)   # (V, lags)
-    centre = _point_bins(ideal_g, (r, c)) + lags[score.argmax(1)]
+    nominal = ideal_g.point_bins(c - (g.image_size - 1) / 2, (g.image_size - 1) / 2 - r)   # (V,)
+    centre = nominal + lags[score.argmax(1)]
     bins = np.arange(g.n_bins)[None, :]
     half = window / np.abs(g.bin_spacing())[:, None]
     for _ in range(int(n_refine)):
@@ -98,7 +90,7 @@ def estimate_shifts(geometry: LiftGeometry, capture, point: tuple[float, float],
         if np.max(np.abs(new - centre)) < 1e-9:
             break
         centre = new
-    return centre - _point_bins(ideal_g, (r, c))
+    return centre - nominal
 
 
 def calibrate_point_source(geometry: LiftGeometry, capture, point: tuple[float, float],
