@@ -174,8 +174,7 @@ def test_lpd_trains_through_the_loop(lpd_run):
     assert isinstance(model, LPD) and model.config()["lpd"]["stages"] == 2
 
 
-def test_measurement_only_fine_tunes_from_a_checkpoint_and_resumes(lpd_run, tmp_path, monkeypatch):
-    import lift_dl.train.loop as loop
+def test_measurement_only_fine_tunes_from_a_checkpoint_and_resumes(lpd_run, tmp_path, crash_after_checkpoints):
     run_dir, data, _ = lpd_run
     start = run_dir / "checkpoints" / "best.ckpt"
     mo = [f"data.dir={data}", "trainer.loss=measurement_only", f"trainer.init_from={start}",
@@ -189,18 +188,8 @@ def test_measurement_only_fine_tunes_from_a_checkpoint_and_resumes(lpd_run, tmp_
     last = load_checkpoint(tmp_path / "full" / "checkpoints" / "last.ckpt")
     best = load_checkpoint(tmp_path / "full" / "checkpoints" / "best.ckpt")
     assert best["progress"]["epoch"] == last["progress"]["epoch"] == 2     # no truth: best is the last epoch
-    real, calls = loop.save_checkpoint, []
-
-    def save_then_crash(path, state):       # dies inside epoch 2, after the step-8 checkpoint
-        real(path, state)
-        calls.append(state["progress"]["global_step"])
-        if len(calls) == 5:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(loop, "save_checkpoint", save_then_crash)
-    with pytest.raises(KeyboardInterrupt):
+    with crash_after_checkpoints(5):        # dies inside epoch 2, after the step-8 checkpoint
         run(make_cfg(tmp_path / "split", *mo))
-    monkeypatch.setattr(loop, "save_checkpoint", real)
     run(make_cfg(tmp_path / "split", *mo, "resume=auto"))     # same transforms and noise draws as unbroken
     assert same_weights(weights(tmp_path / "split" / "checkpoints" / "last.ckpt"),
                         weights(tmp_path / "full" / "checkpoints" / "last.ckpt"))

@@ -306,27 +306,16 @@ def test_mean_teacher_makes_the_ei_target_and_gets_no_gradient():
             MeasurementOnlyLoss(op, NoiseModel(None), {"ema": bad})
 
 
-def test_resume_restores_the_mean_teacher(tmp_path, monkeypatch):
+def test_resume_restores_the_mean_teacher(tmp_path, crash_after_checkpoints):
     """A measurement-only run with a teacher dies after its 2nd checkpoint (step 4 of 12);
     resume=auto ends with the uninterrupted run's weights and teacher."""
-    import lift_dl.train.loop as loop
     args = ["trainer.loss=measurement_only", "trainer.measurement.max_shift=2", "trainer.measurement.ema=0.8",
             "eval.baselines=false", "eval.bar_widths=[]", f"data.dir={tmp_path / 'data'}"]
     run(make_cfg(tmp_path / "whole", *args))
     whole = load_checkpoint(tmp_path / "whole" / "checkpoints" / "last.ckpt")
     assert not same_state(whole["teacher"], whole["model"])
-    real, calls = loop.save_checkpoint, []
-
-    def save_then_crash(path, state):
-        real(path, state)
-        calls.append(state["progress"]["global_step"])
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(loop, "save_checkpoint", save_then_crash)
-    with pytest.raises(KeyboardInterrupt):
+    with crash_after_checkpoints(2) as calls:
         run(make_cfg(tmp_path / "crashed", *args))
-    monkeypatch.setattr(loop, "save_checkpoint", real)
     last = tmp_path / "crashed" / "checkpoints" / "last.ckpt"
     state = load_checkpoint(last)
     assert calls == [2, 4] and "teacher" in state

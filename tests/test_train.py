@@ -264,25 +264,14 @@ def test_on_the_fly_training_makes_only_val_and_test_files(tmp_path):
 
 
 def test_crash_after_a_checkpoint_then_resume_matches_uninterrupted(tmp_path, finished_run, shared_data,
-                                                                    monkeypatch):
+                                                                    crash_after_checkpoints):
     """The run dies right after its 5th checkpoint write (step 8, inside epoch 2);
     resume=auto ends with the uninterrupted run's weights and history."""
-    import lift_dl.train.loop as loop
     run_dir, _ = finished_run
-    real, calls = loop.save_checkpoint, []
-
-    def save_then_crash(path, state):
-        real(path, state)
-        calls.append(state["progress"]["global_step"])
-        if len(calls) == 5:
-            raise KeyboardInterrupt
-
     crashed = tmp_path / "crashed"
-    monkeypatch.setattr(loop, "save_checkpoint", save_then_crash)
-    with pytest.raises(KeyboardInterrupt):
+    with crash_after_checkpoints(5) as calls:
         run(make_cfg(crashed, f"data.dir={shared_data}", "eval.baselines=false"))
     assert calls == [2, 4, 6, 6, 8]          # last, last, best + last at the epoch end, last
-    monkeypatch.setattr(loop, "save_checkpoint", real)
     run(make_cfg(crashed, f"data.dir={shared_data}", "eval.baselines=false", "resume=auto"))
     assert same_weights(weights(crashed / "checkpoints" / "last.ckpt"), weights(run_dir / "checkpoints" / "last.ckpt"))
 
