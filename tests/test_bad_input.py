@@ -153,6 +153,15 @@ def test_dataset_made_with_other_noise_seed_or_source_is_refused(tiny_run, tmp_p
             run(make_cfg(tmp_path / str(i), f"data.dir={data}", override))
 
 
+def test_data_seed_keeps_the_files_while_the_run_seed_changes_the_training(tiny_run, tmp_path):
+    """seed=5 data.seed=0 trains another model on the seed-0 files (read, not regenerated)."""
+    data = tiny_run[0] / "data"
+    stamps = {p.name: p.stat().st_mtime_ns for p in data.glob("*.h5")}
+    other = run(make_cfg(tmp_path, f"data.dir={data}", "seed=5", "data.seed=0"))
+    assert {p.name: p.stat().st_mtime_ns for p in data.glob("*.h5")} == stamps
+    assert other["dann"]["psnr"] != tiny_run[1]["dann"]["psnr"]
+
+
 def test_dataset_counts_name_the_override(tiny_run, tmp_path):
     with pytest.raises(ValueError, match="pass data.n_train=16 to use it"):
         run(make_cfg(tmp_path, f"data.dir={tiny_run[0] / 'data'}", "data.n_train=20"))

@@ -8,6 +8,9 @@ batch_size: 16
 num_workers: 0
 gen_workers: 2          # processes rendering the dataset files (0: in this process, as sweep jobs must)
 dir: null               # folder with train/val/test.h5; null: <run folder>/data
+seed: null              # seed the files in `dir` are made with (and checked against); null: the run's `seed`.
+                        # Pairs rendered on the fly follow `seed`: seed=1 data.seed=0 is another training
+                        # run scored on the seed-0 val/test files
 on_the_fly: false       # training pairs rendered on the fly (SyntheticPairs, n_train per epoch)
 fresh_each_epoch: true  # on the fly: new pairs every epoch (false: the same n_train pairs)
 measurements: null      # measurement-only data (no images; needs trainer.loss=measurement_only): an .h5

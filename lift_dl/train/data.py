@@ -57,6 +57,12 @@ def _load_all(path: Path, geometry: LiftGeometry) -> tuple[torch.Tensor, torch.T
         ds.close()
 
 
+def data_seed(cfg: DictConfig) -> int:
+    """The seed of the run's dataset files: ``data.seed``, or the run's ``seed`` when that is null."""
+    seed = cfg.data.get("seed") if cfg.get("data") is not None else None
+    return int(cfg.seed if seed is None else seed)
+
+
 def check_provenance(path: Path, info: dict, cfg: DictConfig) -> None:
     """Refuse a dataset file made with another noise model, seed or image source than the
     run's config says (``info`` from :func:`read_info`), naming the override that matches it."""
@@ -64,7 +70,7 @@ def check_provenance(path: Path, info: dict, cfg: DictConfig) -> None:
     if source == "captured" or cfg.source.name == "captured":
         return  # a capture's file records how it was captured, not a noise model
     ours = {"noise": NoiseModel.from_dict(OmegaConf.to_container(cfg.noise, resolve=True)).to_dict(),
-            "seed": int(cfg.seed), "source": cfg.source.name,       # source=NAME picks the group
+            "seed": data_seed(cfg), "source": cfg.source.name,     # source=NAME picks the group
             "deconvolve": bool(cfg.data.get("deconvolve", False))}
     theirs = {"noise": info.get("noise"), "seed": info.get("seed"), "source": source,
               "deconvolve": bool(info.get("deconvolve", False))}
@@ -76,7 +82,8 @@ def check_provenance(path: Path, info: dict, cfg: DictConfig) -> None:
             diff += [f"noise.{k}={theirs[key].get(k)!r} (config: {v!r})" for k, v in ours[key].items()
                      if isinstance(theirs[key], dict) and theirs[key].get(k) != v]
         else:
-            diff.append(f"{key}={theirs[key]!r} (config: {ours[key]!r})")
+            name = "data.seed" if key == "seed" else key
+            diff.append(f"{name}={theirs[key]!r} (config: {ours[key]!r})")
     if diff:
         raise ValueError(f"{path} was made with {', '.join(diff)}; pass those values as overrides "
                          "or point data.dir at data made with the run's config")
@@ -104,7 +111,7 @@ def build_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path, ctx: Di
         generate_splits({"source": OmegaConf.to_container(cfg.source, resolve=True),
                          "camera": OmegaConf.to_container(cfg.camera, resolve=True),
                          "noise": OmegaConf.to_container(cfg.noise, resolve=True),
-                         "seed": int(cfg.seed), "output": str(folder), "splits": missing,
+                         "seed": data_seed(cfg), "output": str(folder), "splits": missing,
                          "progress": bool(cfg.trainer.progress), "workers": int(data.get("gen_workers", 2)),
                          "deconvolve": bool(data.get("deconvolve", False)),
                          **{f"n_{s}": counts[s] for s in missing}})
