@@ -115,6 +115,9 @@ def test_experiment_lpd_general_builds_training_pairs():
     with initialize_config_dir(config_dir=os.path.abspath(configs), version_base=None):
         cfg = compose("train", overrides=["experiment=lpd_general"])
     assert cfg.model.name == "unrolled" and cfg.source.name == "general"
+    from lift_dl.train.loop import initialiser_steps
+    total = cfg.trainer.max_epochs * cfg.data.n_train // cfg.data.batch_size
+    assert (initialiser_steps(cfg, total), total) == (2000, 5000)      # 2000 initialiser + 3000 joint steps
     g = LiftGeometry.preset("lift7_limited", image_size=32)
     ds = SyntheticPairs(g, dict(cfg.source), {"photons": 100}, length=8, seed=0, with_labels=True)
     y, x, lab = ds.batch(range(8))
