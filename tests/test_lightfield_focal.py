@@ -78,6 +78,23 @@ def test_config_round_trip_and_onnx_parity(setup, tmp_path):
     assert np.allclose(onnx(frames.numpy()), want, atol=1e-4 * np.abs(want).max())
 
 
+def test_one_by_one_stem_round_trips_and_exports(tmp_path):
+    """``stem_kernel=1`` (the cheaper first convolution) is part of the config, and ONNX equals torch."""
+    g = LiftGeometry.preset("lift7_depth", 40)
+    torch.manual_seed(0)
+    model = FocalDANN(g, np.stack([lenslet_offsets(g, s) for s in SHEARS]), SHEARS,
+                      unet={**UNET, "stem_kernel": 1}).eval()
+    assert model.config()["unet"]["stem_kernel"] == 1 and model.unet.down[0][0].kernel_size == (1, 1)
+    again = model_from_config(model.config())
+    again.load_state_dict(model.state_dict())
+    frames = torch.from_numpy(simulate("slanted_dots", g)["frames"].astype(np.float32))
+    with torch.no_grad():
+        want = model(frames)
+        assert torch.equal(again.eval()(frames), want)
+    assert export_onnx(model, tmp_path / "f.onnx", verify_frames=frames)["max_abs_diff"] <= 1e-4 * float(want.abs().max())
+    assert FocalDANN(g, model.offsets, SHEARS, unet=UNET).config()["unet"]["stem_kernel"] == 3   # the default
+
+
 def test_model_input_checks():
     g = LiftGeometry.preset("lift7_depth", 32)
     with pytest.raises(ValueError, match="offsets must be"):

@@ -194,3 +194,36 @@ def test_capture_bench_times_several_models_against_one_fista_run(capsys):
     for tag in ("", "_2"):
         assert res[f"speedup{tag}_2_frames"] == pytest.approx(res["fista_2_frames_s"] / res[f"onnx{tag}_2_frames_s"],
                                                               rel=0.1, abs=0.1)
+
+
+def test_depth_stage_in_frame_chunks_is_the_same(scene):
+    """The depth stage taken a few frames at a time (to stay in the cache) gives the same
+    bits as the whole block at once, and leaves the focus measure out when asked."""
+    stack = scene[3]
+    stack = np.concatenate([stack, stack[::-1] * 0.5, np.zeros_like(stack[:1])])
+    ref = fm.focus_and_depth(stack, SHEARS, window=5, frames=len(stack))
+    for frames in (1, 2, 3):
+        got = fm.focus_and_depth(stack, SHEARS, window=5, frames=frames)
+        assert torch.equal(got[0], ref[0])
+        for a, b in zip(got[1:], ref[1:]):
+            assert np.array_equal(a, b, equal_nan=True)
+    assert fm.focus_and_depth(stack, SHEARS, window=5, keep_focus=False)[0] is None
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="frames must be a positive integer"):
+            fm.focus_and_depth(stack, SHEARS, frames=bad)
+
+
+def test_stack_ahead_gives_the_same_blocks_and_raises_the_same_errors():
+    """Reconstructing the next chunk on a helper thread changes nothing but the timing."""
+    g = LiftGeometry.preset("lift7_depth", 32)
+    frames = np.random.default_rng(0).random((7, g.n_views, g.n_bins)).astype(np.float32)
+    planes = sinogram_planes("fbp", g, SHEARS)
+    lit = np.array([1, 0, 0, 1, 1, 0, 1], bool)
+    for kw in ({}, {"lit": lit}):
+        want = list(focal_stack(planes, frames, 3, False, ahead=False, **kw))
+        got = list(focal_stack(planes, frames, 3, False, ahead=True, **kw))
+        assert len(got) == len(want) == 3
+        for a, b in zip(got, want):
+            assert np.array_equal(a, b)
+    with pytest.raises(ValueError):
+        list(focal_stack(planes, frames[:, :, :-1], 3, False, ahead=True))

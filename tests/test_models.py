@@ -44,14 +44,17 @@ def test_unet_downscale_folds_pixels_into_channels():
         net(torch.randn(1, 1, 24, 24))
 
 
-@pytest.mark.parametrize("downscale,channels,residual", [(1, 1, True), (4, 1, True), (2, 2, False)])
+@pytest.mark.parametrize("downscale,channels,residual,stem",
+                         [(1, 1, True, 3), (4, 1, True, 3), (2, 2, False, 3), (4, 3, True, 1), (2, 1, True, 5)])
 @pytest.mark.parametrize("lo,hi", [(6, 6), (5, 6)])
-def test_unet_forward_padded_is_pad_forward_crop(downscale, channels, residual, lo, hi, one_torch_thread):
+def test_unet_forward_padded_is_pad_forward_crop(downscale, channels, residual, stem, lo, hi, one_torch_thread):
     """The padding and the pixel (un)shuffles folded into the first and last layers compute
-    what padding, the U-net and cropping compute, to float64 rounding, gradients included."""
+    what padding, the U-net and cropping compute, to float64 rounding, gradients included,
+    for every first-convolution size (``stem_kernel``)."""
     torch.manual_seed(0)
     net = UNet(depth=2, base_width=4, downscale=downscale, in_channels=channels, out_channels=channels,
-               residual=residual).double()
+               residual=residual, stem_kernel=stem).double()
+    assert net.down[0][0].kernel_size == (stem, stem)
     net.train()
     net(torch.randn(3, channels, 16 * downscale, 16 * downscale, dtype=torch.float64))  # batch-norm statistics
     for p in net.parameters():
@@ -69,6 +72,12 @@ def test_unet_forward_padded_is_pad_forward_crop(downscale, channels, residual, 
             torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-9)
     with pytest.raises(ValueError, match=f"divisible by {net.multiple}"):
         net.forward_padded(x, lo + 1, hi)
+
+
+def test_unet_stem_kernel_checks():
+    for bad in (2, 0, 1.5, True):
+        with pytest.raises(ValueError, match="stem_kernel"):
+            UNet(depth=2, base_width=4, stem_kernel=bad)
 
 
 def test_unet_residual_output_is_input_plus_head():
@@ -224,6 +233,6 @@ def test_unet_config_fills_options_added_later():
     """Checkpoints written before an option existed still match a model built with its default."""
     from lift_dl.models.dann import unet_config
     old = {"depth": 2, "base_width": 4, "residual": True}
-    assert unet_config(old) == DANN(G32, SMALL).config()["unet"] == {**old, "downscale": 1}
+    assert unet_config(old) == DANN(G32, SMALL).config()["unet"] == {**old, "downscale": 1, "stem_kernel": 3}
     with pytest.raises(ValueError, match="unknown U-net option"):
         unet_config({"widht": 3})

@@ -76,7 +76,8 @@ def depth_block(stack: np.ndarray, planes: list[Plane], options: DepthOptions, *
         stack = fm.coregister(stack, shifts)
     f, depth, conf, index, aif = fm.focus_and_depth(stack, shears, measure=options.measure, window=options.window,
                                                     denoise_method=options.denoise, sigma=options.sigma,
-                                                    min_confidence=options.min_confidence)
+                                                    min_confidence=options.min_confidence,
+                                                    keep_focus=options.fusion != "argmax")
     if options.fusion != "argmax":
         labels = fm.graphcut_labels(f, options.smoothness)
         if options.fusion == "graphcut":

@@ -121,7 +121,7 @@ def distil(args) -> dict:
 
     unet = OmegaConf.to_container(run_cfg.model.unet, resolve=True)       # the teacher's depth, downscale, residual
     model = FocalDANN(g, offsets, shears, unet={**{k: unet[k] for k in ("depth", "residual", "downscale") if k in unet},
-                                                "base_width": args.width})
+                                                "base_width": args.width, "stem_kernel": args.stem_kernel})
     loss_fn = SupervisedLoss(LiftOperator(g), image_loss="frame_db")
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
     steps = args.epochs * math.ceil(args.frames / args.batch)
@@ -153,6 +153,7 @@ def distil(args) -> dict:
                              "teacher": str(args.teacher)})
     record = export_checkpoint(out / "checkpoints" / "best.ckpt", out / "focal.onnx")
     metrics = {"teacher": str(args.teacher), "shears": shears.tolist(), "model_shear": s_m, "width": args.width,
+               "stem_kernel": args.stem_kernel,
                "frames": args.frames, "val_frames": args.val, "epochs": args.epochs, "batch": args.batch,
                "lr": args.lr, "seed": args.seed, "threads": args.threads,
                "best_val_psnr_vs_teacher": round(best, 3), "history": history,
@@ -172,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--shears", help="the planes instead, a:b:step or a list (as lift depth --shears)")
     p.add_argument("--sensor-length", type=int, default=1344)
     p.add_argument("--width", type=int, default=8, help="U-net base width")
+    p.add_argument("--stem-kernel", type=int, default=3, help="the U-net's first convolution, 3 or 1 (1: a per-pixel "
+                   "mix of the planes' unshuffled channels, about 40 %% less U-net CPU)")
     p.add_argument("--frames", type=int, default=2400)
     p.add_argument("--val", type=int, default=64)
     p.add_argument("--epochs", type=int, default=8)
@@ -180,6 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
+    if args.stem_kernel < 1 or args.stem_kernel % 2 == 0:
+        raise SystemExit(f"--stem-kernel must be a positive odd integer, got {args.stem_kernel}")
     for flag, v in (("--planes", args.planes - 1), ("--width", args.width), ("--frames", args.frames),
                     ("--val", args.val), ("--epochs", args.epochs), ("--batch", args.batch), ("--threads", args.threads)):
         if v < 1:

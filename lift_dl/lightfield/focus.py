@@ -164,24 +164,46 @@ def _depth(f: torch.Tensor, planes: torch.Tensor, min_confidence: float):
     return depth, conf, idx
 
 
+#: frames of a stack the depth stage takes at a time: a frame's 7 x 182 x 182 float32 planes are
+#: 0.9 MB, so each of the stage's ~25 passes over two frames (and their temporaries) stays in the
+#: cache instead of going to memory (the results do not depend on it: every step is per frame)
+DEPTH_FRAMES = 2
+
+
 def focus_and_depth(stack, planes, *, measure: str = "sml", window: int = 9, denoise_method: str = "none",
-                    sigma: float | None = None, min_confidence: float = 0.05):
+                    sigma: float | None = None, min_confidence: float = 0.05, keep_focus: bool = True,
+                    frames: int = DEPTH_FRAMES):
     """The depth stage with one check of the stack: :func:`denoise`, :func:`focus_measure`,
-    :func:`depth_from_focus` and the argmax fusion's image (:func:`all_in_focus_argmax`).
+    :func:`depth_from_focus` and the argmax fusion's image (:func:`all_in_focus_argmax`),
+    ``frames`` frames at a time.
 
     stack (..., D, N, N), planes (D,) -> ``(focus, depth, confidence, index, fused)``: the
-    focus measure (..., D, N, N) torch float32, then numpy (..., N, N) each (see
-    :func:`depth_from_focus`; ``fused`` the all-in-focus image at the sharpest plane)."""
+    focus measure (..., D, N, N) torch float32 (None with ``keep_focus=False``), then numpy
+    (..., N, N) each (see :func:`depth_from_focus`; ``fused`` the all-in-focus image at the
+    sharpest plane)."""
     x = _stack(stack)
     d = x.shape[-3]
     planes = np.asarray(planes, dtype=np.float64)
     if planes.shape != (d,):
         raise ValueError(f"planes must have one value per slice ({d}), got shape {planes.shape}")
-    clean = x if denoise_method == "none" else torch.from_numpy(denoise(x, denoise_method, sigma))
-    f = _focus(clean, measure, window)
-    depth, conf, idx = _depth(f, torch.from_numpy(planes).to(torch.float32), min_confidence)
-    fused = x.gather(-3, idx.unsqueeze(-3)).squeeze(-3)
-    return f, depth.numpy(), conf.numpy(), idx.numpy(), fused.numpy()
+    if isinstance(frames, bool) or int(frames) != frames or frames < 1:
+        raise ValueError(f"frames must be a positive integer, got {frames}")
+    table = torch.from_numpy(planes).to(torch.float32)
+    lead, n = x.shape[:-3], x.shape[-2:]
+    flat = x.reshape(-1, *x.shape[-3:])
+    f_all = torch.empty(flat.shape, dtype=torch.float32) if keep_focus else None
+    out = [torch.empty((flat.shape[0], *n), dtype=dt) for dt in (torch.float32, torch.float32, torch.long, x.dtype)]
+    for lo in range(0, flat.shape[0], int(frames)):
+        part = flat[lo:lo + int(frames)]
+        clean = part if denoise_method == "none" else torch.from_numpy(denoise(part, denoise_method, sigma))
+        f = _focus(clean, measure, window)
+        depth, conf, idx = _depth(f, table, min_confidence)
+        for o, v in zip(out, (depth, conf, idx, part.gather(-3, idx.unsqueeze(-3)).squeeze(-3))):
+            o[lo:lo + len(part)] = v
+        if keep_focus:
+            f_all[lo:lo + len(part)] = f
+    depth, conf, idx, fused = (o.reshape(*lead, *n).numpy() for o in out)
+    return (None if f_all is None else f_all.reshape(x.shape)), depth, conf, idx, fused
 
 
 def all_in_focus_argmax(stack, index) -> np.ndarray:

@@ -193,24 +193,38 @@ def check_shears(shears) -> np.ndarray:
     return s
 
 
-def focal_stack(planes: list[Plane], frames, chunk: int = 16, progress: bool = True, lit=None):
+def focal_stack(planes: list[Plane], frames, chunk: int = 16, progress: bool = True, lit=None,
+                ahead: bool = True):
     """Reconstruct every plane for chunks of frames; yields (t, D, N, N) float32 blocks.
 
-    Memory stays bounded by ``chunk`` frames whatever T is. Planes that share one
-    reconstructor (shift mode) go through it in one batch of t * D sinograms. ``lit``
-    (T,) bool: reconstruct only those frames; each chunk then yields the stack of its lit
-    frames (possibly none)."""
+    Memory stays bounded by ``chunk`` frames whatever T is (two chunks with ``ahead``).
+    Planes that share one reconstructor (shift mode) go through it in one batch of t * D
+    sinograms. ``lit`` (T,) bool: reconstruct only those frames; each chunk then yields the
+    stack of its lit frames (possibly none). ``ahead``: the next chunk is reconstructed on a
+    helper thread while the caller works on the one yielded (the depth stage), so the two
+    overlap on the cores (onnxruntime and torch release the GIL); the blocks are the same."""
+    from concurrent.futures import ThreadPoolExecutor
     from tqdm.auto import tqdm
     n = len(frames)
     size = planes[0].reconstructor.geometry.image_size
-    with tqdm(total=n, unit="frame", desc=f"focal stack ({len(planes)} planes)",
-              disable=not progress, leave=False) as bar:
-        for start in range(0, n, chunk):
-            block = np.asarray(frames[start:start + chunk])
-            if lit is not None:
-                block = block[np.asarray(lit[start:start + chunk], dtype=bool)]
-            yield (stack_block(planes, block) if len(block)
-                   else np.zeros((0, len(planes), size, size), np.float32))
+
+    def make(start: int) -> np.ndarray:
+        block = np.asarray(frames[start:start + chunk])
+        if lit is not None:
+            block = block[np.asarray(lit[start:start + chunk], dtype=bool)]
+        return stack_block(planes, block) if len(block) else np.zeros((0, len(planes), size, size), np.float32)
+
+    starts = range(0, n, chunk)
+    with tqdm(total=n, unit="frame", desc=f"focal stack ({len(planes)} planes)", disable=not progress,
+              leave=False) as bar, ThreadPoolExecutor(1, thread_name_prefix="focal-stack") as pool:
+        nxt = pool.submit(make, starts[0]) if ahead and len(starts) else None
+        for i, start in enumerate(starts):
+            if nxt is None:
+                block = make(start)
+            else:
+                block = nxt.result()
+                nxt = pool.submit(make, starts[i + 1]) if i + 1 < len(starts) else None
+            yield block
             bar.update(min(chunk, n - start))
 
 

@@ -14,11 +14,11 @@ def _phase(f: int, lo: int, height: int, width: int) -> torch.Tensor:
     return (r % f)[:, None] * f + (c % f)[None, :]
 
 
-def _block(c_in: int, c_out: int) -> nn.Sequential:
-    """Two 3x3 conv - batch norm - ReLU layers."""
+def _block(c_in: int, c_out: int, first: int = 3) -> nn.Sequential:
+    """Two conv - batch norm - ReLU layers, the first ``first`` x ``first`` (odd), the second 3x3."""
     layers = []
-    for c in (c_in, c_out):
-        layers += [nn.Conv2d(c, c_out, 3, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
+    for c, k in ((c_in, first), (c_out, 3)):
+        layers += [nn.Conv2d(c, c_out, k, padding=k // 2, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
     return nn.Sequential(*layers)
 
 
@@ -33,6 +33,9 @@ class UNet(nn.Module):
         downscale: run the stages at 1/downscale resolution: the input is folded into
             ``downscale**2`` times the channels (pixel unshuffle) and unfolded at the end
             (pixel shuffle). 4 makes a 128 x 128 network about 5x cheaper.
+        stem_kernel: kernel side of the very first convolution (odd; 3 as every other, or 1:
+            a per-pixel mix of the input channels, much cheaper where they are many, e.g. a
+            focal stack's planes times ``downscale**2``).
 
     Shape:
         (B, in_channels, H, W) -> (B, out_channels, H, W); H and W must be divisible by
@@ -40,19 +43,21 @@ class UNet(nn.Module):
     """
 
     def __init__(self, depth: int = 3, base_width: int = 16, in_channels: int = 1,
-                 out_channels: int = 1, residual: bool = True, downscale: int = 1):
+                 out_channels: int = 1, residual: bool = True, downscale: int = 1, stem_kernel: int = 3):
         super().__init__()
         for name, v in (("depth", depth), ("base_width", base_width), ("in_channels", in_channels),
-                        ("out_channels", out_channels), ("downscale", downscale)):
+                        ("out_channels", out_channels), ("downscale", downscale), ("stem_kernel", stem_kernel)):
             if isinstance(v, bool) or int(v) != v or v < 1:
                 raise ValueError(f"UNet {name} must be a positive integer, got {v!r}")
+        if stem_kernel % 2 == 0:
+            raise ValueError(f"UNet stem_kernel must be odd, got {stem_kernel}")
         if residual and in_channels != out_channels:
             raise ValueError(f"a residual UNet needs in_channels == out_channels, got {in_channels} and {out_channels}")
         self.depth, self.base_width, self.residual = int(depth), int(base_width), bool(residual)
         self.in_channels, self.out_channels = int(in_channels), int(out_channels)
-        self.downscale = int(downscale)
+        self.downscale, self.stem_kernel = int(downscale), int(stem_kernel)
         widths = [self.base_width * 2 ** k for k in range(self.depth + 1)]
-        self.down = nn.ModuleList([_block(self.in_channels * self.downscale ** 2, widths[0])] +
+        self.down = nn.ModuleList([_block(self.in_channels * self.downscale ** 2, widths[0], self.stem_kernel)] +
                                   [_block(widths[k], widths[k + 1]) for k in range(self.depth)])
         self.pool = nn.MaxPool2d(2)
         self.upsample = nn.ModuleList([nn.ConvTranspose2d(widths[k + 1], widths[k], 2, stride=2)
@@ -100,8 +105,8 @@ class UNet(nn.Module):
     def forward_padded(self, x: torch.Tensor, lo: int, hi: int) -> torch.Tensor:
         """The same as ``forward`` on ``x`` zero-padded by ``lo`` (top, left) and ``hi`` (bottom,
         right) pixels, cropped back, without the padded, pixel-unshuffled copies: the padding and
-        the unshuffle go into the first convolution (a ``3f x 3f`` kernel at stride ``f``, f =
-        downscale, the 3 x 3 kernel's taps rearranged) and the crop and the pixel shuffle into
+        the unshuffle go into the first convolution (a ``kf x kf`` kernel at stride ``f``, f =
+        downscale, the k x k (``stem_kernel``) kernel's taps rearranged) and the crop and the pixel shuffle into
         the head (a stride-``f`` transposed convolution, the 1 x 1 head's weights rearranged,
         its bias a periodic image). Equal up to float rounding; no weights change. The form a
         padded DANN exports: onnxruntime runs it 8 % faster per frame, eager torch 16-22 % slower
@@ -115,10 +120,10 @@ class UNet(nn.Module):
         h_in, w_in = int(x.shape[-2]), int(x.shape[-1])
         self.check_size(h_in + lo + hi, w_in + lo + hi)
         first = self.down[0][0]
-        o = first.weight.shape[0]
-        # unshuffled channel c*f*f + a*f + b at tap (di, dj) reads pixel (f*(i + di - 1) + a, f*(j + dj - 1) + b)
-        stem = first.weight.reshape(o, c_in, f, f, 3, 3).permute(0, 1, 4, 2, 5, 3).reshape(o, c_in, 3 * f, 3 * f)
-        p_lo, p_hi = f + lo, f + hi
+        o, k = first.weight.shape[0], self.stem_kernel
+        # unshuffled channel c*f*f + a*f + b at tap (di, dj) reads pixel (f*(i + di - k//2) + a, f*(j + dj - k//2) + b)
+        stem = first.weight.reshape(o, c_in, f, f, k, k).permute(0, 1, 4, 2, 5, 3).reshape(o, c_in, k * f, k * f)
+        p_lo, p_hi = (k // 2) * f + lo, (k // 2) * f + hi
         if p_lo == p_hi:
             h = nn.functional.conv2d(x, stem, stride=f, padding=p_lo)
         else:
@@ -137,4 +142,4 @@ class UNet(nn.Module):
 
     def extra_repr(self) -> str:
         return (f"depth={self.depth}, base_width={self.base_width}, residual={self.residual}, "
-                f"downscale={self.downscale}")
+                f"downscale={self.downscale}, stem_kernel={self.stem_kernel}")
