@@ -415,14 +415,16 @@ class LiftOperator(nn.Module):
                 f"nnz={self.matrix.nnz}, fingerprint={g.fingerprint()}")
 
 
-def tiled_adjoint_table(g: LiftGeometry, tile: int = _TILE) -> tuple[np.ndarray, np.ndarray, int]:
+def tiled_adjoint_table(g: LiftGeometry, tile: int = _TILE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A^T of ``g`` cut into image tiles of ``tile x tile`` pixels.
 
-    Returns ``(index, weight, window)``: ``index`` (tiles, V * window) int64 holds, per tile,
-    the flat sinogram positions of a window of ``window`` consecutive bins in every view
-    (all the bins the tile's pixels touch); ``weight`` (tiles, V * window, tile * tile)
-    float64 holds the matching block of A^T. Tiles run row-major over the image padded
-    to a multiple of ``tile``; pixels of the padding have zero weight.
+    Returns ``(index, weight, windows)``: ``windows`` (V,) int64 the window length of every
+    view (the most consecutive bins one tile's pixels touch in it: views whose rays run
+    near the tiles' columns need fewer), K = ``windows.sum()``; ``index`` (tiles, K) int64
+    holds, per tile, the flat sinogram positions of its window in every view, view after
+    view; ``weight`` (tiles, K, tile * tile) float64 holds the matching block of A^T. Tiles
+    run row-major over the image padded to a multiple of ``tile``; pixels of the padding
+    have zero weight.
     """
     A = _cached_matrix(g).tocoo()
     n, V, B = g.image_size, g.n_views, g.n_bins
@@ -436,12 +438,13 @@ def tiled_adjoint_table(g: LiftGeometry, tile: int = _TILE) -> tuple[np.ndarray,
     hi = np.full(per_side * per_side * V, -1, np.int64)
     np.minimum.at(lo, key, b)
     np.maximum.at(hi, key, b)
-    window = max(int((hi - lo).max()) + 1, 1)
-    start = np.clip(np.where(hi < 0, 0, lo), 0, B - window)      # windows stay inside the view
-    index = (np.arange(V)[None, :, None] * B + start.reshape(-1, V)[:, :, None] + np.arange(window))
-    weight = np.zeros((per_side * per_side, V * window, tile * tile))
-    weight[tile_id, view * window + (b - start[key]), pixel] = A.data
-    return index.reshape(per_side * per_side, V * window), weight, window
+    windows = np.maximum((hi - lo).reshape(-1, V).max(0) + 1, 1)
+    first = np.concatenate([[0], np.cumsum(windows)[:-1]])          # a view's first column in K
+    start = np.clip(np.where(hi < 0, 0, lo), 0, B - np.tile(windows, per_side * per_side))   # inside the view
+    index = np.concatenate([v * B + start.reshape(-1, V)[:, v:v + 1] + np.arange(windows[v]) for v in range(V)], 1)
+    weight = np.zeros((per_side * per_side, int(windows.sum()), tile * tile))
+    weight[tile_id, first[view] + (b - start[key]), pixel] = A.data
+    return index, weight, windows
 
 
 def _as(weight: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
@@ -532,7 +535,7 @@ def tiled_forward_table(g: LiftGeometry, tile: int = _TILE, fold: int = 1,
 
     Returns ``(pixels, weight, sums, order)``: ``pixels`` (tiles * tile * tile,) int64, the flat
     input position of every tile pixel (input pixel-unshuffled by ``fold``; pixels of the
-    padding point at 0, their weight is zero); ``weight`` (tiles, V * window, tile * tile)
+    padding point at 0, their weight is zero); ``weight`` (tiles, K, tile * tile)
     float64, a tile's contributions to its bin windows; ``sums``, up to ``groups`` arrays
     (entries_k, L_k) int64: the sinogram entries sorted by how many (tile, window entry)
     contributions they add up, cut into groups, each padded to its own longest with an all-zero
@@ -614,7 +617,7 @@ class TiledForward(nn.Module):
         lead = x.shape[:-2] if self.fold == 1 else x.shape[:-3]
         columns = x.reshape(-1, n * n).t()                                          # (N * N, M)
         cells = columns[self.pixels].reshape(self.weight.shape[0], t * t, -1)       # (tiles, t * t, M)
-        parts = torch.matmul(_as(self.weight, x), cells)                            # (tiles, V * window, M)
+        parts = torch.matmul(_as(self.weight, x), cells)                            # (tiles, K, M)
         flat = parts.reshape(-1, parts.shape[-1])
         sums = [flat[getattr(self, f"sums{j}")].sum(1) for j in range(self.groups)]
         sino = torch.cat(sums)[self.order]                                          # (V * B, M)

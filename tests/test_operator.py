@@ -195,9 +195,10 @@ def test_tiled_adjoint_is_the_transpose_at_any_size(size, tile):
     """Image sizes that are not a multiple of the tile pad and crop correctly."""
     g = LiftGeometry.preset("lift7_limited", image_size=size, shear=0.3, shifts=[0.7, -0.4, 0, 0, 0, 0.2, 1.1])
     op = LiftOperator(g)
-    index, weight, window = tiled_adjoint_table(g, tile)
-    side = -(-size // tile)
-    assert index.shape == (side * side, 7 * window) and weight.shape == (side * side, 7 * window, tile * tile)
+    index, weight, windows = tiled_adjoint_table(g, tile)
+    side, k = -(-size // tile), int(windows.sum())
+    assert windows.shape == (7,) and index.shape == (side * side, k) and weight.shape == (side * side, k, tile * tile)
+    assert windows.min() < windows.max()                    # views nearer the tile columns need fewer bins
     assert np.count_nonzero(weight) == op.matrix.nnz        # every entry of A in exactly one block
     y = torch.randn(2, 3, 7, g.n_bins, dtype=torch.float64)
     torch.testing.assert_close(TiledAdjoint(g, tile, torch.float64)(y), op.A_adjoint(y), rtol=1e-12, atol=1e-12)
