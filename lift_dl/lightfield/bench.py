@@ -12,9 +12,11 @@ warm-up) and one run for all frames.
 ``lift depth`` instead: the capture's lit rows (cycled to ``--frames``), 7 planes over the
 calibrated range, FISTA as ``lift depth`` runs it on a transient capture (L1, 30
 iterations, disc support, tolerance 1e-4) against the camera's trained ONNX DANN (shifted
-data, all planes of a block in one session call), with the time split into stages
-(data cut, reconstruction, depth), the CPU seconds beside the wall seconds (on a shared
-machine the wall time follows the load, the CPU time less) and the load average. One frame
+data, all planes of a block in one session call), timed as ``lift depth`` runs them (the
+next block reconstructed while the depth stage works on the last), with the time split
+into stages in a second, sequential pass (``*_stages``: data cut, reconstruction, depth),
+the CPU seconds beside the wall seconds (on a shared machine the wall time follows the
+load, the CPU time less) and the load average. One frame
 is timed twice: best of ``repeats`` on the first lit row, and the median of ``repeats``
 single rows spread over the capture (``*_1_frame_median_*``). ``--model`` given again times
 more models against the same FISTA run (keys ``onnx_2_*``, ``speedup_2_*``, ...): an old
@@ -113,10 +115,9 @@ def capture_bench(args) -> dict:
                       for i in np.linspace(0, len(lit) - 1, args.repeats).astype(int)]
             res[f"{name}_1_frame_median_s"], res[f"{name}_1_frame_median_cpu_s"] = (
                 round(float(np.median(v)), 4) for v in zip(*spread))
-            t0, c0 = time.perf_counter(), time.process_time()
+            wall, cpu = _timed(planes, rows, out, 1, options, args.chunk)         # as lift depth runs it
+            res[f"{name}_{args.frames}_frames_s"], res[f"{name}_{args.frames}_frames_cpu_s"] = round(wall, 2), round(cpu, 2)
             res[f"{name}_{args.frames}_frames_stages"] = _stages(planes, rows, options, args.chunk)
-            res[f"{name}_{args.frames}_frames_s"] = round(time.perf_counter() - t0, 2)
-            res[f"{name}_{args.frames}_frames_cpu_s"] = round(time.process_time() - c0, 2)
     for k in range(len(args.model)):
         name = _onnx_key(k)
         tag = name[4:]                                          # "" for the first model, "_2", ...
