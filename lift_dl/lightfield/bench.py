@@ -12,9 +12,10 @@ warm-up) and one run for all frames.
 ``lift depth`` instead: the capture's lit rows (cycled to ``--frames``), 7 planes over the
 calibrated range, FISTA as ``lift depth`` runs it on a transient capture (L1, 30
 iterations, disc support, tolerance 1e-4) against the camera's trained ONNX DANN (shifted
-data, all planes of a block in one session call), timed as ``lift depth`` runs them (the
-next block reconstructed while the depth stage works on the last), with the time split
-into stages in a second, sequential pass (``*_stages``: data cut, reconstruction, depth),
+data, all planes of a block in one session call), the rows timed as ``lift depth`` runs
+them (the next block reconstructed while the depth stage works on the last; the results
+not written), with the time split into stages in a second, sequential pass (``*_stages``:
+data cut, reconstruction, depth),
 the CPU seconds beside the wall seconds (on a shared machine the wall time follows the
 load, the CPU time less) and the load average. One frame
 is timed twice: best of ``repeats`` on the first lit row, and the median of ``repeats``
@@ -53,6 +54,18 @@ def _timed(planes, frames, out, repeats: int, options: DepthOptions, chunk: int 
         run_depth(planes, frames, options, out, keep_stack=False, chunk=chunk, progress=False)
         wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
     return wall, cpu
+
+
+def _overlapped(planes, frames, options: DepthOptions, chunk: int) -> tuple[float, float]:
+    """Wall and CPU seconds of the focal stack plus the depth stage over ``frames`` as ``lift
+    depth`` runs them (the next block reconstructed while the depth stage works on the last),
+    without writing the results."""
+    from .depth import depth_block
+    from .refocus import focal_stack
+    t0, c0 = time.perf_counter(), time.process_time()
+    for stack in focal_stack(planes, frames, chunk, progress=False):
+        depth_block(stack, planes, options)
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def _stages(planes, frames, options: DepthOptions, chunk: int) -> dict:
@@ -115,7 +128,7 @@ def capture_bench(args) -> dict:
                       for i in np.linspace(0, len(lit) - 1, args.repeats).astype(int)]
             res[f"{name}_1_frame_median_s"], res[f"{name}_1_frame_median_cpu_s"] = (
                 round(float(np.median(v)), 4) for v in zip(*spread))
-            wall, cpu = _timed(planes, rows, out, 1, options, args.chunk)         # as lift depth runs it
+            wall, cpu = _overlapped(planes, rows, options, args.chunk)
             res[f"{name}_{args.frames}_frames_s"], res[f"{name}_{args.frames}_frames_cpu_s"] = round(wall, 2), round(cpu, 2)
             res[f"{name}_{args.frames}_frames_stages"] = _stages(planes, rows, options, args.chunk)
     for k in range(len(args.model)):
