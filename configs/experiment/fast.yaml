@@ -4,9 +4,9 @@
 #   python export/export_onnx.py checkpoint=RUN/checkpoints/best.ckpt output=RUN/dann.onnx
 #   lift report error-runtime --checkpoint RUN/checkpoints/best.ckpt --data RUN/data/test.h5 --output OUT
 # Without ground truth (docs/learned.md, measurement-only round 5): trainer.loss=measurement_only
-# gives 25.33 dB on the test split as it is (2500 steps; seed=1: 25.42), against the supervised 27.02
-# (27.27 / 27.43 for seeds 0 / 1 at optim.optimizer.lr=2e-3, the rate measurement-only training runs
-# at) and tuned FISTA-TV 22.55.
+# gives 25.33 dB on the test split as it is (2500 steps; seeds 1, 2: 25.42, 25.66; mean 25.47),
+# against the supervised 27.02 (27.27 / 27.43 for seeds 0 / 1 at optim.optimizer.lr=2e-3, the rate
+# measurement-only training runs at) and tuned FISTA-TV 22.55 (docs/learned.md, session 10).
 # model=dann_fast runs the U-net's stages at 32 x 32 and below (configs/model/dann_fast.yaml),
 # so onnxruntime reconstructs a frame in well under a millisecond on 2 CPU cores.
 defaults:
