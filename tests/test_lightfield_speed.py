@@ -201,9 +201,9 @@ def test_depth_stage_in_frame_chunks_is_the_same(scene):
     bits as the whole block at once, and leaves the focus measure out when asked."""
     stack = scene[3]
     stack = np.concatenate([stack, stack[::-1] * 0.5, np.zeros_like(stack[:1])])
-    ref = fm.focus_and_depth(stack, SHEARS, window=5, frames=len(stack))
+    ref = fm.focus_and_depth(stack, SHEARS, window=5, frames=len(stack), fused=False)
     for frames in (1, 2, 3):
-        got = fm.focus_and_depth(stack, SHEARS, window=5, frames=frames)
+        got = fm.focus_and_depth(stack, SHEARS, window=5, frames=frames, fused=False)
         assert torch.equal(got[0], ref[0])
         for a, b in zip(got[1:], ref[1:]):
             assert np.array_equal(a, b, equal_nan=True)
@@ -227,3 +227,88 @@ def test_stack_ahead_gives_the_same_blocks_and_raises_the_same_errors():
             assert np.array_equal(a, b)
     with pytest.raises(ValueError):
         list(focal_stack(planes, frames[:, :, :-1], 3, False, ahead=True))
+
+
+def torch_depth_stage(stack, planes, window, step, threshold, min_confidence):
+    """The torch reference of the fused kernel: ``_focus`` + ``_depth`` + the gather."""
+    x = torch.from_numpy(np.asarray(stack, np.float32))
+    f = fm._focus(x, "sml", window, step, threshold)
+    depth, conf, idx = fm._depth(f, torch.from_numpy(np.asarray(planes, np.float32)), min_confidence)
+    return f.numpy(), depth.numpy(), conf.numpy(), idx.numpy(), x.gather(-3, idx.unsqueeze(-3)).squeeze(-3).numpy()
+
+
+def assert_fused_matches(stack, planes, window=5, step=1, threshold=0.0, min_confidence=0.05):
+    """The fused numba stage equals the torch reference up to float32 rounding: the argmax
+    may differ only where two planes' focus values tie to rounding (tiny fraction, checked)."""
+    want_f, want_d, want_c, want_i, want_a = torch_depth_stage(stack, planes, window, step, threshold, min_confidence)
+    f, depth, conf, idx, fused = fm.focus_and_depth(stack, planes, window=window, step=step, threshold=threshold,
+                                                    min_confidence=min_confidence)
+    f = f.numpy()
+    scale = max(float(np.abs(want_f).max()), 1e-30)
+    assert f.dtype == np.float32 and np.abs(f - want_f).max() <= 1e-6 * scale
+    assert idx.dtype == want_i.dtype and depth.dtype == conf.dtype == fused.dtype == np.float32
+    differ = idx != want_i
+    assert differ.mean() <= 1e-3
+    lead = np.nonzero(differ)
+    at = lambda i: want_f[lead[:-2] + (i[differ],) + lead[-2:]]           # noqa: E731
+    assert np.allclose(at(idx), at(want_i), rtol=1e-6, atol=1e-7 * scale)  # ties to rounding only
+    same = ~differ
+    assert np.abs(conf - want_c).max() <= 1e-6
+    sure = same & (np.abs(want_c - min_confidence) > 1e-6)                  # NaN where unconfident, alike
+    assert np.array_equal(np.isnan(depth[sure]), np.isnan(want_d[sure]))
+    assert np.allclose(depth[sure], want_d[sure], atol=1e-5, equal_nan=True)
+    gathered = np.take_along_axis(np.asarray(stack, np.float32), idx[..., None, :, :], -3)[..., 0, :, :]
+    assert np.array_equal(fused, gathered)
+    assert np.array_equal(fused[same], want_a[same])
+    none = fm.focus_and_depth(stack, planes, window=window, step=step, threshold=threshold,
+                              min_confidence=min_confidence, keep_focus=False)
+    assert none[0] is None
+    for a, b in zip(none[1:], (depth, conf, idx, fused)):
+        assert np.array_equal(a, b, equal_nan=True)
+    return depth, conf, idx
+
+
+@pytest.mark.parametrize("d", [2, 3, 7])
+@pytest.mark.parametrize("window,step,threshold", [(1, 1, 0.0), (5, 1, 0.0), (9, 2, 0.0), (5, 1, 0.5)])
+def test_fused_depth_stage_equals_torch_on_random_stacks(d, window, step, threshold):
+    rng = np.random.default_rng(d * 100 + window)
+    stack = rng.gamma(2.0, 1.0, (3, d, 23, 31)).astype(np.float32)        # rectangular, several frames
+    stack[1, :, 5:12, 3:20] = 1.5                                            # a flat patch: ties at 0
+    stack[2] *= np.linspace(0.2, 1.0, d, dtype=np.float32)[:, None, None]   # a focus trend over planes
+    planes = np.linspace(2.0, -1.0, d)                                       # decreasing planes
+    depth, conf, idx = assert_fused_matches(stack, planes, window, step, threshold,
+                                            min_confidence=0.3 if threshold else 0.05)
+    assert np.isnan(depth).any() and np.isfinite(depth).any()
+
+
+def test_fused_depth_stage_on_a_real_stack_and_lead_axes(scene):
+    stack = scene[3]
+    for mc in (0.0, 0.05):
+        assert_fused_matches(stack, SHEARS, 5, min_confidence=mc)
+    two = np.stack([stack[:2], stack[2:]])                                 # (2, 2, D, N, N): lead axes kept
+    depth, conf, idx = assert_fused_matches(two, SHEARS, 3)
+    assert depth.shape == conf.shape == idx.shape == (2, 2, 48, 48)
+
+
+def test_fused_depth_stage_constant_stack_threads_and_bad_input():
+    flat = np.full((2, 7, 16, 16), 3.0, np.float32)
+    f, depth, conf, idx, fused = fm.focus_and_depth(flat, SHEARS, window=5)
+    assert not f.any() and not conf.any() and np.isnan(depth).all()         # no texture: no made-up depth
+    assert not idx.any() and np.all(fused == 3.0)
+    rng = np.random.default_rng(3)
+    x = rng.random((5, 7, 20, 20)).astype(np.float32)
+    from lift_dl.lightfield import fused as kernel
+    one = kernel.run(x, SHEARS, 5, 1, 0.0, 0.05, True, 1)
+    two = kernel.run(x, SHEARS, 5, 1, 0.0, 0.05, True, 2)                  # frames in parallel: same bits
+    for a, b in zip(one, two):
+        assert np.array_equal(a, b, equal_nan=True)
+    bad = x.copy()
+    bad[1, 2, 3, 4] = np.nan
+    with pytest.raises(ValueError, match="NaN or Inf"):
+        fm.focus_and_depth(bad, SHEARS)
+    with pytest.raises(ValueError, match="window must be a positive odd integer"):
+        fm.focus_and_depth(x, SHEARS, window=4)
+    with pytest.raises(ValueError, match="step must be in 1..19"):
+        fm.focus_and_depth(x, SHEARS, step=20)
+    with pytest.raises(ValueError, match="at least 2 planes"):
+        fm.focus_and_depth(x[:, :1], SHEARS[:1])

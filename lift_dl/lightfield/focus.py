@@ -50,12 +50,24 @@ def _box(x: torch.Tensor, window: int) -> torch.Tensor:
     return out
 
 
+def _check_step(k: int, n: int) -> None:
+    """The SML's spacing ``k`` must stay inside an ``n``-pixel axis."""
+    if not 1 <= k < n:
+        raise ValueError(f"step must be in 1..{n - 1} for {n}-pixel images, got {k}")
+
+
+def _check_window(window) -> int:
+    """A positive odd window side, as an int."""
+    if isinstance(window, bool) or int(window) != window or window < 1 or window % 2 == 0:
+        raise ValueError(f"window must be a positive odd integer, got {window}")
+    return int(window)
+
+
 def _second_difference(x: torch.Tensor, k: int, axis: int) -> torch.Tensor:
     """``2 I - I(-k) - I(+k)`` along ``axis`` with the edge pixel repeated beyond the ends
     (replicate padding, without the padded copy). (..., N, N) -> same."""
     n = x.shape[axis]
-    if not 1 <= k < n:
-        raise ValueError(f"step must be in 1..{n - 1} for {n}-pixel images, got {k}")
+    _check_step(k, n)
     out = 2 * x
     out.narrow(axis, k, n - k).sub_(x.narrow(axis, 0, n - k))
     out.narrow(axis, 0, k).sub_(x.narrow(axis, 0, 1))
@@ -86,9 +98,7 @@ def _focus(x: torch.Tensor, measure: str, window: int, step: int = 1, threshold:
     """:func:`focus_measure` of a checked float32 stack."""
     if measure not in MEASURES:
         raise ValueError(f"unknown focus measure {measure!r}; known: {', '.join(MEASURES)}")
-    if isinstance(window, bool) or int(window) != window or window < 1 or window % 2 == 0:
-        raise ValueError(f"window must be a positive odd integer, got {window}")
-    window = int(window)
+    window = _check_window(window)
     flat = x.reshape(-1, 1, *x.shape[-2:])
     if measure == "sml":
         ml = _second_difference(x, int(step), -1).abs_().add_(_second_difference(x, int(step), -2).abs_())
@@ -170,12 +180,16 @@ def _depth(f: torch.Tensor, planes: torch.Tensor, min_confidence: float):
 DEPTH_FRAMES = 2
 
 
-def focus_and_depth(stack, planes, *, measure: str = "sml", window: int = 9, denoise_method: str = "none",
-                    sigma: float | None = None, min_confidence: float = 0.05, keep_focus: bool = True,
-                    frames: int = DEPTH_FRAMES):
+def focus_and_depth(stack, planes, *, measure: str = "sml", window: int = 9, step: int = 1, threshold: float = 0.0,
+                    denoise_method: str = "none", sigma: float | None = None, min_confidence: float = 0.05,
+                    keep_focus: bool = True, frames: int = DEPTH_FRAMES, fused: bool = True):
     """The depth stage with one check of the stack: :func:`denoise`, :func:`focus_measure`,
-    :func:`depth_from_focus` and the argmax fusion's image (:func:`all_in_focus_argmax`),
-    ``frames`` frames at a time.
+    :func:`depth_from_focus` and the argmax fusion's image (:func:`all_in_focus_argmax`).
+
+    With ``fused`` (the default) a float32 stack measured by SML without denoising goes
+    through one numba pass per frame (:mod:`.fused`, frames in parallel on torch's thread
+    count; the same results up to float32 rounding); otherwise torch, ``frames`` frames at a
+    time (the reference).
 
     stack (..., D, N, N), planes (D,) -> ``(focus, depth, confidence, index, fused)``: the
     focus measure (..., D, N, N) torch float32 (None with ``keep_focus=False``), then numpy
@@ -191,12 +205,21 @@ def focus_and_depth(stack, planes, *, measure: str = "sml", window: int = 9, den
     table = torch.from_numpy(planes).to(torch.float32)
     lead, n = x.shape[:-3], x.shape[-2:]
     flat = x.reshape(-1, *x.shape[-3:])
+    if fused and measure == "sml" and denoise_method == "none" and x.dtype == torch.float32:
+        from . import fused as kernel
+        window, step = _check_window(window), int(step)
+        for axis_len in (n[1], n[0]):
+            _check_step(step, axis_len)
+        f, *rest = kernel.run(flat.numpy(), table.numpy(), window, step, threshold, min_confidence,
+                              keep_focus, torch.get_num_threads())
+        depth, conf, idx, fused_image = (o.reshape(*lead, *n) for o in rest)
+        return (None if f is None else torch.from_numpy(f).reshape(x.shape)), depth, conf, idx, fused_image
     f_all = torch.empty(flat.shape, dtype=torch.float32) if keep_focus else None
     out = [torch.empty((flat.shape[0], *n), dtype=dt) for dt in (torch.float32, torch.float32, torch.long, x.dtype)]
     for lo in range(0, flat.shape[0], int(frames)):
         part = flat[lo:lo + int(frames)]
         clean = part if denoise_method == "none" else torch.from_numpy(denoise(part, denoise_method, sigma))
-        f = _focus(clean, measure, window)
+        f = _focus(clean, measure, window, step, threshold)
         depth, conf, idx = _depth(f, table, min_confidence)
         for o, v in zip(out, (depth, conf, idx, part.gather(-3, idx.unsqueeze(-3)).squeeze(-3))):
             o[lo:lo + len(part)] = v
