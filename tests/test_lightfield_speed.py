@@ -95,10 +95,11 @@ def test_depth_and_fusion_equal_the_reference(scene):
     assert np.array_equal(idx, want_i)                          # ties (the zero region) too: first plane
     assert np.array_equal(np.isnan(depth), np.isnan(want_d))
     assert np.nanmax(np.abs(depth - want_d)) < 1e-5 and np.abs(conf - want_c).max() < 1e-6
-    out = depth_block(stack, planes, DepthOptions(fusion="argmax"))
-    assert np.array_equal(out["index"], want_i)
-    assert np.array_equal(out["all_in_focus"], np.take_along_axis(stack, want_i[:, None], 1)[:, 0])
-    assert np.allclose(out["depth"], want_d, atol=1e-5, equal_nan=True)
+    for fused in (True, False):                                 # the numba stage and the torch one
+        out = depth_block(stack, planes, DepthOptions(fusion="argmax", fused=fused))
+        assert np.array_equal(out["index"], want_i)
+        assert np.array_equal(out["all_in_focus"], np.take_along_axis(stack, want_i[:, None], 1)[:, 0])
+        assert np.allclose(out["depth"], want_d, atol=1e-5, equal_nan=True)
 
 
 def test_two_planes_and_decreasing_planes():
@@ -190,6 +191,7 @@ def test_capture_bench_times_several_models_against_one_fista_run(capsys):
                      "--threads", "1", "--chunk", "2"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["onnx_2_model"].endswith("m1.onnx") and res["model"].endswith("m0.onnx")
+    assert res["depth_stage"] == "fused"
     assert res["onnx_2_2_frames_stages"]["reconstruct_cpu_s"] > 0
     for tag in ("", "_2"):
         assert res[f"speedup{tag}_2_frames"] == pytest.approx(res["fista_2_frames_s"] / res[f"onnx{tag}_2_frames_s"],
@@ -312,3 +314,22 @@ def test_fused_depth_stage_constant_stack_threads_and_bad_input():
         fm.focus_and_depth(x, SHEARS, step=20)
     with pytest.raises(ValueError, match="at least 2 planes"):
         fm.focus_and_depth(x[:, :1], SHEARS[:1])
+
+
+def test_fused_depth_stage_from_several_threads_on_the_workqueue_layer():
+    """Calls from two threads at once (the lock) give the same bits; the threading layer is
+    numba's workqueue unless NUMBA_THREADING_LAYER chose one (omp's spinning workers slow torch)."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    import numba
+    x = np.random.default_rng(4).random((4, 3, 24, 24)).astype(np.float32)
+    want = fm.focus_and_depth(x, [0.0, 1.0, 2.0])
+    with ThreadPoolExecutor(2) as pool:
+        got = list(pool.map(lambda _: fm.focus_and_depth(x, [0.0, 1.0, 2.0]), range(4)))
+    for g in got:
+        assert torch.equal(g[0], want[0])
+        for a, b in zip(g[1:], want[1:]):
+            assert np.array_equal(a, b, equal_nan=True)
+    if "NUMBA_THREADING_LAYER" not in os.environ:
+        assert numba.threading_layer() == "workqueue"

@@ -21,7 +21,9 @@ load, the CPU time less) and the load average. One frame
 is timed twice: best of ``repeats`` on the first lit row, and the median of ``repeats``
 single rows spread over the capture (``*_1_frame_median_*``). ``--model`` given again times
 more models against the same FISTA run (keys ``onnx_2_*``, ``speedup_2_*``, ...): an old
-export against a new, or two widths, side by side.
+export against a new, or two widths, side by side. The depth stage is the fused numba kernel
+(its compilation, or its load from numba's cache, falls in the untimed warm-up);
+``--torch-depth`` times the torch reference instead.
 """
 from __future__ import annotations
 
@@ -108,12 +110,12 @@ def capture_bench(args) -> dict:
     rows = lit[np.arange(args.frames) % len(lit)]
     cal = calibration_shears(capture.calibration)
     shears = np.linspace(cal.min(), cal.max(), 7)
-    options = DepthOptions(fusion="argmax")
+    options = DepthOptions(fusion="argmax", fused=not args.torch_depth)
     methods = {"fista": ("fista", dict(iterations=args.iterations, support="disc", chunk=args.chunk))}
     for k, model in enumerate(args.model):          # onnx, onnx_2, ...: each against the same FISTA run
         methods[_onnx_key(k)] = ("onnx", dict(model=model, threads=args.threads, chunk=7 * args.chunk))
     res = {"capture": str(args.capture), "capture_rows": len(lines), "lit_rows": len(lit),
-           "frames": args.frames, "planes": 7,
+           "frames": args.frames, "planes": 7, "depth_stage": "torch" if args.torch_depth else "fused",
            "threads": args.threads, "model": args.model[0], "fista_iterations": args.iterations,
            "chunk_rows": args.chunk, **{f"{_onnx_key(k)}_model": m for k, m in enumerate(args.model) if k}}
     with tempfile.TemporaryDirectory() as tmp:
@@ -159,6 +161,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--capture", help="time the capture path on this .mat (needs --model, the camera's ONNX DANN)")
     p.add_argument("--calibration", help="the capture's Calib_Res .mat (default: its own)")
     p.add_argument("--chunk", type=int, default=16, help="capture rows per block (the ONNX runs 7x as many)")
+    p.add_argument("--torch-depth", action="store_true", help="with --capture: the torch depth stage (the "
+                   "reference) instead of the fused numba one")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     if args.capture:

@@ -39,6 +39,7 @@ class DepthOptions:
     spots: int = 0
     spot_focus: str = "consistency"
     spot_window: int = 9
+    fused: bool = True          # the numba depth stage where it applies (focus.focus_and_depth); False: torch
 
     def __post_init__(self):
         if isinstance(self.spots, bool) or int(self.spots) != self.spots or self.spots < 0:
@@ -77,7 +78,7 @@ def depth_block(stack: np.ndarray, planes: list[Plane], options: DepthOptions, *
     f, depth, conf, index, aif = fm.focus_and_depth(stack, shears, measure=options.measure, window=options.window,
                                                     denoise_method=options.denoise, sigma=options.sigma,
                                                     min_confidence=options.min_confidence,
-                                                    keep_focus=options.fusion != "argmax")
+                                                    keep_focus=options.fusion != "argmax", fused=options.fused)
     if options.fusion != "argmax":
         labels = fm.graphcut_labels(f, options.smoothness)
         if options.fusion == "graphcut":

@@ -4,12 +4,23 @@ and the gather compute in about 25 torch passes), float32 in the torch path's or
 operations, frames in parallel.
 
 Compiled on the first call (``cache=True``: once per machine, then loaded from ``__pycache__``).
+The frames run on numba's ``workqueue`` threads unless ``NUMBA_THREADING_LAYER`` says otherwise:
+its ``omp`` layer's idle workers spin after each call (unless ``OMP_WAIT_POLICY=PASSIVE``) and
+made the torch stage that follows 100x slower on 2 shared cores (45 ms -> 4.5 s CPU for 16
+frames); calls are serialised by a lock, as ``workqueue`` takes one caller at a time.
 """
 from __future__ import annotations
+
+import os
+import threading
 
 import numba
 import numpy as np
 from numba import njit, prange
+
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    numba.config.THREADING_LAYER = "workqueue"
+_LOCK = threading.Lock()
 
 
 @njit(cache=True)
@@ -159,7 +170,8 @@ def run(x: np.ndarray, planes: np.ndarray, window: int, step: int, threshold: fl
     focus = np.empty((t if keep_focus else 0, d, h, w), np.float32)
     depth, conf, fused = (np.empty((t, h, w), np.float32) for _ in range(3))
     index = np.empty((t, h, w), np.int64)
-    numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
-    fused_depth(x, np.ascontiguousarray(planes, dtype=np.float32), int(window), int(step), np.float32(threshold),
-                np.float32(min_confidence), focus, depth, conf, index, fused)
+    with _LOCK:
+        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+        fused_depth(x, np.ascontiguousarray(planes, dtype=np.float32), int(window), int(step),
+                    np.float32(threshold), np.float32(min_confidence), focus, depth, conf, index, fused)
     return (focus if keep_focus else None), depth, conf, index, fused
