@@ -106,26 +106,3 @@ def test_padded_dann_exports_without_pad_or_pixel_shuffles(tmp_path):
     assert not ops & {"Pad", "DepthToSpace", "SpaceToDepth"}, sorted(ops)
     assert all(node.name.startswith("/adjoint/") for node in nodes if node.op_type == "Transpose")
     np.testing.assert_allclose(OnnxModel(str(path))(frames.numpy()), old.numpy(), rtol=1e-5, atol=1e-5)
-
-
-def test_padded_dann_with_fine_stage_exports_what_eager_torch_computes(tmp_path):
-    """A full-resolution stage (unet.fine_width) after a padded U-net runs on the N x N crop
-    both in eager torch (the padded copy) and in the export (padding folded into the layers)."""
-    torch.manual_seed(0)
-    g = LiftGeometry.preset("lift7_limited", image_size=36)               # padded to 48
-    m = DANN(g, {"depth": 2, "base_width": 8, "downscale": 4, "fine_width": 4})
-    torch.nn.init.normal_(m.unet.fine[-1].weight, std=0.3)               # not the identity it starts as
-    m.train()
-    with torch.no_grad():
-        for _ in range(3):
-            m(torch.rand(8, 7, g.n_bins) * 5)
-    m.eval()
-    frames = torch.rand(5, 7, g.n_bins) * 3
-    with torch.no_grad():
-        z, s = m.adjoint(frames)
-        lo = (m.padded_size - 36) // 2
-        folded = (m.unet.forward_padded(z, lo, m.padded_size - 36 - lo) * s)[:, 0]
-        torch.testing.assert_close(m(frames), folded, rtol=1e-5, atol=1e-6)
-    path = tmp_path / "fine.onnx"
-    assert export_onnx(m, path)["max_abs_diff"] <= 1e-4
-    np.testing.assert_allclose(OnnxModel(str(path))(frames.numpy()), folded.numpy(), rtol=1e-5, atol=1e-5)

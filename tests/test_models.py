@@ -44,17 +44,16 @@ def test_unet_downscale_folds_pixels_into_channels():
         net(torch.randn(1, 1, 24, 24))
 
 
-@pytest.mark.parametrize("downscale,channels,residual,stem,fine",
-                         [(1, 1, True, 3, 0), (4, 1, True, 3, 0), (2, 2, False, 3, 0), (4, 3, True, 1, 0), (2, 1, True, 5, 0),
-                          (4, 1, True, 3, 3), (2, 2, False, 1, 3)])
+@pytest.mark.parametrize("downscale,channels,residual,stem",
+                         [(1, 1, True, 3), (4, 1, True, 3), (2, 2, False, 3), (4, 3, True, 1), (2, 1, True, 5)])
 @pytest.mark.parametrize("lo,hi", [(6, 6), (5, 6)])
-def test_unet_forward_padded_is_pad_forward_crop(downscale, channels, residual, stem, fine, lo, hi, one_torch_thread):
+def test_unet_forward_padded_is_pad_forward_crop(downscale, channels, residual, stem, lo, hi, one_torch_thread):
     """The padding and the pixel (un)shuffles folded into the first and last layers compute
     what padding, the U-net and cropping compute, to float64 rounding, gradients included,
-    for every first-convolution size (``stem_kernel``); a full-resolution stage runs on the crop in both."""
+    for every first-convolution size (``stem_kernel``)."""
     torch.manual_seed(0)
     net = UNet(depth=2, base_width=4, downscale=downscale, in_channels=channels, out_channels=channels,
-               residual=residual, stem_kernel=stem, fine_width=fine).double()
+               residual=residual, stem_kernel=stem).double()
     assert net.down[0][0].kernel_size == (stem, stem)
     net.train()
     net(torch.randn(3, channels, 16 * downscale, 16 * downscale, dtype=torch.float64))  # batch-norm statistics
@@ -64,8 +63,7 @@ def test_unet_forward_padded_is_pad_forward_crop(downscale, channels, residual, 
     x = torch.randn(2, channels, size, size, dtype=torch.float64, requires_grad=True)
     for mode in (net.eval, net.train):
         mode()
-        want = net(torch.nn.functional.pad(x, (lo, hi, lo, hi)), fine=False)[..., lo:lo + size, lo:lo + size]
-        want = net.sharpen(x, want)
+        want = net(torch.nn.functional.pad(x, (lo, hi, lo, hi)))[..., lo:lo + size, lo:lo + size]
         got = net.forward_padded(x, lo, hi)
         torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-10)
         gw = torch.autograd.grad(want.square().sum(), [x, net.head.bias, net.down[0][0].weight])
@@ -74,30 +72,6 @@ def test_unet_forward_padded_is_pad_forward_crop(downscale, channels, residual, 
             torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-9)
     with pytest.raises(ValueError, match=f"divisible by {net.multiple}"):
         net.forward_padded(x, lo + 1, hi)
-
-
-def test_unet_fine_stage_starts_as_identity_and_trains():
-    """fine_width > 0: a full-resolution stage after the pixel shuffle, zero at the start (the
-    same output as without it), whose gradient reaches its first layer once it has left zero."""
-    torch.manual_seed(0)
-    plain = UNet(depth=2, base_width=4, downscale=4)
-    torch.manual_seed(0)
-    net = UNet(depth=2, base_width=4, downscale=4, fine_width=3)
-    x = torch.randn(2, 1, 32, 32)
-    torch.testing.assert_close(net(x), plain(x))
-    torch.testing.assert_close(net(x, fine=False), plain(x))
-    torch.nn.init.normal_(net.fine[-1].weight)
-    sharp = net(x)
-    assert (sharp - plain(x)).abs().max() > 1e-3
-    torch.testing.assert_close(net(torch.nn.functional.pixel_unshuffle(x, 4), folded=True), sharp)
-    sharp.square().mean().backward()
-    assert net.fine[0].weight.grad.abs().sum() > 0
-    with pytest.raises(ValueError, match="pixel-unshuffled"):
-        net(x, unfold=False)
-    assert net(x, unfold=False, fine=False).shape == (2, 16, 8, 8)
-    for bad in (-1, 1.5, True):
-        with pytest.raises(ValueError, match="fine_width"):
-            UNet(depth=2, fine_width=bad)
 
 
 def test_unet_stem_kernel_checks():
@@ -259,7 +233,6 @@ def test_unet_config_fills_options_added_later():
     """Checkpoints written before an option existed still match a model built with its default."""
     from lift_dl.models.dann import unet_config
     old = {"depth": 2, "base_width": 4, "residual": True}
-    assert unet_config(old) == DANN(G32, SMALL).config()["unet"] == {**old, "downscale": 1, "stem_kernel": 3,
-                                                                      "fine_width": 0}
+    assert unet_config(old) == DANN(G32, SMALL).config()["unet"] == {**old, "downscale": 1, "stem_kernel": 3}
     with pytest.raises(ValueError, match="unknown U-net option"):
         unet_config({"widht": 3})

@@ -4,5 +4,4 @@ unet:
   base_width: 16    # channels of the first stage, doubled per stage
   residual: true    # the U-net predicts a correction to the normalised back-projection
   downscale: 1      # >1: stages run at 1/downscale resolution on pixel-unshuffled channels
-  fine_width: 0     # >0: a full-resolution stage of this many channels after the U-net (lift_dl/models/unet.py)
 learn_view_weights: false  # a learnable positive weight per view before A^T

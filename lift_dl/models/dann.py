@@ -13,7 +13,7 @@ from .base import LiftModel
 from .unet import UNet
 
 
-UNET_OPTIONS = ("depth", "base_width", "residual", "downscale", "stem_kernel", "fine_width")
+UNET_OPTIONS = ("depth", "base_width", "residual", "downscale", "stem_kernel")
 
 
 def unet_config(unet: Mapping[str, Any] | None) -> dict[str, Any]:
@@ -35,7 +35,7 @@ class DANN(LiftModel):
     Args:
         geometry: the camera the model reconstructs for.
         unet: keyword arguments of :class:`UNet` (``depth``, ``base_width``, ``residual``,
-            ``downscale``, ``stem_kernel``, ``fine_width``).
+            ``downscale``, ``stem_kernel``).
         learn_view_weights: see :class:`AdjointLayer`.
 
     Shape:
@@ -88,6 +88,6 @@ class DANN(LiftModel):
                 # first and last layers: 8 % less onnxruntime CPU per frame, but 16-22 % more in eager
                 # torch (training and eval, 1 thread: docs/capture.md), which keeps the padded copy
                 return self.unet.forward_padded(z, lo, hi)
-            out = self.unet(nn.functional.pad(z, (lo, hi) * 2), fine=False)[..., lo:lo + n, lo:lo + n]
-            return self.unet.sharpen(z, out)          # the full-resolution stage on the N x N grid
+            z = nn.functional.pad(z, (lo, hi) * 2)
+            return self.unet(z)[..., lo:lo + n, lo:lo + n]
         return self.unet(z, folded=self.adjoint.fold > 1)

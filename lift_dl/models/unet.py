@@ -36,10 +36,6 @@ class UNet(nn.Module):
         stem_kernel: kernel side of the very first convolution (odd; 3 as every other, or 1:
             a per-pixel mix of the input channels, much cheaper where they are many, e.g. a
             focal stack's planes times ``downscale**2``).
-        fine_width: > 0 adds a full-resolution stage after the U-net (and the pixel
-            shuffle): ``out + conv3x3(ReLU(conv3x3([x, out])))`` with this many channels,
-            for detail below the 1/downscale grid (its last layer starts at zero: the
-            stage starts as the identity). 0: none.
 
     Shape:
         (B, in_channels, H, W) -> (B, out_channels, H, W); H and W must be divisible by
@@ -47,8 +43,7 @@ class UNet(nn.Module):
     """
 
     def __init__(self, depth: int = 3, base_width: int = 16, in_channels: int = 1,
-                 out_channels: int = 1, residual: bool = True, downscale: int = 1, stem_kernel: int = 3,
-                 fine_width: int = 0):
+                 out_channels: int = 1, residual: bool = True, downscale: int = 1, stem_kernel: int = 3):
         super().__init__()
         for name, v in (("depth", depth), ("base_width", base_width), ("in_channels", in_channels),
                         ("out_channels", out_channels), ("downscale", downscale), ("stem_kernel", stem_kernel)):
@@ -56,8 +51,6 @@ class UNet(nn.Module):
                 raise ValueError(f"UNet {name} must be a positive integer, got {v!r}")
         if stem_kernel % 2 == 0:
             raise ValueError(f"UNet stem_kernel must be odd, got {stem_kernel}")
-        if isinstance(fine_width, bool) or int(fine_width) != fine_width or fine_width < 0:
-            raise ValueError(f"UNet fine_width must be an integer >= 0, got {fine_width!r}")
         if residual and in_channels != out_channels:
             raise ValueError(f"a residual UNet needs in_channels == out_channels, got {in_channels} and {out_channels}")
         self.depth, self.base_width, self.residual = int(depth), int(base_width), bool(residual)
@@ -71,12 +64,6 @@ class UNet(nn.Module):
                                        for k in reversed(range(self.depth))])
         self.up = nn.ModuleList([_block(2 * widths[k], widths[k]) for k in reversed(range(self.depth))])
         self.head = nn.Conv2d(widths[0], self.out_channels * self.downscale ** 2, 1)
-        self.fine_width = int(fine_width)
-        if self.fine_width:
-            self.fine = nn.Sequential(nn.Conv2d(self.in_channels + self.out_channels, self.fine_width, 3, padding=1),
-                                      nn.ReLU(inplace=True), nn.Conv2d(self.fine_width, self.out_channels, 3, padding=1))
-            nn.init.zeros_(self.fine[-1].weight)
-            nn.init.zeros_(self.fine[-1].bias)
 
     @property
     def multiple(self) -> int:
@@ -99,36 +86,21 @@ class UNet(nn.Module):
             h = block(torch.cat([skips.pop(), upsample(h)], dim=1))
         return h
 
-    def forward(self, x: torch.Tensor, folded: bool = False, unfold: bool = True, fine: bool = True) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, folded: bool = False, unfold: bool = True) -> torch.Tensor:
         """``folded=True``: ``x`` is already pixel-unshuffled, (B, in_channels * downscale**2,
         H/downscale, W/downscale); the output is (B, out_channels, H, W) either way (the
         residual is added before the pixel shuffle, the same sum), or, with ``unfold=False``,
-        stays pixel-unshuffled (B, out_channels * downscale**2, H/downscale, W/downscale; not
-        with a full-resolution stage). ``fine=False`` leaves that stage out (:meth:`sharpen`)."""
+        stays pixel-unshuffled (B, out_channels * downscale**2, H/downscale, W/downscale)."""
         f = self.downscale
         channels = self.in_channels * (f * f if folded else 1)
         if x.dim() != 4 or x.shape[1] != channels:
             raise ValueError(f"UNet expects (B, {channels}, H, W), got {tuple(x.shape)}")
         self.check_size(int(x.shape[-2]) * (f if folded else 1), int(x.shape[-1]) * (f if folded else 1))
         if f > 1 and not folded:
-            return self.forward(nn.functional.pixel_unshuffle(x, f), folded=True, unfold=unfold, fine=fine)
+            return self.forward(nn.functional.pixel_unshuffle(x, f), folded=True, unfold=unfold)
         out = self.head(self._trunk(self.down[0](x)))
         out = x + out if self.residual else out
-        fine = fine and self.fine_width > 0
-        if f > 1 and not unfold:
-            if fine:
-                raise ValueError("a UNet with a full-resolution stage (fine_width > 0) cannot keep its output "
-                                 "pixel-unshuffled (unfold=False)")
-            return out
-        if f > 1:
-            out = nn.functional.pixel_shuffle(out, f)
-            x = nn.functional.pixel_shuffle(x, f) if fine else x
-        return self.sharpen(x, out) if fine else out
-
-    def sharpen(self, x: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
-        """The full-resolution stage (``fine_width``; identity without one): the U-net's output
-        ``out`` (B, out_channels, H, W) refined from it and its input ``x`` (B, in_channels, H, W)."""
-        return out + self.fine(torch.cat([x, out], 1)) if self.fine_width else out
+        return nn.functional.pixel_shuffle(out, f) if folded and f > 1 and unfold else out
 
     def forward_padded(self, x: torch.Tensor, lo: int, hi: int) -> torch.Tensor:
         """The same as ``forward`` on ``x`` zero-padded by ``lo`` (top, left) and ``hi`` (bottom,
@@ -136,9 +108,7 @@ class UNet(nn.Module):
         the unshuffle go into the first convolution (a ``kf x kf`` kernel at stride ``f``, f =
         downscale, the k x k (``stem_kernel``) kernel's taps rearranged) and the crop and the pixel shuffle into
         the head (a stride-``f`` transposed convolution, the 1 x 1 head's weights rearranged,
-        its bias a periodic image); a full-resolution stage then runs on the cropped image (its
-        convolutions zero-padded there, as :class:`~lift_dl.models.dann.DANN` runs it on the
-        padded copy's crop). Equal up to float rounding; no weights change. The form a
+        its bias a periodic image). Equal up to float rounding; no weights change. The form a
         padded DANN exports: onnxruntime runs it 8 % faster per frame, eager torch 16-22 % slower
         than the padded copy (docs/capture.md).
 
@@ -168,8 +138,8 @@ class UNet(nn.Module):
             out = out[..., a:out.shape[-2] - b, a:out.shape[-1] - b]
         # bias of output pixel (r, c): head channel ((r + lo) % f) * f + (c + lo) % f (a constant gather on export)
         out = out + self.head.bias.reshape(c_out, f * f)[:, _phase(f, lo, h_in, w_in).to(x.device)]
-        return self.sharpen(x, x + out if self.residual else out)
+        return x + out if self.residual else out
 
     def extra_repr(self) -> str:
         return (f"depth={self.depth}, base_width={self.base_width}, residual={self.residual}, "
-                f"downscale={self.downscale}, stem_kernel={self.stem_kernel}, fine_width={self.fine_width}")
+                f"downscale={self.downscale}, stem_kernel={self.stem_kernel}")
