@@ -69,7 +69,7 @@ class TorchReconstructor(Reconstructor):
         self.model = (model.to(self.device) if isinstance(model, torch.nn.Module)
                       else load_model(model, map_location=self.device))
         super().__init__(_same_camera(self.model.geometry, geometry, source), **common)
-        _planes(self, getattr(self.model, "offsets", None), getattr(self.model, "shears", None), focal, source)
+        _planes(self, self.model.offsets, self.model.shears, focal, source)
 
     def solve(self, y: torch.Tensor) -> torch.Tensor:
         return self.model(y.to(self.device, torch.float32)).cpu()

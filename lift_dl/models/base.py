@@ -28,6 +28,8 @@ class LiftModel(nn.Module):
     """
 
     kind = "model"
+    #: a focal-stack model's planes: bin offsets (D, V) and shears (D,); None for one image per frame
+    offsets = shears = None
 
     @property
     def geometry(self) -> LiftGeometry:

@@ -304,11 +304,11 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
         raise ValueError(f"trainer.initialiser_fraction={cfg.trainer.initialiser_fraction} needs a model with an "
                          f"initialiser (model=unrolled); this run's model is {model.kind}: set "
                          "trainer.initialiser_fraction=0")
+    if cfg.get("evaluate") is not None:
+        return _evaluate_checkpoint(cfg, ctx, geometry, model, Path(str(cfg.evaluate)))
     optimizer = instantiate(cfg.optim.optimizer)(model.parameters())
     progress, history = Progress(), []
 
-    if cfg.get("evaluate") is not None:
-        return _evaluate_checkpoint(cfg, ctx, geometry, model, Path(str(cfg.evaluate)))
     resume_from = _checkpoint_to_resume(cfg, ckpt_dir)
     init = cfg.trainer.get("init_from")
     if resume_from is None and init is not None:
