@@ -36,6 +36,8 @@ class UNet(nn.Module):
         stem_kernel: kernel side of the very first convolution (odd; 3 as every other, or 1:
             a per-pixel mix of the input channels, much cheaper where they are many, e.g. a
             focal stack's planes times ``downscale**2``).
+        head_kernel: kernel side of the last convolution (odd; 1, or 3: with ``downscale`` > 1
+            each output pixel then reads the features of its block and the 8 around it).
 
     Shape:
         (B, in_channels, H, W) -> (B, out_channels, H, W); H and W must be divisible by
@@ -43,19 +45,22 @@ class UNet(nn.Module):
     """
 
     def __init__(self, depth: int = 3, base_width: int = 16, in_channels: int = 1,
-                 out_channels: int = 1, residual: bool = True, downscale: int = 1, stem_kernel: int = 3):
+                 out_channels: int = 1, residual: bool = True, downscale: int = 1, stem_kernel: int = 3,
+                 head_kernel: int = 1):
         super().__init__()
         for name, v in (("depth", depth), ("base_width", base_width), ("in_channels", in_channels),
-                        ("out_channels", out_channels), ("downscale", downscale), ("stem_kernel", stem_kernel)):
+                        ("out_channels", out_channels), ("downscale", downscale), ("stem_kernel", stem_kernel),
+                        ("head_kernel", head_kernel)):
             if isinstance(v, bool) or int(v) != v or v < 1:
                 raise ValueError(f"UNet {name} must be a positive integer, got {v!r}")
-        if stem_kernel % 2 == 0:
-            raise ValueError(f"UNet stem_kernel must be odd, got {stem_kernel}")
+        for name, v in (("stem_kernel", stem_kernel), ("head_kernel", head_kernel)):
+            if v % 2 == 0:
+                raise ValueError(f"UNet {name} must be odd, got {v}")
         if residual and in_channels != out_channels:
             raise ValueError(f"a residual UNet needs in_channels == out_channels, got {in_channels} and {out_channels}")
         self.depth, self.base_width, self.residual = int(depth), int(base_width), bool(residual)
         self.in_channels, self.out_channels = int(in_channels), int(out_channels)
-        self.downscale, self.stem_kernel = int(downscale), int(stem_kernel)
+        self.downscale, self.stem_kernel, self.head_kernel = int(downscale), int(stem_kernel), int(head_kernel)
         widths = [self.base_width * 2 ** k for k in range(self.depth + 1)]
         self.down = nn.ModuleList([_block(self.in_channels * self.downscale ** 2, widths[0], self.stem_kernel)] +
                                   [_block(widths[k], widths[k + 1]) for k in range(self.depth)])
@@ -63,7 +68,8 @@ class UNet(nn.Module):
         self.upsample = nn.ModuleList([nn.ConvTranspose2d(widths[k + 1], widths[k], 2, stride=2)
                                        for k in reversed(range(self.depth))])
         self.up = nn.ModuleList([_block(2 * widths[k], widths[k]) for k in reversed(range(self.depth))])
-        self.head = nn.Conv2d(widths[0], self.out_channels * self.downscale ** 2, 1)
+        self.head = nn.Conv2d(widths[0], self.out_channels * self.downscale ** 2, self.head_kernel,
+                              padding=self.head_kernel // 2)
 
     @property
     def multiple(self) -> int:
@@ -129,10 +135,18 @@ class UNet(nn.Module):
         else:
             h = nn.functional.conv2d(nn.functional.pad(x, (p_lo, p_hi, p_lo, p_hi)), stem, stride=f)
         h = self._trunk(self.down[0][1:](h))
-        # head channel c*f*f + a*f + b at (i, j) is pixel (f*i + a, f*j + b) of output channel c
-        head = self.head.weight[:, :, 0, 0].t().reshape(-1, c_out, f, f)
+        # head channel c*f*f + a*f + b at tap (di, dj) of block (i, j) is pixel (f*i + a, f*j + b) of output
+        # channel c, read from block (i + di - k//2, j + dj - k//2), k = head_kernel: the taps flipped (by
+        # index_select, which the export folds into a constant; a Slice of flip would stay in the graph)
+        kh = self.head_kernel
+        head = self.head.weight
+        if kh > 1:
+            back = torch.arange(kh - 1, -1, -1, device=head.device)
+            head = head.index_select(2, back).index_select(3, back)
+        head = head.reshape(c_out, f, f, -1, kh, kh).permute(3, 0, 4, 1, 5, 2)
         crop = min(lo, hi)
-        out = nn.functional.conv_transpose2d(h, head, stride=f, padding=crop)
+        out = nn.functional.conv_transpose2d(h, head.reshape(-1, c_out, kh * f, kh * f), stride=f,
+                                             padding=crop + (kh // 2) * f)
         if lo != hi:
             a, b = lo - crop, hi - crop
             out = out[..., a:out.shape[-2] - b, a:out.shape[-1] - b]
@@ -142,4 +156,4 @@ class UNet(nn.Module):
 
     def extra_repr(self) -> str:
         return (f"depth={self.depth}, base_width={self.base_width}, residual={self.residual}, "
-                f"downscale={self.downscale}, stem_kernel={self.stem_kernel}")
+                f"downscale={self.downscale}, stem_kernel={self.stem_kernel}, head_kernel={self.head_kernel}")
