@@ -113,10 +113,10 @@ class UNet(nn.Module):
         right) pixels, cropped back, without the padded, pixel-unshuffled copies: the padding and
         the unshuffle go into the first convolution (a ``kf x kf`` kernel at stride ``f``, f =
         downscale, the k x k (``stem_kernel``) kernel's taps rearranged) and the crop and the pixel shuffle into
-        the head (a stride-``f`` transposed convolution, the 1 x 1 head's weights rearranged,
-        its bias a periodic image). Equal up to float rounding; no weights change. The form a
-        padded DANN exports: onnxruntime runs it 8 % faster per frame, eager torch 16-22 % slower
-        than the padded copy (docs/capture.md).
+        the head (a stride-``f`` transposed convolution, the 1 x 1 head's weights rearranged, or after
+        a k x k ``head_kernel`` one with one-hot weights; the bias a periodic image). Equal up to float
+        rounding; no weights change. The form a padded DANN exports: onnxruntime runs it 8 % faster
+        per frame, eager torch 16-22 % slower than the padded copy (docs/capture.md).
 
         Shape: (B, in_channels, H, W) -> (B, out_channels, H, W), H + lo + hi and W + lo + hi
         divisible by :attr:`multiple`."""
@@ -135,18 +135,16 @@ class UNet(nn.Module):
         else:
             h = nn.functional.conv2d(nn.functional.pad(x, (p_lo, p_hi, p_lo, p_hi)), stem, stride=f)
         h = self._trunk(self.down[0][1:](h))
-        # head channel c*f*f + a*f + b at tap (di, dj) of block (i, j) is pixel (f*i + a, f*j + b) of output
-        # channel c, read from block (i + di - k//2, j + dj - k//2), k = head_kernel: the taps flipped (by
-        # index_select, which the export folds into a constant; a Slice of flip would stay in the graph)
-        kh = self.head_kernel
-        head = self.head.weight
-        if kh > 1:
-            back = torch.arange(kh - 1, -1, -1, device=head.device)
-            head = head.index_select(2, back).index_select(3, back)
-        head = head.reshape(c_out, f, f, -1, kh, kh).permute(3, 0, 4, 1, 5, 2)
+        # head channel c*f*f + a*f + b at (i, j) is pixel (f*i + a, f*j + b) of output channel c
+        if self.head_kernel > 1:
+            # a k x k head stays a convolution at 1/f resolution (as one k*f x k*f transposed convolution
+            # onnxruntime ran it 1.3x slower per frame), then a one-hot stride-f transposed convolution shuffles
+            h = nn.functional.conv2d(h, self.head.weight, padding=self.head_kernel // 2)
+            head = torch.eye(c_out * f * f, dtype=h.dtype, device=h.device).reshape(-1, c_out, f, f)
+        else:
+            head = self.head.weight[:, :, 0, 0].t().reshape(-1, c_out, f, f)
         crop = min(lo, hi)
-        out = nn.functional.conv_transpose2d(h, head.reshape(-1, c_out, kh * f, kh * f), stride=f,
-                                             padding=crop + (kh // 2) * f)
+        out = nn.functional.conv_transpose2d(h, head, stride=f, padding=crop)
         if lo != hi:
             a, b = lo - crop, hi - crop
             out = out[..., a:out.shape[-2] - b, a:out.shape[-1] - b]
