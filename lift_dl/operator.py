@@ -46,6 +46,7 @@ from .geometry import LiftGeometry
 _FRAME_BLOCK = 32  # frames per staged block of a large CPU input (the product reads it ~20 times)
 _SHARED_INPUT_BYTES = 8 << 20  # CPU inputs up to this size are read whole by every worker (cache-resident)
 _PARALLEL_FRAMES = 64  # fewer frames run on the calling thread (FISTA's 32-frame blocks: hand-offs cost more)
+_KERNEL_FRAMES = 32  # float32 CPU products of this many frames or more run in numba (lift_dl.spmm: 32-frame blocks)
 _POOLED_BYTES = 32 << 20  # outputs this large reuse freed blocks (glibc unmaps them on free)
 _SPARE_BYTES = 256 << 20  # at most this much freed output memory is kept for reuse
 _TILE = 8  # image tile side (pixels) of the tiled transpose: 8 and 16 run alike, 8 stores half
@@ -337,6 +338,15 @@ class LiftOperator(nn.Module):
         out = _output_block(rows, n, x2d.dtype)
         parts = 1 if getattr(_thread, "worker", False) or n < _PARALLEL_FRAMES else max(1, torch.get_num_threads())
         src = x2d.t()                              # (cols, n)
+        if x2d.dtype == torch.float32 and n >= _KERNEL_FRAMES and (x2d.is_contiguous() or src.is_contiguous()):
+            from . import spmm                     # here: numba's import and first compile only when used
+            first = x2d.is_contiguous()
+            At = self._mats(x2d.device, x2d.dtype)[1]   # A^T's CSR: A's columns, A^T's rows
+            kernel = partial(spmm.gather if transpose else spmm.scatter, (x2d if first else src).detach().numpy(),
+                             first, At.crow_indices().numpy(), At.col_indices().numpy(), At.values().numpy(),
+                             out.numpy())
+            _run([partial(kernel, lo, hi) for lo, hi in _split(n, parts, spmm.WIDTH)])
+            return out.t()
         if cols * n * x2d.element_size() <= _SHARED_INPUT_BYTES and (src.is_contiguous() or cols < rows):
             src = src.contiguous()                 # a 2-D transpose copy if frames-first
             key = (x2d.dtype, transpose, parts)
