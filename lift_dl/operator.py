@@ -18,7 +18,8 @@ Two evaluation paths hold the same numbers:
   Such a result is not ``contiguous()``; ``reshape`` works, ``view`` may not. Results
   above 32 MB reuse memory that earlier results released (see ``_output_block``). On CPU
   a batched product runs in one part per torch thread on a pool of worker threads with
-  one MKL thread each (see ``LiftOperator._matmul``);
+  one MKL thread each (see ``LiftOperator._matmul``); float32 batches of 32 frames or more
+  run in numba instead (:mod:`lift_dl.spmm`, the same bits at about half the CPU time);
 * a block-dense tiled transpose (``A_adjoint_dense``, :class:`TiledAdjoint`): every
   8 x 8 image tile reads only a short window of consecutive bins per view, so A^T is
   one gather of those windows and one batched matmul per tile. It uses gather, matmul
@@ -327,7 +328,11 @@ class LiftOperator(nn.Module):
           65 MB call or in 16 MB pieces);
         * a larger input: every part takes whole frames, 32 at a time staged in a contiguous
           (cols, 32) buffer (MKL reading the strided block: 1.8x the CPU time), and writes its columns
-          of the result."""
+          of the result.
+
+        A float32 CPU input of at least 32 frames, contiguous frames-first or frames-last, skips
+        both: every part runs :mod:`lift_dl.spmm`'s kernel on its frames (A: ``scatter``, A^T:
+        ``gather``, both from A^T's CSR), which gives MKL's bits at about half its CPU time."""
         M = self._mats(x2d.device, x2d.dtype)[1 if transpose else 0]
         n = x2d.shape[0]
         if n == 1:
@@ -338,7 +343,8 @@ class LiftOperator(nn.Module):
         out = _output_block(rows, n, x2d.dtype)
         parts = 1 if getattr(_thread, "worker", False) or n < _PARALLEL_FRAMES else max(1, torch.get_num_threads())
         src = x2d.t()                              # (cols, n)
-        if x2d.dtype == torch.float32 and n >= _KERNEL_FRAMES and (x2d.is_contiguous() or src.is_contiguous()):
+        if (x2d.dtype == torch.float32 and x2d.device.type == "cpu" and n >= _KERNEL_FRAMES
+                and (x2d.is_contiguous() or src.is_contiguous())):
             from . import spmm                     # here: numba's import and first compile only when used
             first = x2d.is_contiguous()
             At = self._mats(x2d.device, x2d.dtype)[1]   # A^T's CSR: A's columns, A^T's rows

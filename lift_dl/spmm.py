@@ -1,24 +1,25 @@
-"""``LiftOperator``'s float32 CPU products in numba, 32 frames at a time (what MKL's general CSR
-product does for A in about twice the time: it does not know that every frame block is 32 wide).
+"""``LiftOperator``'s float32 CPU products in numba, 32 frames at a time: the same bits as MKL's
+CSR products at about half their CPU time (MKL's general product does not know that every frame
+block is 32 wide; see docs/operator.md for the figures).
 
-Both kernels take the matrix ``M`` (rows, cols) of the product ``out = M @ frames`` in one CSR
-array triple (``indptr``, ``indices``, ``data``): :func:`scatter` the CSR of ``M^T`` (the
-columns of ``M``: A's, 21 bins per pixel), :func:`gather` the CSR of ``M`` (A^T's rows, 21 bins
-per pixel), so A and A^T share one copy of A^T's CSR. A block of 32 frames is one 32-wide
-vector per pixel or bin, held in registers by the two LLVM intrinsics below (numba's own loops
-neither vectorise these short rows nor keep the vector out of memory):
+Both kernels take the matrix ``M`` (rows, cols) of ``out = M @ frames`` as one CSR triple
+(``indptr``, ``indices``, ``data``): :func:`scatter` the CSR of ``M^T`` (the columns of ``M``),
+:func:`gather` the CSR of ``M``, so A and A^T both run from A^T's CSR (21 bins per pixel at
+7 views). A block of 32 frames is one 32-float vector per pixel or bin, held in registers by the
+LLVM intrinsics below (numba's own loops neither vectorise these short rows nor keep the vector
+out of memory):
 
-* :func:`scatter` (A): per block of 32 frames, every pixel's vector is added, once per bin it
-  reaches, into a (rows, 32) accumulator that stays in L2 (232 kB at 7 x 259 bins), which is
-  then copied into the result's columns. A frames-first input is transposed 16 pixels at a time
-  into a small buffer on the way (no staged copy of the whole block);
-* :func:`gather` (A^T): every output row (a pixel) sums its bins' vectors, read straight from a
-  frames-last input, and writes them once.
+* :func:`scatter` (A): per block, every pixel's vector is added, once per bin it reaches, into a
+  (rows, 32) accumulator that stays in L2 (232 kB at 7 x 259 bins), then copied into the
+  result's columns. The input is transposed 16 pixels at a time into a small buffer on the way
+  (no staged copy of the whole block);
+* :func:`gather` (A^T): the block's bins are staged side by side (232 kB), and every pixel sums
+  its bins' vectors in registers and writes them once.
 
-Sums run in the CSR order with separate multiplies and adds (no FMA), as MKL's do: the results
-equal ``LiftOperator``'s MKL path bit for bit. Compiled on the first call (``cache=True``: once
-per machine, a few seconds, then loaded from ``__pycache__``); ``nogil``, so the operator's
-worker threads run parts of one product side by side.
+Sums run in the CSR order with separate multiplies and adds (no FMA), as MKL's do. Compiled on
+the first call (``cache=True``: a few seconds once per machine, then loaded from
+``__pycache__``); ``nogil``, so the operator's worker threads run parts of one product side by
+side. No ``parallel=True``: numba's threading layer is not involved.
 """
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
 """The numba products of ``lift_dl.spmm`` (A and A^T of float32 CPU batches of 32 frames or more)
-against MKL's path of ``LiftOperator`` (the one float64, small batches and strided inputs keep)."""
+against float32 sums in CSR order and MKL's path of ``LiftOperator`` (the one float64, small
+batches and strided inputs keep)."""
 import numpy as np
 import pytest
 import torch
@@ -18,21 +19,39 @@ def _layouts(x2d):
     return {"frames_first": x2d, "frames_last": x2d.t().contiguous().t()}
 
 
+def _csr_order(M, frames):
+    """``M @ frames^T`` (rows, T) in float32, every row summed in CSR order with separate
+    multiplies and adds (the kernels' order; MKL's too on the machine this was written on)."""
+    M = M.tocsr()
+    M.sort_indices()
+    length = np.diff(M.indptr)
+    acc = np.zeros((M.shape[0], frames.shape[0]), np.float32)
+    for k in range(int(length.max())):
+        live = np.flatnonzero(length > k)
+        p = M.indptr[live] + k
+        acc[live] += M.data[p].astype(np.float32)[:, None] * frames[:, M.indices[p]].T
+    return acc
+
+
 @pytest.mark.parametrize("frames", [32, 45, 97])            # one block, a tail, several blocks and a tail
 @pytest.mark.parametrize("layout", ["frames_first", "frames_last"])
 @pytest.mark.parametrize("size", [32, 13])                  # 13: 169 pixels, not whole 16-pixel groups
-def test_kernels_equal_mkl_bit_for_bit(frames, layout, size, monkeypatch):
+def test_kernels_sum_in_csr_order(frames, layout, size, monkeypatch):
+    """A and A^T through the kernels: bit for bit the CSR-order float32 sums, from either input
+    layout, results frames-last; MKL's path agrees to float32 round-off."""
     g = LiftGeometry.preset("lift7_limited", image_size=size, shear=0.3, psf=[0.2, 0.6, 0.2])
     op = LiftOperator(g)
     gen = torch.Generator().manual_seed(frames)
-    x = _layouts(torch.rand(frames, size * size, generator=gen) - 0.3)[layout].reshape(frames, size, size)
-    y = _layouts(torch.randn(frames, 7 * g.n_bins, generator=gen))[layout].reshape(frames, 7, g.n_bins)
+    x2d, y2d = torch.rand(frames, size * size, generator=gen) - 0.3, torch.randn(frames, 7 * g.n_bins, generator=gen)
+    x = _layouts(x2d)[layout].reshape(frames, size, size)
+    y = _layouts(y2d)[layout].reshape(frames, 7, g.n_bins)
     a, at = op.A(x), op.A_adjoint(y)
     assert a.reshape(frames, -1).t().is_contiguous() and at.reshape(frames, -1).t().is_contiguous()
-    np.testing.assert_allclose(a.reshape(frames, -1).numpy(), (op.matrix @ x.reshape(frames, -1).double().numpy().T).T,
-                               rtol=1e-5, atol=1e-5)
+    assert np.array_equal(a.reshape(frames, -1).t().numpy(), _csr_order(op.matrix, x2d.numpy()))
+    assert np.array_equal(at.reshape(frames, -1).t().numpy(), _csr_order(op.matrix.T, y2d.numpy()))
     _mkl(monkeypatch)
-    assert torch.equal(a, op.A(x)) and torch.equal(at, op.A_adjoint(y))
+    torch.testing.assert_close(op.A(x), a, rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(op.A_adjoint(y), at, rtol=1e-6, atol=1e-6)
 
 
 def test_kernels_run_where_they_should(monkeypatch):
@@ -100,7 +119,8 @@ def test_kernels_write_only_their_frames(kernel):
 
 def test_float32_adjointness_and_fista_unchanged_through_the_kernels(monkeypatch):
     """<Ax, y> = <x, A^T y> to float32 round-off on 64-frame batches; FISTA-TV (32-frame blocks,
-    frames-last) gives the same bits as with MKL's products."""
+    frames-last) gives what it gives with MKL's products (the same bits where MKL sums in CSR
+    order without FMA, as on the machine this was written on)."""
     from lift_dl.recon import fista
     g = LiftGeometry.preset("lift7_limited", image_size=32)
     op = LiftOperator(g)
@@ -112,7 +132,7 @@ def test_float32_adjointness_and_fista_unchanged_through_the_kernels(monkeypatch
     ours, _ = fista(op, data, max_iter=15, tol=0.0)
     _mkl(monkeypatch)
     theirs, _ = fista(op, data, max_iter=15, tol=0.0)
-    assert torch.equal(ours, theirs)
+    torch.testing.assert_close(ours, theirs, rtol=1e-5, atol=1e-6)
 
 
 def test_kernels_parts_at_any_thread_count():
