@@ -34,7 +34,7 @@ _PIXELS = 16  # pixels of a frames-first input transposed at a time (16 x 32 flo
 
 
 def _vector_at(context, builder, aryty, ary, row, col):
-    """Pointer to the WIDTH-float vector at ``ary[row, col:col + WIDTH]`` (last axis unit stride)."""
+    """Pointer to the WIDTH-float vector at ``ary[row, col:col + WIDTH]`` (2-D float32, C-contiguous)."""
     a = context.make_array(aryty)(context, builder, ary)
     stride = cgutils.unpack_tuple(builder, a.strides)[0]
     i8 = ir.IntType(8).as_pointer()
@@ -43,19 +43,29 @@ def _vector_at(context, builder, aryty, ary, row, col):
     return builder.bitcast(ptr, ir.VectorType(ir.FloatType(), WIDTH).as_pointer())
 
 
+def _typed(*arrays) -> bool:
+    """The intrinsics' operands: float32 vectors in C-contiguous 2-D arrays, then the CSR's indices
+    (any integer) and values (float32) in 1-D ones; anything else fails numba's typing."""
+    *vectors, indices, data = arrays
+    return (all(isinstance(a, types.Array) and a.dtype == types.float32 and a.ndim == 2 and a.layout == "C"
+                for a in vectors)
+            and isinstance(indices, types.Array) and isinstance(indices.dtype, types.Integer)
+            and isinstance(data, types.Array) and data.dtype == types.float32)
+
+
 def _entries(context, builder, sig, args, first: int):
     """The CSR slice ``lo:hi`` of the intrinsics' arguments ``(indices, data, lo, hi)`` from
     position ``first``: a loop body helper ``(p) -> (index as int64, value)``."""
     ity, dty = sig.args[first], sig.args[first + 1]
     ia = context.make_array(ity)(context, builder, args[first])
     da = context.make_array(dty)(context, builder, args[first + 1])
-    i64 = ir.IntType(64)
     lo = context.cast(builder, args[first + 2], sig.args[first + 2], types.int64)
     hi = context.cast(builder, args[first + 3], sig.args[first + 3], types.int64)
 
     def entry(p):
         index = builder.load(builder.gep(ia.data, [p], inbounds=True))
-        return builder.sext(index, i64), builder.load(builder.gep(da.data, [p], inbounds=True))
+        return (context.cast(builder, index, ity.dtype, types.int64),
+                builder.load(builder.gep(da.data, [p], inbounds=True)))
     return lo, hi, entry
 
 
@@ -69,7 +79,9 @@ def _splat(builder, value):
 @intrinsic
 def _add_to_rows(typingctx, acc, src, row, col, indices, data, lo, hi):
     """``acc[indices[p], :] += data[p] * src[row, col:col + WIDTH]`` for p in lo:hi, the source
-    vector loaded once (acc (R, WIDTH) C-contiguous float32, src float32 with a unit last stride)."""
+    vector loaded once (acc (R, WIDTH), src: see :func:`_typed`)."""
+    if not _typed(acc, src, indices, data):
+        return None
     sig = types.void(acc, src, row, col, indices, data, lo, hi)
 
     def codegen(context, builder, sig, args):
@@ -90,7 +102,9 @@ def _add_to_rows(typingctx, acc, src, row, col, indices, data, lo, hi):
 @intrinsic
 def _sum_of_rows(typingctx, out, row, col, src, scol, indices, data, lo, hi):
     """``out[row, col:col + WIDTH] = sum of data[p] * src[indices[p], scol:scol + WIDTH]`` for p in
-    lo:hi, in that order, summed in registers (float32 arrays with a unit last stride)."""
+    lo:hi, in that order, summed in registers (arrays: see :func:`_typed`)."""
+    if not _typed(out, src, indices, data):
+        return None
     sig = types.void(out, row, col, src, scol, indices, data, lo, hi)
 
     def codegen(context, builder, sig, args):

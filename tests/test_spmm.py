@@ -151,3 +151,19 @@ def test_kernels_parts_at_any_thread_count():
         torch.set_num_threads(threads)
     for y, z in results[1:]:
         assert torch.equal(y, results[0][0]) and torch.equal(z, results[0][1])
+
+
+def test_kernels_refuse_other_dtypes_and_take_int64_indices():
+    """float64 arrays fail numba's typing (no silent reinterpretation); int64 CSR indices (a
+    matrix of 2**31 non-zeros or more) give the same result as int32."""
+    from numba.core.errors import TypingError
+    g = LiftGeometry.preset("lift7_limited", image_size=8)
+    At = LiftOperator(g).matrix.T.tocsr()
+    frames = np.random.default_rng(0).random((33, 64), dtype=np.float32)
+    out32, out64 = (np.empty((At.shape[1], 33), np.float32) for _ in range(2))
+    spmm.scatter(frames, True, At.indptr.astype(np.int32), At.indices.astype(np.int32), At.data.astype(np.float32),
+                 out32, 0, 33)
+    spmm.scatter(frames, True, At.indptr, At.indices.astype(np.int64), At.data.astype(np.float32), out64, 0, 33)
+    assert np.array_equal(out32, out64)
+    with pytest.raises(TypingError):
+        spmm.scatter(frames.astype(np.float64), True, At.indptr, At.indices, At.data, out32.astype(np.float64), 0, 33)
