@@ -16,8 +16,9 @@
 # models lead by +2.92 / +2.92 (lr 2e-3: +2.59 / +2.85). On 300-frame splits of each seed (train.py ...
 # data.n_test=300 evaluate=RUN/checkpoints/best.ckpt, +-0.2 dB, session 10): +2.95 dB (34.70 vs 31.75)
 # and +2.90 (33.46 vs 30.57), +3 dB missed by 0.05 / 0.10; batch 8 (23,000 pairs per epoch, 17,250
-# steps) led by only +2.82 / +2.54 (docs/capture.md). Captures (--every 4): helix largest piece 0.99,
-# residual 1.26x / 1.27x FISTA-L1's, the DANN alone finds 9 / 8 of the spot pattern's 9 spots
+# steps) led by only +2.82 / +2.54, a 3 x 3 U-net head with 10 % more pairs by +2.995 / +3.06 at ~+24 %
+# training CPU (session 11; the head option removed again; docs/capture.md). Captures (--every 4):
+# helix largest piece 0.99, residual 1.26x / 1.27x FISTA-L1's, the DANN alone finds 9 / 8 of the spot pattern's 9 spots
 # (docs/capture.md). On a GPU raise data.n_train and trainer.max_epochs (e.g. data.n_train=50000
 # trainer.max_epochs=20).
 defaults:
