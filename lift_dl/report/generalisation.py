@@ -139,26 +139,36 @@ def run(models: Sequence[str], output: str | Path, frames: int = 16, tune_frames
         if m.geometry.fingerprint() != g.fingerprint():
             raise ValueError(f"{p} is for camera {m.geometry.name} ({m.geometry.fingerprint()}), {models[0]} for "
                              f"{g.name} ({g.fingerprint()}); all models must share one camera")
-    names = _method_names(nets, models)
+    named = dict(zip(_method_names(nets, models), nets))
     op, noise = LiftOperator(g), NoiseModel(photons)
     rows, shown = [], {}
-    cpu, wedge = torch.device("cpu"), missing_wedge(g)
+    wedge = missing_wedge(g)
     for k, name in enumerate(tqdm(list(sets), desc="sets", disable=not progress)):
-        images = torch.from_numpy(make_set(name, g.image_size, frames + tune_frames, seed))
-        y = simulate(op, images, noise, torch.Generator().manual_seed(seed * 1000 + k))
-        y_tune, x_tune, y_test, x_test = y[:tune_frames], images[:tune_frames], y[tune_frames:], images[tune_frames:]
-        weight, _ = tune_fista(op, y_tune, x_tune, weights, fista_iter, extend=3)
-        recon, ms = timed_batches(lambda b: fista(op, b, reg="tv", weight=weight, max_iter=fista_iter)[0],
-                                  y_test, batch_size, cpu, warmup=1)
-        shown[name] = {"truth": x_test[0], "fista": recon[0]}
-        rows.append({"set": name, "method": "fista", **_scores(recon, x_test, wedge), "ms_per_frame": ms,
-                     "weight": weight})
-        for method, net in zip(names, nets):
-            recon, ms = timed_batches(net, y_test, batch_size, cpu)
-            shown[name][method] = recon[0]
-            rows.append({"set": name, "method": method, **_scores(recon, x_test, wedge), "ms_per_frame": ms})
+        x_test, recons, weight = reconstruct_set(name, k, op, named, noise, frames, tune_frames, weights,
+                                                 fista_iter, seed, batch_size)
+        shown[name] = {"truth": x_test[0], **{method: recon[0] for method, (recon, _) in recons.items()}}
+        rows += [{"set": name, "method": method, **_scores(recon, x_test, wedge), "ms_per_frame": ms,
+                  **({"weight": weight} if method == "fista" else {})} for method, (recon, ms) in recons.items()]
     write(rows, shown, output, g, photons)
     return rows
+
+
+def reconstruct_set(name: str, k: int, op: LiftOperator, nets: dict[str, torch.nn.Module], noise: NoiseModel,
+                    frames: int = 16, tune_frames: int = 8, weights: Sequence[float] = (0.001, 0.003, 0.01, 0.03),
+                    fista_iter: int = 300, seed: int = 0, batch_size: int = 16):
+    """Test set ``name``, the ``k``-th of the report (its noise seed), through tuned FISTA-TV and each
+    of ``nets`` ({method: model}): (truth (frames, N, N), {"fista" and each method: (reconstruction
+    (frames, N, N), ms per frame)}, FISTA-TV's tuned weight). The images are ``make_set``'s first
+    ``tune_frames`` (FISTA-TV's tuning) and then ``frames`` (the test)."""
+    cpu = torch.device("cpu")
+    images = torch.from_numpy(make_set(name, op.geometry.image_size, frames + tune_frames, seed))
+    y = simulate(op, images, noise, torch.Generator().manual_seed(seed * 1000 + k))
+    y_tune, x_tune, y_test, x_test = y[:tune_frames], images[:tune_frames], y[tune_frames:], images[tune_frames:]
+    weight, _ = tune_fista(op, y_tune, x_tune, weights, fista_iter, extend=3)
+    recons = {"fista": timed_batches(lambda b: fista(op, b, reg="tv", weight=weight, max_iter=fista_iter)[0],
+                                     y_test, batch_size, cpu, warmup=1)}
+    recons.update({method: timed_batches(net, y_test, batch_size, cpu) for method, net in nets.items()})
+    return x_test, recons, weight
 
 
 BANDS = (0.0625, 0.1875)   # radial frequency band edges, cycles per pixel (Nyquist 0.5)
