@@ -7,7 +7,7 @@ import torch
 
 from lift_dl.geometry import LiftGeometry
 from lift_dl.models import DANN, LPD
-from lift_dl.report.generalisation import BANDS, SETS, error_breakdown, make_set, run
+from lift_dl.report.generalisation import BANDS, SETS, error_breakdown, make_set, reconstruct_set, run
 from lift_dl.train.checkpoints import save_checkpoint
 
 G32 = LiftGeometry.preset("lift7_limited", image_size=32)
@@ -64,6 +64,21 @@ def test_report_files_and_errors(tmp_path):
         run([models[0], other], tmp_path / "bad", progress=False)
     with pytest.raises(ValueError, match="unknown generalisation set"):
         run(models, tmp_path / "bad", sets=("mars",), progress=False)
+
+
+def test_one_set_tunes_on_its_first_frames_and_reconstructs_the_rest():
+    from lift_dl.data.noise import NoiseModel
+    from lift_dl.operator import LiftOperator
+
+    op, noise = LiftOperator(G32), NoiseModel(100.0)
+    kw = dict(frames=3, tune_frames=2, weights=(0.01, 0.1), fista_iter=5)
+    x, recons, weight = reconstruct_set("ellipses", 2, op, {"adjoint": op.A_adjoint}, noise, **kw)
+    np.testing.assert_array_equal(x.numpy(), make_set("ellipses", 32, 5, seed=0)[2:])
+    assert list(recons) == ["fista", "adjoint"] and weight > 0
+    assert all(r.shape == (3, 32, 32) and ms > 0 for r, ms in recons.values())
+    again, other = (reconstruct_set("ellipses", k, op, {"adjoint": op.A_adjoint}, noise, **kw)[1] for k in (2, 3))
+    torch.testing.assert_close(again["adjoint"][0], recons["adjoint"][0], rtol=0, atol=0)   # seeded noise
+    assert not torch.equal(other["adjoint"][0], recons["adjoint"][0])      # the set's index seeds it
 
 
 def test_fista_tuning_steps_beyond_the_end_of_the_grid():
