@@ -457,28 +457,36 @@ class TiledAdjoint(nn.Module):
     """Exact ``A^T`` as a gather of bin windows and one batched matmul per image tile.
 
     Frames ride along the last axis inside (the small sinogram is transposed, not the
-    gathered windows); one 2-D transpose brings them to the front and one reshuffle
-    with contiguous runs of ``tile / fold`` pixels places the tiles. With ``fold=f``
-    the output is the pixel-unshuffled image (what the U-net of a DANN with
-    ``downscale=f`` takes): the blocks' rows are stored in that order, so it costs
-    nothing extra.
+    gathered windows). Tiles that no pixel's footprint reaches (the corners outside the
+    lenslets' disc) are left out of the gather and the matmul; one gather of the tiles' pixel
+    rows (``tile`` pixels x all frames each) puts them in image order, leaving the padding rows
+    out (rows of the one all-zero tile kept fill the left-out tiles), and one 2-D transpose
+    brings the frames to the front. With ``fold=f`` the output is the pixel-unshuffled image
+    (what the U-net of a DANN with ``downscale=f`` takes): where the tiles cover the image
+    exactly the blocks' rows are stored in that order and one reshuffle with runs of
+    ``tile / fold`` pixels places them, so it costs nothing extra.
 
     Args:
         geometry: the camera.
         tile: tile side in pixels.
         dtype: dtype of the stored blocks.
         fold: pixel-unshuffle factor of the output (1: the image).
+        scale: a constant the blocks are multiplied by (``scale * A^T``, no pass over the output).
 
     Shape:
         (..., V, B) -> (..., N, N); with ``fold=f > 1``: (M, f*f, N/f, N/f), M = frames.
     """
 
-    def __init__(self, geometry: LiftGeometry, tile: int = _TILE, dtype=torch.float32, fold: int = 1):
+    def __init__(self, geometry: LiftGeometry, tile: int = _TILE, dtype=torch.float32, fold: int = 1,
+                 scale: float = 1.0):
         super().__init__()
         n, t, f = geometry.image_size, int(tile), int(fold)
         if f < 1 or n % f:
             raise ValueError(f"fold must be a positive divisor of the image size {n}, got {fold}")
+        if not (math.isfinite(scale) and scale > 0):
+            raise ValueError(f"scale must be a positive number, got {scale}")
         index, weight, _ = tiled_adjoint_table(geometry, t)
+        weight = weight * float(scale)
         # Blocks are built in the fold order when the tiles cover the image exactly;
         # otherwise as plain tiles, cropped and unshuffled after.
         self.block_fold = f if n % t == 0 and t % f == 0 else 1
@@ -486,26 +494,46 @@ class TiledAdjoint(nn.Module):
         tiles, window = weight.shape[:2]
         rows = weight.reshape(tiles, window, k, self.block_fold, k, self.block_fold)   # row = i*f + a, col = j*f + b
         rows = rows.transpose(0, 3, 5, 2, 4, 1).reshape(tiles, t * t, window)          # rows in (a, b, i, j) order
+        if self.block_fold == 1:
+            side = -(-n // t)
+            live = np.flatnonzero(np.abs(rows).sum((1, 2)) > 0)
+            slot = np.full(tiles, len(live))                                           # left out: the zero tile
+            slot[live] = np.arange(len(live))
+            r = np.arange(n)
+            runs = slot[(r // t)[:, None] * side + np.arange(side)] * t + (r % t)[:, None]   # (N, side): the tile row
+            # (of the kept blocks) at image row r, tile column j
+            index = np.concatenate([index[live], index[:1]])
+            rows = np.concatenate([rows[live], np.zeros_like(rows[:1])])
+            self.register_buffer("runs", torch.from_numpy(runs.reshape(-1)), persistent=False)
         self.geometry, self.tile, self.fold = geometry, t, f
         self.register_buffer("index", torch.from_numpy(index), persistent=False)
         self.register_buffer("weight", torch.from_numpy(np.ascontiguousarray(rows)).to(dtype), persistent=False)
 
     def forward(self, y: torch.Tensor) -> torch.Tensor:
-        g, t, n, bf = self.geometry, self.tile, self.geometry.image_size, self.block_fold
-        lead = y.shape[:-2]
-        columns = y.reshape(-1, g.n_views * g.n_bins).t()                          # (V * B, M)
-        blocks = torch.matmul(_as(self.weight, y), columns[self.index])            # (tiles, t * t, M)
-        frames = blocks.reshape(-1, blocks.shape[-1]).t()                          # (M, tiles * t * t)
-        side, k = -(-n // t), t // bf
-        cells = frames.reshape(-1, side, side, bf, bf, k, k).permute(0, 3, 4, 1, 5, 2, 6)
+        g = self.geometry
+        return self.from_columns(y.reshape(-1, g.n_views * g.n_bins).t(), y.shape[:-2])
+
+    def from_columns(self, columns: torch.Tensor, lead: tuple[int, ...]) -> torch.Tensor:
+        """``A^T`` of M frames stored frames-last: ``columns`` (V * B, M) -> (*lead, N, N)
+        (``lead`` the frames' shape, M = its product), or with ``fold=f > 1`` (M, f*f, N/f, N/f)."""
+        t, n, bf = self.tile, self.geometry.image_size, self.block_fold
+        blocks = torch.matmul(_as(self.weight, columns), columns[self.index])     # (tiles, t * t, M)
+        side = -(-n // t)
         if bf > 1:
+            k = t // bf
+            frames = blocks.reshape(-1, blocks.shape[-1]).t()                      # (M, tiles * t * t)
+            cells = frames.reshape(-1, side, side, bf, bf, k, k).permute(0, 3, 4, 1, 5, 2, 6)
             return cells.reshape(-1, bf * bf, n // bf, n // bf)
-        image = cells.reshape(-1, side * t, side * t)
+        # tile rows (t pixels x M frames) in image order, one gather of long rows, then one 2-D transpose;
+        # reshapes to constant shapes (-1 the frames) stay views in onnxruntime (a computed one copies)
+        rows = blocks.reshape(self.weight.shape[0] * t, -1).index_select(0, self.runs)   # (N * side, t * M)
+        pixels = rows.reshape(n, side * t, -1)
         if side * t != n:
-            image = image[:, :n, :n]
+            pixels = pixels[:, :n]
+        frames = pixels.reshape(n * n, -1).t()                                     # (M, N * N)
         if self.fold > 1:
-            return nn.functional.pixel_unshuffle(image.unsqueeze(1), self.fold)
-        return image.reshape(*lead, n, n)
+            return nn.functional.pixel_unshuffle(frames.reshape(-1, 1, n, n), self.fold)
+        return frames.reshape(-1, *lead[1:], n, n)
 
 
 @lru_cache(maxsize=64)

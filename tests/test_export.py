@@ -81,7 +81,8 @@ def test_padded_dann_exports_without_pad_or_pixel_shuffles(tmp_path):
     """A camera grid the U-net cannot halve (a calibrated capture camera's 180 / 182) is padded
     inside the first convolution and cropped inside the head: the exported graph holds no Pad,
     no pixel (un)shuffle and no Transpose outside the adjoint, and computes what padding, the
-    U-net and cropping compute."""
+    U-net and cropping compute; its scaled form (the division by the frame's scale after the first
+    convolution, the product inside the head) too, and zero for zero data."""
     torch.manual_seed(0)
     g = LiftGeometry.preset("lift7_limited", image_size=36)               # padded to 48
     m = DANN(g, {"depth": 2, "base_width": 8, "downscale": 4})
@@ -97,12 +98,17 @@ def test_padded_dann_exports_without_pad_or_pixel_shuffles(tmp_path):
         old = (m.unet(torch.nn.functional.pad(z, (lo, m.padded_size - 36 - lo) * 2))[..., lo:lo + 36, lo:lo + 36]
                * s)[:, 0]
         torch.testing.assert_close(m(frames), old, rtol=1e-5, atol=1e-6)     # eager torch keeps the padded copy
-        folded = (m.unet.forward_padded(z, lo, m.padded_size - 36 - lo) * s)[:, 0]   # what the export traces
+        folded = (m.unet.forward_padded(z, lo, m.padded_size - 36 - lo) * s)[:, 0]
         torch.testing.assert_close(folded, old, rtol=1e-5, atol=1e-6)
+        b = m.adjoint.back_project(frames).unsqueeze(1)                      # what the export traces: s U(b / s)
+        scaled = m.unet.forward_padded(b, lo, m.padded_size - 36 - lo, scale=m.adjoint.scale(b))[:, 0]
+        torch.testing.assert_close(scaled, old, rtol=1e-5, atol=1e-6)
+        zero = torch.zeros_like(b[:2])
+        assert float(m.unet.forward_padded(zero, lo, m.padded_size - 36 - lo, scale=m.adjoint.scale(zero)).abs().max()) == 0
     path = tmp_path / "padded.onnx"
     assert export_onnx(m, path)["max_abs_diff"] <= 1e-4
     nodes = onnx.load(str(path)).graph.node
     ops = {node.op_type for node in nodes}
     assert not ops & {"Pad", "DepthToSpace", "SpaceToDepth"}, sorted(ops)
-    assert all(node.name.startswith("/adjoint/") for node in nodes if node.op_type == "Transpose")
+    assert all(node.name.startswith("/transpose/") for node in nodes if node.op_type == "Transpose")   # A^T's own
     np.testing.assert_allclose(OnnxModel(str(path))(frames.numpy()), old.numpy(), rtol=1e-5, atol=1e-5)

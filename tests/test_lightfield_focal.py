@@ -46,8 +46,9 @@ def test_shift_taps_match_the_shift(setup):
     idx, w = shift_taps(offs, g.n_bins)
     assert idx.shape == w.shape == (len(SHEARS), g.n_views, g.n_bins, 2)
     assert idx.min() >= 0 and idx.max() <= g.n_bins + 1 and torch.all((w >= 0) & (w <= 1))
-    with torch.no_grad():
-        assert torch.allclose(model.refocused(frames), shift_sinogram(frames[:, None], offs), atol=1e-6)
+    with torch.no_grad():                     # columns (V * B, M * D): frame m at plane d in column m * D + d
+        got = model.refocused(frames).reshape(g.n_views, g.n_bins, len(frames), len(SHEARS)).permute(2, 3, 0, 1)
+        assert torch.allclose(got, shift_sinogram(frames[:, None], offs), atol=1e-6)
 
 
 def test_planes_are_the_unet_on_the_refocused_adjoints(setup):

@@ -204,6 +204,27 @@ def test_tiled_adjoint_is_the_transpose_at_any_size(size, tile):
     torch.testing.assert_close(TiledAdjoint(g, tile, torch.float64)(y), op.A_adjoint(y), rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("size", [60, 64])                  # 60: tiles overhang the image
+def test_tiled_adjoint_leaves_out_tiles_no_pixel_reaches(size):
+    """A camera that sees the inscribed disc only (a calibrated capture camera): the corner tiles
+    are left out of the gather and the matmul, one zero tile fills them, and the image is still
+    A^T's to float64 rounding, also through the frames-last entry with the frames' shape and with
+    the constant ``scale`` folded into the blocks."""
+    g = LiftGeometry.preset("lift7_depth", image_size=size, support_disc=True, shear=0.3)
+    op = LiftOperator(g)
+    t = TiledAdjoint(g, dtype=torch.float64)
+    assert t.weight.shape[0] - 1 < (-(-size // 8)) ** 2 and float(t.weight[-1].abs().max()) == 0
+    y = torch.randn(2, 3, 7, g.n_bins, dtype=torch.float64)
+    want = op.A_adjoint(y)
+    torch.testing.assert_close(t(y), want, rtol=1e-12, atol=1e-12)
+    scaled = TiledAdjoint(g, dtype=torch.float64, scale=0.37)
+    columns = y.reshape(-1, 7 * g.n_bins).t()                                   # (V * B, M), frames last
+    torch.testing.assert_close(scaled.from_columns(columns, (2, 3)), 0.37 * want, rtol=1e-12, atol=1e-12)
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="scale must be a positive number"):
+            TiledAdjoint(g, scale=bad)
+
+
 @pytest.mark.parametrize("size,folds", [(32, (2, 4, 8)), (36, (2, 4))])   # 36: tiles overhang the image
 def test_tiled_adjoint_folded_output_is_the_unshuffled_image(size, folds):
     g = LiftGeometry.preset("lift7_full", image_size=size)
@@ -218,8 +239,8 @@ def test_tiled_adjoint_folded_output_is_the_unshuffled_image(size, folds):
 
 def test_dense_adjoint_exports_to_onnx(tmp_path):
     ort = pytest.importorskip("onnxruntime")
-    g = LiftGeometry.preset("lift7_limited", image_size=40)     # not a multiple of the tile
-    op = LiftOperator(g)
+    g = LiftGeometry.preset("lift7_depth", image_size=60, support_disc=True)   # not a multiple of the tile,
+    op = LiftOperator(g)                                                        # corner tiles left out
     path = tmp_path / "adjoint.onnx"
     y = torch.randn(4, 7, g.n_bins)
     torch.onnx.export(TiledAdjoint(g), (y,), str(path), input_names=["y"], output_names=["x"],

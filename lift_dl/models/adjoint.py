@@ -10,6 +10,11 @@ from ..geometry import LiftGeometry
 from ..operator import LiftOperator, TiledAdjoint
 
 
+def nonzero(s: torch.Tensor) -> torch.Tensor:
+    """``s`` with its zeros replaced by 1: the divisor of a normalisation by ``s`` (0 / 1 = 0)."""
+    return torch.where(s > 0, s, torch.ones_like(s))
+
+
 class AdjointLayer(nn.Module):
     """Back-project LIFT data with the exact ``A^T`` and normalise it.
 
@@ -42,12 +47,12 @@ class AdjointLayer(nn.Module):
             raise TypeError(f"AdjointLayer needs a LiftGeometry, got {type(geometry).__name__}")
         self.geometry = geometry
         op = LiftOperator(geometry)
-        self.transpose = TiledAdjoint(geometry, fold=fold)
+        ones = torch.ones(geometry.image_size, geometry.image_size, dtype=torch.float64)
+        self.calibration = float(1.0 / op.A_adjoint(op.A(ones)).mean())
+        self.transpose = TiledAdjoint(geometry, fold=fold, scale=self.calibration)     # c in its blocks
         s_index, s_weight = geometry.sensor_table()
         self.register_buffer("sensor_index", torch.from_numpy(s_index), persistent=False)
         self.register_buffer("sensor_weight", torch.from_numpy(s_weight).float(), persistent=False)
-        ones = torch.ones(geometry.image_size, geometry.image_size, dtype=torch.float64)
-        self.calibration = float(1.0 / op.A_adjoint(op.A(ones)).mean())
         self.view_logits = nn.Parameter(torch.zeros(geometry.n_views)) if learn_view_weights else None
 
     @property
@@ -78,7 +83,7 @@ class AdjointLayer(nn.Module):
         or pixel-unshuffled ``(M, fold**2, N/fold, N/fold)`` (see :class:`TiledAdjoint`)."""
         if self.view_logits is not None:
             sino = sino * (nn.functional.softplus(self.view_logits) / math.log(2.0))[:, None]
-        return self.transpose(sino) * self.calibration
+        return self.transpose(sino)
 
     def forward(self, data: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         b = self.back_project(self.to_sinogram(data))
@@ -87,9 +92,13 @@ class AdjointLayer(nn.Module):
     @staticmethod
     def normalise(b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(z, s)``: ``b`` (M, C, H, W) over its per-sample mean absolute value ``s`` (M, 1, 1, 1)."""
-        s = b.abs().mean(dim=(-3, -2, -1), keepdim=True)
-        z = b / torch.where(s > 0, s, torch.ones_like(s))
-        return z, s
+        s = AdjointLayer.scale(b)
+        return b / nonzero(s), s
+
+    @staticmethod
+    def scale(b: torch.Tensor) -> torch.Tensor:
+        """The per-sample mean absolute value ``s`` (M, 1, 1, 1) of ``b`` (M, C, H, W)."""
+        return b.abs().mean(dim=(-3, -2, -1), keepdim=True)
 
     def extra_repr(self) -> str:
         g = self.geometry

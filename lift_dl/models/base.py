@@ -69,6 +69,8 @@ class LiftModel(nn.Module):
         x = self._forward(data)
         g = self.geometry
         lead = data.shape[:-2] if tuple(data.shape[-2:]) == (g.n_views, g.n_bins) else data.shape[:-1]
+        if len(lead) == 1 and tuple(x.shape[1:]) == self.output_dims:
+            return x                  # already shaped: an exported graph's output then needs no copy
         return x.reshape(*lead, *self.output_dims)
 
     # The geometry travels with the weights as a uint8 buffer holding its JSON (a

@@ -73,7 +73,21 @@ class DANN(LiftModel):
                    learn_view_weights=bool(cfg.get("learn_view_weights", False)))
 
     def _forward(self, data: torch.Tensor) -> torch.Tensor:
-        z, s = self.adjoint(data)                 # pixel-unshuffled when the U-net downscales
+        b = self.adjoint.back_project(self.adjoint.to_sinogram(data))     # pixel-unshuffled when the U-net downscales
+        return self._scaled_net(b.unsqueeze(1) if self.adjoint.fold == 1 else b)
+
+    def _scaled_net(self, b: torch.Tensor) -> torch.Tensor:
+        """``s * U(b / s)``, ``s`` the per-frame mean ``|b|`` (:meth:`AdjointLayer.normalise`), on
+        the back-projection ``b`` (M, C, N, N) or its unshuffled form (see :meth:`_net`) -> (M, C, N, N)."""
+        n = self.geometry.image_size
+        if self.padded_size != n and torch.onnx.is_in_onnx_export():
+            # the same function with the padding and the pixel (un)shuffles folded into the U-net's first
+            # and last layers, the division by s after the first and the product with s into the last
+            # (UNet.forward_padded): less onnxruntime CPU per frame, but 16-22 % more in eager torch
+            # (training and eval, 1 thread: docs/capture.md), which keeps the padded copy
+            lo = (self.padded_size - n) // 2
+            return self.unet.forward_padded(b, lo, self.padded_size - n - lo, scale=self.adjoint.scale(b))
+        z, s = self.adjoint.normalise(b)
         return self._net(z) * s
 
     def _net(self, z: torch.Tensor) -> torch.Tensor:
@@ -82,12 +96,6 @@ class DANN(LiftModel):
         n = self.geometry.image_size
         if self.padded_size != n:
             lo = (self.padded_size - n) // 2
-            hi = self.padded_size - n - lo
-            if torch.onnx.is_in_onnx_export():
-                # the same function with the padding and the pixel (un)shuffles folded into the U-net's
-                # first and last layers: 8 % less onnxruntime CPU per frame, but 16-22 % more in eager
-                # torch (training and eval, 1 thread: docs/capture.md), which keeps the padded copy
-                return self.unet.forward_padded(z, lo, hi)
-            z = nn.functional.pad(z, (lo, hi) * 2)
+            z = nn.functional.pad(z, (lo, self.padded_size - n - lo) * 2)
             return self.unet(z)[..., lo:lo + n, lo:lo + n]
         return self.unet(z, folded=self.adjoint.fold > 1)

@@ -61,11 +61,14 @@ class FocalDANN(DANN):
                              f"got {shears.tolist()}")
         super().__init__(geometry, unet, channels=offsets.shape[0])
         self.offsets, self.shears = offsets, shears
-        index, weight = shift_taps(offsets, geometry.n_bins)
-        # flat positions in the (V, B + 2) padded sinogram: one gather for every plane and tap
-        index = index + torch.arange(geometry.n_views)[:, None, None] * (geometry.n_bins + 2)
-        self.register_buffer("shift_index", index.reshape(-1), persistent=False)
-        self.register_buffer("shift_weight", weight, persistent=False)
+        v, n_bins, d = geometry.n_views, geometry.n_bins, offsets.shape[0]
+        index, weight = shift_taps(offsets, n_bins)                            # (D, V, B, 2)
+        # rows of the padded sinogram stored frames-last, (V * (B + 2), M): one gather of rows for
+        # every (tap, view, bin, plane), rows of M frames (a gather of single numbers costs 10x more)
+        index = index + torch.arange(v)[:, None, None] * (n_bins + 2)
+        self.register_buffer("shift_index", index.permute(3, 1, 2, 0).reshape(-1), persistent=False)
+        self.register_buffer("shift_weight", weight.permute(3, 1, 2, 0).reshape(2, v * n_bins, d, 1),
+                             persistent=False)
 
     @property
     def planes(self) -> int:
@@ -87,15 +90,17 @@ class FocalDANN(DANN):
         return {"lift_dl.planes": json.dumps({"shears": self.shears.tolist(), "offsets": self.offsets.tolist()})}
 
     def refocused(self, data: torch.Tensor) -> torch.Tensor:
-        """The data shifted to every plane: (M, V, B) sinograms -> (M, D, V, B)."""
-        m, v, b = data.shape
-        padded = torch.nn.functional.pad(data, (1, 1)).reshape(m, v * (b + 2))
-        taps = padded.index_select(1, self.shift_index).reshape(m, *self.shift_weight.shape)
-        return (taps * self.shift_weight.to(data.dtype)).sum(-1)
+        """The data shifted to every plane, stored frames-last as ``A^T`` reads them:
+        (M, V, B) sinograms -> (V * B, M * D) columns (column m * D + d: frame m at plane d)."""
+        v, b = self.geometry.n_views, self.geometry.n_bins
+        padded = torch.nn.functional.pad(data, (1, 1)).reshape(-1, v * (b + 2)).t()  # (V * (B + 2), M)
+        taps = padded.index_select(0, self.shift_index).reshape(2, v * b, self.planes, -1)
+        return (taps * self.shift_weight.to(data.dtype)).sum(0).transpose(1, 2).reshape(v * b, -1)
 
     def _forward(self, data: torch.Tensor) -> torch.Tensor:
-        sino = self.refocused(self.adjoint.to_sinogram(data))                 # (M, D, V, B)
-        m, d = sino.shape[:2]
-        b = self.adjoint.back_project(sino.reshape(m * d, *sino.shape[2:]))   # (M * D, [f * f,] h, w)
-        z, s = self.adjoint.normalise(b.reshape(m, -1, *b.shape[-2:]))        # plane-major channels
-        return self._net(z) * s
+        sino = self.adjoint.to_sinogram(data)
+        b = self.adjoint.transpose.from_columns(self.refocused(sino), (sino.shape[0], self.planes))
+        f, n = self.adjoint.fold, self.geometry.image_size                # (M, D, N, N), or folded (M * D, f * f, ...)
+        if f > 1:
+            b = b.reshape(-1, self.planes * f * f, n // f, n // f)        # plane-major channels
+        return self._scaled_net(b)

@@ -6,6 +6,8 @@ from functools import lru_cache
 import torch
 from torch import nn
 
+from .adjoint import nonzero
+
 
 @lru_cache(maxsize=16)
 def _phase(f: int, lo: int, height: int, width: int) -> torch.Tensor:
@@ -102,7 +104,7 @@ class UNet(nn.Module):
         out = x + out if self.residual else out
         return nn.functional.pixel_shuffle(out, f) if folded and f > 1 and unfold else out
 
-    def forward_padded(self, x: torch.Tensor, lo: int, hi: int) -> torch.Tensor:
+    def forward_padded(self, x: torch.Tensor, lo: int, hi: int, scale: torch.Tensor | None = None) -> torch.Tensor:
         """The same as ``forward`` on ``x`` zero-padded by ``lo`` (top, left) and ``hi`` (bottom,
         right) pixels, cropped back, without the padded, pixel-unshuffled copies: the padding and
         the unshuffle go into the first convolution (a ``kf x kf`` kernel at stride ``f``, f =
@@ -111,6 +113,12 @@ class UNet(nn.Module):
         its bias a periodic image). Equal up to float rounding; no weights change. The form a
         padded DANN exports: onnxruntime runs it 8 % faster per frame, eager torch 16-22 % slower
         than the padded copy (docs/capture.md).
+
+        ``scale`` (B, 1, 1, 1) >= 0: ``scale * forward_padded(x / scale)`` (``x / 1`` where the
+        scale is 0) without a full-size division or product: the first convolution is linear and
+        bias-free, so its (``f * f`` times smaller) output is divided instead; the head's input is
+        multiplied, its bias rides along as one more input channel equal to the scale, and the
+        residual adds ``x`` itself.
 
         Shape: (B, in_channels, H, W) -> (B, out_channels, H, W), H + lo + hi and W + lo + hi
         divisible by :attr:`multiple`."""
@@ -128,16 +136,22 @@ class UNet(nn.Module):
             h = nn.functional.conv2d(x, stem, stride=f, padding=p_lo)
         else:
             h = nn.functional.conv2d(nn.functional.pad(x, (p_lo, p_hi, p_lo, p_hi)), stem, stride=f)
+        if scale is not None:
+            h = h / nonzero(scale)
         h = self._trunk(self.down[0][1:](h))
         # head channel c*f*f + a*f + b at (i, j) is pixel (f*i + a, f*j + b) of output channel c
         head = self.head.weight[:, :, 0, 0].t().reshape(-1, c_out, f, f)
+        if scale is not None:      # s * (head(h) + bias) = head'([s h, s]): the bias as the weights of a channel s
+            h = torch.cat([h * scale, scale.expand(-1, 1, *h.shape[-2:])], 1)
+            head = torch.cat([head, self.head.bias.reshape(1, c_out, f, f)])
         crop = min(lo, hi)
         out = nn.functional.conv_transpose2d(h, head, stride=f, padding=crop)
         if lo != hi:
             a, b = lo - crop, hi - crop
             out = out[..., a:out.shape[-2] - b, a:out.shape[-1] - b]
-        # bias of output pixel (r, c): head channel ((r + lo) % f) * f + (c + lo) % f (a constant gather on export)
-        out = out + self.head.bias.reshape(c_out, f * f)[:, _phase(f, lo, h_in, w_in).to(x.device)]
+        if scale is None:
+            # bias of output pixel (r, c): head channel ((r + lo) % f) * f + (c + lo) % f (a constant gather on export)
+            out = out + self.head.bias.reshape(c_out, f * f)[:, _phase(f, lo, h_in, w_in).to(x.device)]
         return x + out if self.residual else out
 
     def extra_repr(self) -> str:
