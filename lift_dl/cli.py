@@ -34,6 +34,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"lift: unknown command {name!r}; known: {', '.join(COMMANDS)}", file=sys.stderr)
         return 2
     module, func = COMMANDS[name][0].split(":")
+    if name == "depth":           # torch, onnxruntime and numba threads in one process: before torch loads
+        from .cores import passive_omp
+        passive_omp()
     return int(getattr(importlib.import_module(module), func)(rest) or 0)
 
 

@@ -39,3 +39,18 @@ def busy_cores_warning(threads: int, load: float | None = None, cores: int | Non
             f"other processes hold the cores, and threads of one operation then wait for each other "
             f"(a 2-thread training step measured 8x slower than 1 thread at load 9 on 2 cores); "
             f"on a shared machine use 1 thread")
+
+
+def passive_omp() -> bool:
+    """Set ``OMP_WAIT_POLICY=PASSIVE`` for this process (OpenMP workers sleep after each parallel
+    region instead of spinning) unless it is set already, and only while no OpenMP runtime is
+    loaded (torch and numba read it when they load). True if it was set here.
+
+    With torch, onnxruntime and numba's threads in one process, spinning workers hold the cores
+    the others need: torch's depth stage ran 100x slower after a numba call without it
+    (docs/lightfield.md, nb10)."""
+    import sys
+    if "OMP_WAIT_POLICY" in os.environ or any(m in sys.modules for m in ("torch", "numba", "onnxruntime")):
+        return False
+    os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+    return True

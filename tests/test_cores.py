@@ -36,3 +36,29 @@ def test_training_warns_on_busy_cores(tmp_path, monkeypatch, caplog):
     with caplog.at_level(logging.WARNING, logger=loop.log.name):
         loop.run(cfg)
     assert "fake busy, 2 threads" in caplog.text
+
+
+def _env_after(code: str, env: dict) -> str:
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                         env={**env, "PYTHONPATH": str(root)}, check=True)
+    return out.stdout.strip()
+
+
+def test_passive_omp_is_set_before_the_threaded_libraries_load_and_not_over_a_users_value():
+    """``lift depth`` sets OMP_WAIT_POLICY=PASSIVE before torch loads; a value the user set stays,
+    and once torch is loaded (too late to matter) it is left alone."""
+    import os
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    show = "import os; print(r, os.environ.get('OMP_WAIT_POLICY'))"
+    assert _env_after(f"from lift_dl.cores import passive_omp; r = passive_omp(); {show}", env) == "True PASSIVE"
+    assert _env_after(f"from lift_dl.cores import passive_omp; r = passive_omp(); {show}",
+                      {**env, "OMP_WAIT_POLICY": "ACTIVE"}) == "False ACTIVE"
+    assert _env_after(f"import torch; from lift_dl.cores import passive_omp; r = passive_omp(); {show}",
+                      env) == "False None"
+    code = ("import os, sys\nfrom lift_dl.cli import main\nr = main(['depth', '--input', 'missing.h5', '--output', "
+            "'x.h5']) == 2\nprint(r, os.environ.get('OMP_WAIT_POLICY'))")
+    assert _env_after(code, env) == "True PASSIVE"

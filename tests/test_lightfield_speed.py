@@ -216,19 +216,24 @@ def test_depth_stage_in_frame_chunks_is_the_same(scene):
 
 
 def test_stack_ahead_gives_the_same_blocks_and_raises_the_same_errors():
-    """Reconstructing the next chunk on a helper thread changes nothing but the timing."""
+    """Reconstructing the next chunks on helper threads (1, 2 or more than there are) changes
+    nothing but the timing: the same blocks in the same order."""
     g = LiftGeometry.preset("lift7_depth", 32)
     frames = np.random.default_rng(0).random((7, g.n_views, g.n_bins)).astype(np.float32)
     planes = sinogram_planes("fbp", g, SHEARS)
     lit = np.array([1, 0, 0, 1, 1, 0, 1], bool)
     for kw in ({}, {"lit": lit}):
-        want = list(focal_stack(planes, frames, 3, False, ahead=False, **kw))
-        got = list(focal_stack(planes, frames, 3, False, ahead=True, **kw))
-        assert len(got) == len(want) == 3
-        for a, b in zip(got, want):
-            assert np.array_equal(a, b)
-    with pytest.raises(ValueError):
-        list(focal_stack(planes, frames[:, :, :-1], 3, False, ahead=True))
+        want = list(focal_stack(planes, frames, 3, False, ahead=0, **kw))
+        for ahead in (1, 2, 5):
+            got = list(focal_stack(planes, frames, 3, False, ahead=ahead, **kw))
+            assert len(got) == len(want) == 3
+            for a, b in zip(got, want):
+                assert np.array_equal(a, b)
+    for ahead in (1, 2):
+        with pytest.raises(ValueError):
+            list(focal_stack(planes, frames[:, :, :-1], 3, False, ahead=ahead))
+    with pytest.raises(ValueError, match="ahead must be a number of chunks >= 0"):
+        list(focal_stack(planes, frames, 3, False, ahead=-1))
 
 
 def torch_depth_stage(stack, planes, window, step, threshold, min_confidence):

@@ -13,9 +13,11 @@ warm-up) and one run for all frames.
 calibrated range, FISTA as ``lift depth`` runs it on a transient capture (L1, 30
 iterations, disc support, tolerance 1e-4) against the camera's trained ONNX DANN (shifted
 data, all planes of a block in one session call), the rows timed as ``lift depth`` runs
-them (the next block reconstructed while the depth stage works on the last; the results
-not written), with the time split into stages in a second, sequential pass (``*_stages``:
-data cut, reconstruction, depth),
+them (the next ``--ahead`` blocks reconstructed on helper threads while the depth stage works
+on the last, default ``--threads``, each block on ``--onnx-threads`` onnxruntime threads,
+default 1: on 2 cores two single-threaded blocks side by side cost less CPU than one block on
+2 threads; FISTA one block ahead on ``--threads`` torch threads; the results not written), with
+the time split into stages in a second, sequential pass (``*_stages``: data cut, reconstruction, depth),
 the CPU seconds beside the wall seconds (on a shared machine the wall time follows the
 load, the CPU time less) and the load average. One frame
 is timed twice: best of ``repeats`` on the first lit row, and the median of ``repeats``
@@ -58,14 +60,14 @@ def _timed(planes, frames, out, repeats: int, options: DepthOptions, chunk: int 
     return wall, cpu
 
 
-def _overlapped(planes, frames, options: DepthOptions, chunk: int) -> tuple[float, float]:
+def _overlapped(planes, frames, options: DepthOptions, chunk: int, ahead: int = 1) -> tuple[float, float]:
     """Wall and CPU seconds of the focal stack plus the depth stage over ``frames`` as ``lift
-    depth`` runs them (the next block reconstructed while the depth stage works on the last),
-    without writing the results."""
+    depth`` runs them (the next ``ahead`` blocks reconstructed on helper threads while the depth
+    stage works on the last), without writing the results."""
     from .depth import depth_block
     from .refocus import focal_stack
     t0, c0 = time.perf_counter(), time.process_time()
-    for stack in focal_stack(planes, frames, chunk, progress=False):
+    for stack in focal_stack(planes, frames, chunk, progress=False, ahead=ahead):
         depth_block(stack, planes, options)
     return time.perf_counter() - t0, time.process_time() - c0
 
@@ -111,15 +113,17 @@ def capture_bench(args) -> dict:
     cal = calibration_shears(capture.calibration)
     shears = np.linspace(cal.min(), cal.max(), 7)
     options = DepthOptions(fusion="argmax", fused=not args.torch_depth)
-    methods = {"fista": ("fista", dict(iterations=args.iterations, support="disc", chunk=args.chunk))}
+    ahead = args.threads if args.ahead is None else args.ahead
+    methods = {"fista": ("fista", dict(iterations=args.iterations, support="disc", chunk=args.chunk), 1)}
     for k, model in enumerate(args.model):          # onnx, onnx_2, ...: each against the same FISTA run
-        methods[_onnx_key(k)] = ("onnx", dict(model=model, threads=args.threads, chunk=7 * args.chunk))
+        methods[_onnx_key(k)] = ("onnx", dict(model=model, threads=args.onnx_threads, chunk=7 * args.chunk), ahead)
     res = {"capture": str(args.capture), "capture_rows": len(lines), "lit_rows": len(lit),
            "frames": args.frames, "planes": 7, "depth_stage": "torch" if args.torch_depth else "fused",
-           "threads": args.threads, "model": args.model[0], "fista_iterations": args.iterations,
+           "threads": args.threads, "onnx_threads": args.onnx_threads, "onnx_ahead": ahead,
+           "model": args.model[0], "fista_iterations": args.iterations,
            "chunk_rows": args.chunk, **{f"{_onnx_key(k)}_model": m for k, m in enumerate(args.model) if k}}
     with tempfile.TemporaryDirectory() as tmp:
-        for name, (method, opts) in methods.items():
+        for name, (method, opts, blocks) in methods.items():
             planes = capture_planes(method, capture.calibration, lines.shape[1], shears, **opts)
             out = Path(tmp) / f"{name}.h5"
             one = rows[:1]
@@ -130,7 +134,7 @@ def capture_bench(args) -> dict:
                       for i in np.linspace(0, len(lit) - 1, args.repeats).astype(int)]
             res[f"{name}_1_frame_median_s"], res[f"{name}_1_frame_median_cpu_s"] = (
                 round(float(np.median(v)), 4) for v in zip(*spread))
-            wall, cpu = _overlapped(planes, rows, options, args.chunk)
+            wall, cpu = _overlapped(planes, rows, options, args.chunk, blocks)
             res[f"{name}_{args.frames}_frames_s"], res[f"{name}_{args.frames}_frames_cpu_s"] = round(wall, 2), round(cpu, 2)
             res[f"{name}_{args.frames}_frames_stages"] = _stages(planes, rows, options, args.chunk)
     for k in range(len(args.model)):
@@ -152,7 +156,12 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m lift_dl.lightfield.bench", description=__doc__.split("\n")[0])
     p.add_argument("--frames", type=int, default=1016)
     p.add_argument("--size", type=int, default=128)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=2, help="torch threads (FISTA); with --capture also the "
+                   "ONNX DANN's blocks in flight (--ahead)")
+    p.add_argument("--onnx-threads", type=int, default=1, help="with --capture: onnxruntime intra-op threads "
+                   "of each block (default 1: the cores run blocks side by side instead)")
+    p.add_argument("--ahead", type=int, help="with --capture: the ONNX DANN's blocks reconstructed ahead on "
+                   "helper threads while the depth stage works (default --threads)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--iterations", type=int, default=30)
     p.add_argument("--model", action="append", help="exported DANN .onnx for lift7_depth at --size (default: "
@@ -164,6 +173,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--torch-depth", action="store_true", help="with --capture: the torch depth stage (the "
                    "reference) instead of the fused numba one")
     args = p.parse_args(argv)
+    for flag, value, low in (("--threads", args.threads, 1), ("--onnx-threads", args.onnx_threads, 1),
+                             ("--ahead", 0 if args.ahead is None else args.ahead, 0)):
+        if value < low:
+            p.error(f"{flag} must be at least {low}, got {value}")
     torch.set_num_threads(args.threads)
     if args.capture:
         if not args.model:

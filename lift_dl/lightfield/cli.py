@@ -115,6 +115,8 @@ def _inputs(args):
     opts = {}
     if args.model:
         opts["model"] = args.model
+    if args.method == "onnx":
+        opts["threads"] = 1            # one onnxruntime thread per block, blocks side by side (onnx_ahead)
     if args.iterations and args.method == "fista":
         opts["iterations"] = args.iterations
     path = Path(args.input)
@@ -165,6 +167,14 @@ def _inputs(args):
     return planes, frames, planes[0].reconstructor.geometry if geometry is None else geometry, attrs
 
 
+def onnx_ahead() -> int:
+    """Blocks the ONNX DANN reconstructs side by side, each on one onnxruntime thread, while the
+    depth stage works: one per available core. On 2 cores two single-threaded blocks cost less
+    CPU than one block on 2 threads (docs/lightfield.md, lf11)."""
+    from ..cores import available_cores
+    return max(available_cores(), 1)
+
+
 def depth_main(argv: list[str]) -> int:
     """``lift depth --input X --output depth.h5 [--montage m.png]``."""
     from .depth import DepthOptions, run_depth
@@ -184,7 +194,8 @@ def depth_main(argv: list[str]) -> int:
         attrs.update(method=args.method, dof=bool(args.dof))
         lit = attrs.pop("lit_mask", None)
         summary = run_depth(planes, frames, options, args.output, geometry=geometry, dof=args.dof,
-                            keep_stack=not args.no_stack, chunk=args.chunk, attrs=attrs, lit=lit)
+                            keep_stack=not args.no_stack, chunk=args.chunk, attrs=attrs, lit=lit,
+                            ahead=onnx_ahead() if args.method == "onnx" else 1)
     except (ValueError, FileNotFoundError) as exc:
         print(f"lift depth: error: {exc}", file=sys.stderr)
         return 2

@@ -179,8 +179,11 @@ def with_dark_frames(out: dict | None, keep: np.ndarray, d: int, n: int) -> dict
 
 def run_depth(planes: list[Plane], frames, options: DepthOptions, output, *, geometry=None,
               dof: bool = False, keep_stack: bool = True, chunk: int = 16, attrs=None,
-              progress: bool = True, lit=None) -> dict:
+              progress: bool = True, lit=None, ahead: int = 1) -> dict:
     """Stack -> depth for all frames, streamed into ``output``; returns a summary.
+
+    ``ahead``: blocks reconstructed ahead on helper threads while the depth stage works
+    (:func:`~lift_dl.lightfield.refocus.focal_stack`).
 
     ``lit`` (T,) bool, optional: the frames that hold signal (the capture path's lit-frame
     test decides); the others are not reconstructed, for FISTA and the DANN alike, and are
@@ -197,7 +200,7 @@ def run_depth(planes: list[Plane], frames, options: DepthOptions, output, *, geo
             "options": asdict(options), **(attrs or {})}
     confident, total, spots = 0, 0, []
     with DepthWriter(output, len(frames), n, shears, stack=keep_stack, attrs=meta) as writer:
-        for k, stack in enumerate(focal_stack(planes, frames, chunk, progress, lit)):
+        for k, stack in enumerate(focal_stack(planes, frames, chunk, progress, lit, ahead)):
             block = np.asarray(frames[k * chunk:(k + 1) * chunk])
             keep = np.ones(len(block), bool) if lit is None else lit[k * chunk:(k + 1) * chunk]
             out = depth_block(stack, planes, options, geometry=geometry, dof=dof,

@@ -194,19 +194,24 @@ def check_shears(shears) -> np.ndarray:
 
 
 def focal_stack(planes: list[Plane], frames, chunk: int = 16, progress: bool = True, lit=None,
-                ahead: bool = True):
+                ahead: int = 1):
     """Reconstruct every plane for chunks of frames; yields (t, D, N, N) float32 blocks.
 
-    Memory stays bounded by ``chunk`` frames whatever T is (two chunks with ``ahead``).
+    Memory stays bounded by ``chunk`` frames whatever T is (``ahead + 1`` chunks).
     Planes that share one reconstructor (shift mode) go through it in one batch of t * D
     sinograms. ``lit`` (T,) bool: reconstruct only those frames; each chunk then yields the
-    stack of its lit frames (possibly none). ``ahead``: the next chunk is reconstructed on a
-    helper thread while the caller works on the one yielded (the depth stage), so the two
-    overlap on the cores (onnxruntime and torch release the GIL); the blocks are the same."""
+    stack of its lit frames (possibly none). ``ahead``: the next ``ahead`` chunks are
+    reconstructed on as many helper threads while the caller works on the one yielded (the
+    depth stage), so they overlap on the cores (onnxruntime and torch release the GIL); 0:
+    none. The blocks and their order are the same."""
+    from collections import deque
     from concurrent.futures import ThreadPoolExecutor
     from tqdm.auto import tqdm
     n = len(frames)
     size = planes[0].reconstructor.geometry.image_size
+    ahead = int(ahead)
+    if ahead < 0:
+        raise ValueError(f"ahead must be a number of chunks >= 0, got {ahead}")
 
     def make(start: int) -> np.ndarray:
         block = np.asarray(frames[start:start + chunk])
@@ -216,14 +221,15 @@ def focal_stack(planes: list[Plane], frames, chunk: int = 16, progress: bool = T
 
     starts = range(0, n, chunk)
     with tqdm(total=n, unit="frame", desc=f"focal stack ({len(planes)} planes)", disable=not progress,
-              leave=False) as bar, ThreadPoolExecutor(1, thread_name_prefix="focal-stack") as pool:
-        nxt = pool.submit(make, starts[0]) if ahead and len(starts) else None
+              leave=False) as bar, ThreadPoolExecutor(max(ahead, 1), thread_name_prefix="focal-stack") as pool:
+        pending = deque(pool.submit(make, s) for s in starts[:ahead])
         for i, start in enumerate(starts):
-            if nxt is None:
-                block = make(start)
+            if ahead:
+                block = pending.popleft().result()
+                if i + ahead < len(starts):
+                    pending.append(pool.submit(make, starts[i + ahead]))
             else:
-                block = nxt.result()
-                nxt = pool.submit(make, starts[i + 1]) if i + 1 < len(starts) else None
+                block = make(start)
             yield block
             bar.update(min(chunk, n - start))
 
