@@ -158,6 +158,14 @@ def test_bench_runs_both_paths_and_reports_the_ratio(capsys):
     assert res["speedup_1_frame"] == pytest.approx(res["fista_1_frame_s"] / res["onnx_1_frame_s"], rel=0.05, abs=0.05)
 
 
+@pytest.mark.parametrize("flag,value", [("--threads", "0"), ("--onnx-threads", "0"), ("--ahead", "-1")])
+def test_bench_refuses_bad_thread_counts(capsys, flag, value):
+    from lift_dl.lightfield.bench import main
+    with pytest.raises(SystemExit):
+        main(["--frames", "1", flag, value])
+    assert f"{flag} must be at least" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_capture_bench_times_several_models_against_one_fista_run(capsys):
     """The capture bench with two (tiny, untrained) models, a single-plane DANN and a focal-stack
@@ -191,7 +199,7 @@ def test_capture_bench_times_several_models_against_one_fista_run(capsys):
                      "--threads", "1", "--chunk", "2"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["onnx_2_model"].endswith("m1.onnx") and res["model"].endswith("m0.onnx")
-    assert res["depth_stage"] == "fused"
+    assert res["depth_stage"] == "fused" and res["onnx_threads"] == 1 and res["onnx_ahead"] == 1
     assert res["onnx_2_2_frames_stages"]["reconstruct_cpu_s"] > 0
     for tag in ("", "_2"):
         assert res[f"speedup{tag}_2_frames"] == pytest.approx(res["fista_2_frames_s"] / res[f"onnx{tag}_2_frames_s"],
