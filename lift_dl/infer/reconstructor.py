@@ -279,7 +279,7 @@ class Reconstructor:
         """Reconstruct all frames in memory: (T, ...) -> (T, N, N) float32."""
         blocks: list[np.ndarray] = []
         self.stream(frames, blocks.append)
-        return np.concatenate(blocks, 0)
+        return blocks[0] if len(blocks) == 1 else np.concatenate(blocks, 0)    # one block: no copy
 
 
 @register_backend("fista")
