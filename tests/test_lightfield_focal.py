@@ -96,6 +96,28 @@ def test_one_by_one_stem_round_trips_and_exports(tmp_path):
     assert FocalDANN(g, model.offsets, SHEARS, unet=UNET).config()["unet"]["stem_kernel"] == 3   # the default
 
 
+def test_disc_camera_export_equals_the_per_plane_reference(tmp_path):
+    """A camera that sees the inscribed disc only, on a grid the U-net pads (60 -> 64), as the
+    calibrated capture camera: its export (corner tiles left out of the A^T, tile rows placed by
+    one gather, the scale divided after the first convolution and multiplied inside the head) gives
+    what the U-net gives on the per-plane refocused adjoints, normalised by one scale per frame,
+    and zero for zero data."""
+    g = LiftGeometry.preset("lift7_depth", 60, support_disc=True)
+    model = focal(g)
+    assert model.adjoint.transpose.weight.shape[0] - 1 < 64 and model.padded_size == 64
+    frames = torch.from_numpy(np.concatenate([simulate("slanted_dots", g)["frames"],
+                                              simulate("point", g, depth=1.0)["frames"]]).astype(np.float32))
+    with torch.no_grad():
+        b = torch.stack([model.adjoint.back_project(shift_sinogram(frames, o)) for o in model.offsets], 1)
+        z, s = model.adjoint.normalise(b)
+        want = (model._net(z) * s).numpy()
+        assert np.allclose(model(frames).numpy(), want, rtol=1e-5, atol=1e-5 * np.abs(want).max())
+    export_onnx(model, tmp_path / "f.onnx", verify_frames=frames)
+    onnx = OnnxModel(str(tmp_path / "f.onnx"))
+    assert np.allclose(onnx(frames.numpy()), want, rtol=1e-5, atol=1e-5 * np.abs(want).max())
+    assert float(np.abs(onnx(np.zeros((2, g.n_views, g.n_bins), np.float32))).max()) == 0.0
+
+
 def test_model_input_checks():
     g = LiftGeometry.preset("lift7_depth", 32)
     with pytest.raises(ValueError, match="offsets must be"):
