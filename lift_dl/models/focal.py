@@ -64,7 +64,7 @@ class FocalDANN(DANN):
         v, n_bins, d = geometry.n_views, geometry.n_bins, offsets.shape[0]
         index, weight = shift_taps(offsets, n_bins)                            # (D, V, B, 2)
         # rows of the padded sinogram stored frames-last, (V * (B + 2), M): one gather of rows for
-        # every (tap, view, bin, plane), rows of M frames (a gather of single numbers costs 10x more)
+        # every (tap, view, bin, plane), rows of M frames (a gather of single numbers cost 14x more)
         index = index + torch.arange(v)[:, None, None] * (n_bins + 2)
         self.register_buffer("shift_index", index.permute(3, 1, 2, 0).reshape(-1), persistent=False)
         self.register_buffer("shift_weight", weight.permute(3, 1, 2, 0).reshape(2, v * n_bins, d, 1),
