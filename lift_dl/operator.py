@@ -18,7 +18,8 @@ Two evaluation paths hold the same numbers:
   Such a result is not ``contiguous()``; ``reshape`` works, ``view`` may not. Results
   above 32 MB reuse memory that earlier results released (see ``_output_block``). On CPU
   a batched product runs in one part per torch thread on a pool of worker threads with
-  one MKL thread each (see ``LiftOperator._matmul``);
+  one MKL thread each (see ``LiftOperator._matmul``); float32 batches of 32 frames or more
+  run in numba instead (:mod:`lift_dl.spmm`, the same bits at about half the CPU time);
 * a block-dense tiled transpose (``A_adjoint_dense``, :class:`TiledAdjoint`): every
   8 x 8 image tile reads only a short window of consecutive bins per view, so A^T is
   one gather of those windows and one batched matmul per tile. It uses gather, matmul
@@ -46,6 +47,7 @@ from .geometry import LiftGeometry
 _FRAME_BLOCK = 32  # frames per staged block of a large CPU input (the product reads it ~20 times)
 _SHARED_INPUT_BYTES = 8 << 20  # CPU inputs up to this size are read whole by every worker (cache-resident)
 _PARALLEL_FRAMES = 64  # fewer frames run on the calling thread (FISTA's 32-frame blocks: hand-offs cost more)
+_KERNEL_FRAMES = 32  # float32 CPU products of this many frames or more run in numba (lift_dl.spmm: 32-frame blocks)
 _POOLED_BYTES = 32 << 20  # outputs this large reuse freed blocks (glibc unmaps them on free)
 _SPARE_BYTES = 256 << 20  # at most this much freed output memory is kept for reuse
 _TILE = 8  # image tile side (pixels) of the tiled transpose: 8 and 16 run alike, 8 stores half
@@ -326,7 +328,11 @@ class LiftOperator(nn.Module):
           65 MB call or in 16 MB pieces);
         * a larger input: every part takes whole frames, 32 at a time staged in a contiguous
           (cols, 32) buffer (MKL reading the strided block: 1.8x the CPU time), and writes its columns
-          of the result."""
+          of the result.
+
+        A float32 CPU input of at least 32 frames, contiguous frames-first or frames-last, skips
+        both: every part runs :mod:`lift_dl.spmm`'s kernel on its frames (A: ``scatter``, A^T:
+        ``gather``, both from A^T's CSR), which gives MKL's bits at about half its CPU time."""
         M = self._mats(x2d.device, x2d.dtype)[1 if transpose else 0]
         n = x2d.shape[0]
         if n == 1:
@@ -337,6 +343,16 @@ class LiftOperator(nn.Module):
         out = _output_block(rows, n, x2d.dtype)
         parts = 1 if getattr(_thread, "worker", False) or n < _PARALLEL_FRAMES else max(1, torch.get_num_threads())
         src = x2d.t()                              # (cols, n)
+        if (x2d.dtype == torch.float32 and x2d.device.type == "cpu" and n >= _KERNEL_FRAMES
+                and (x2d.is_contiguous() or src.is_contiguous())):
+            from . import spmm                     # here: numba's import and first compile only when used
+            first = x2d.is_contiguous()
+            At = self._mats(x2d.device, x2d.dtype)[1]   # A^T's CSR: A's columns, A^T's rows
+            kernel = partial(spmm.gather if transpose else spmm.scatter, (x2d if first else src).detach().numpy(),
+                             first, At.crow_indices().numpy(), At.col_indices().numpy(), At.values().numpy(),
+                             out.numpy())
+            _run([partial(kernel, lo, hi) for lo, hi in _split(n, parts, spmm.WIDTH)])
+            return out.t()
         if cols * n * x2d.element_size() <= _SHARED_INPUT_BYTES and (src.is_contiguous() or cols < rows):
             src = src.contiguous()                 # a 2-D transpose copy if frames-first
             key = (x2d.dtype, transpose, parts)
@@ -457,28 +473,36 @@ class TiledAdjoint(nn.Module):
     """Exact ``A^T`` as a gather of bin windows and one batched matmul per image tile.
 
     Frames ride along the last axis inside (the small sinogram is transposed, not the
-    gathered windows); one 2-D transpose brings them to the front and one reshuffle
-    with contiguous runs of ``tile / fold`` pixels places the tiles. With ``fold=f``
-    the output is the pixel-unshuffled image (what the U-net of a DANN with
-    ``downscale=f`` takes): the blocks' rows are stored in that order, so it costs
-    nothing extra.
+    gathered windows). Tiles that no pixel's footprint reaches (the corners outside the
+    lenslets' disc) are left out of the gather and the matmul; one gather of the tiles' pixel
+    rows (``tile`` pixels x all frames each) puts them in image order, leaving the padding rows
+    out (rows of the one all-zero tile kept fill the left-out tiles), and one 2-D transpose
+    brings the frames to the front. With ``fold=f`` the output is the pixel-unshuffled image
+    (what the U-net of a DANN with ``downscale=f`` takes): where the tiles cover the image
+    exactly the blocks' rows are stored in that order and one reshuffle with runs of
+    ``tile / fold`` pixels places them, so it costs nothing extra.
 
     Args:
         geometry: the camera.
         tile: tile side in pixels.
         dtype: dtype of the stored blocks.
         fold: pixel-unshuffle factor of the output (1: the image).
+        scale: a constant the blocks are multiplied by (``scale * A^T``, no pass over the output).
 
     Shape:
         (..., V, B) -> (..., N, N); with ``fold=f > 1``: (M, f*f, N/f, N/f), M = frames.
     """
 
-    def __init__(self, geometry: LiftGeometry, tile: int = _TILE, dtype=torch.float32, fold: int = 1):
+    def __init__(self, geometry: LiftGeometry, tile: int = _TILE, dtype=torch.float32, fold: int = 1,
+                 scale: float = 1.0):
         super().__init__()
         n, t, f = geometry.image_size, int(tile), int(fold)
         if f < 1 or n % f:
             raise ValueError(f"fold must be a positive divisor of the image size {n}, got {fold}")
+        if not (math.isfinite(scale) and scale > 0):
+            raise ValueError(f"scale must be a positive number, got {scale}")
         index, weight, _ = tiled_adjoint_table(geometry, t)
+        weight = weight * float(scale)
         # Blocks are built in the fold order when the tiles cover the image exactly;
         # otherwise as plain tiles, cropped and unshuffled after.
         self.block_fold = f if n % t == 0 and t % f == 0 else 1
@@ -486,26 +510,46 @@ class TiledAdjoint(nn.Module):
         tiles, window = weight.shape[:2]
         rows = weight.reshape(tiles, window, k, self.block_fold, k, self.block_fold)   # row = i*f + a, col = j*f + b
         rows = rows.transpose(0, 3, 5, 2, 4, 1).reshape(tiles, t * t, window)          # rows in (a, b, i, j) order
+        if self.block_fold == 1:
+            side = -(-n // t)
+            live = np.flatnonzero(np.abs(rows).sum((1, 2)) > 0)
+            slot = np.full(tiles, len(live))                                           # left out: the zero tile
+            slot[live] = np.arange(len(live))
+            r = np.arange(n)
+            runs = slot[(r // t)[:, None] * side + np.arange(side)] * t + (r % t)[:, None]   # (N, side): the tile row
+            # (of the kept blocks) at image row r, tile column j
+            index = np.concatenate([index[live], index[:1]])
+            rows = np.concatenate([rows[live], np.zeros_like(rows[:1])])
+            self.register_buffer("runs", torch.from_numpy(runs.reshape(-1)), persistent=False)
         self.geometry, self.tile, self.fold = geometry, t, f
         self.register_buffer("index", torch.from_numpy(index), persistent=False)
         self.register_buffer("weight", torch.from_numpy(np.ascontiguousarray(rows)).to(dtype), persistent=False)
 
     def forward(self, y: torch.Tensor) -> torch.Tensor:
-        g, t, n, bf = self.geometry, self.tile, self.geometry.image_size, self.block_fold
-        lead = y.shape[:-2]
-        columns = y.reshape(-1, g.n_views * g.n_bins).t()                          # (V * B, M)
-        blocks = torch.matmul(_as(self.weight, y), columns[self.index])            # (tiles, t * t, M)
-        frames = blocks.reshape(-1, blocks.shape[-1]).t()                          # (M, tiles * t * t)
-        side, k = -(-n // t), t // bf
-        cells = frames.reshape(-1, side, side, bf, bf, k, k).permute(0, 3, 4, 1, 5, 2, 6)
+        g = self.geometry
+        return self.from_columns(y.reshape(-1, g.n_views * g.n_bins).t(), y.shape[:-2])
+
+    def from_columns(self, columns: torch.Tensor, lead: tuple[int, ...]) -> torch.Tensor:
+        """``A^T`` of M frames stored frames-last: ``columns`` (V * B, M) -> (*lead, N, N)
+        (``lead`` the frames' shape, M = its product), or with ``fold=f > 1`` (M, f*f, N/f, N/f)."""
+        t, n, bf = self.tile, self.geometry.image_size, self.block_fold
+        blocks = torch.matmul(_as(self.weight, columns), columns[self.index])     # (tiles, t * t, M)
+        side = -(-n // t)
         if bf > 1:
+            k = t // bf
+            frames = blocks.reshape(-1, blocks.shape[-1]).t()                      # (M, tiles * t * t)
+            cells = frames.reshape(-1, side, side, bf, bf, k, k).permute(0, 3, 4, 1, 5, 2, 6)
             return cells.reshape(-1, bf * bf, n // bf, n // bf)
-        image = cells.reshape(-1, side * t, side * t)
+        # tile rows (t pixels x M frames) in image order, one gather of long rows, then one 2-D transpose;
+        # reshapes to constant shapes (-1 the frames) stay views in onnxruntime (a computed one copies)
+        rows = blocks.reshape(self.weight.shape[0] * t, -1).index_select(0, self.runs)   # (N * side, t * M)
+        pixels = rows.reshape(n, side * t, -1)
         if side * t != n:
-            image = image[:, :n, :n]
+            pixels = pixels[:, :n]
+        frames = pixels.reshape(n * n, -1).t()                                     # (M, N * N)
         if self.fold > 1:
-            return nn.functional.pixel_unshuffle(image.unsqueeze(1), self.fold)
-        return image.reshape(*lead, n, n)
+            return nn.functional.pixel_unshuffle(frames.reshape(-1, 1, n, n), self.fold)
+        return frames.reshape(-1, *lead[1:], n, n)
 
 
 @lru_cache(maxsize=64)
