@@ -118,6 +118,8 @@ def test_experiment_lpd_general_builds_training_pairs():
     from lift_dl.train.loop import initialiser_steps
     total = cfg.trainer.max_epochs * cfg.data.n_train // cfg.data.batch_size
     assert (initialiser_steps(cfg, total), total) == (2000, 5000)      # 2000 initialiser + 3000 joint steps
+    shares = GeneralSource(32, weights=dict(cfg.source.weights)).options["weights"]
+    assert shares["shapes"] == pytest.approx(0.5) and shares["digits"] == pytest.approx(0.1)   # flat shapes doubled
     g = LiftGeometry.preset("lift7_limited", image_size=32)
     ds = SyntheticPairs(g, dict(cfg.source), {"photons": 100}, length=8, seed=0, with_labels=True)
     y, x, lab = ds.batch(range(8))

@@ -6,16 +6,24 @@
 # (lpd_fast: 1000) of the whole model at half the rate:
 #   python train.py experiment=lpd_general hydra.run.dir=RUN
 #   lift report generalisation --model RUN/checkpoints/best.ckpt --output OUT
-# Measured, this command as is (threads=1 data.gen_workers=0 eval.baselines=false; 1788 CPU-s,
-# 83:00 wall at load 4.7-6.9): test split 31.14 dB / 0.826; lead over per-set tuned FISTA-TV
-# (lift report generalisation): natural +1.96, Shepp-Logan -0.37, ellipses -0.81,
-# digits_small_dim +0.97, garments_large_dim +1.34, natural_full +0.05 dB (1500 joint steps,
-# 922 CPU-s: +1.71 / -0.70 / -1.50 / -0.45 / +0.57 / -0.10). The issue's target, a 3 dB lead on
-# every set, is not met. docs/learned.md, "Memory, an edge loss, an L1 loss" and "Run-to-run
-# spread ...; a 3000-step joint phase", compare the variants.
+# Measured, this command as is (threads=1 data.gen_workers=0 eval.baselines=false, data.dir: the
+# shapes-0.25 val/test files of /work/runs/s8/gen6/mem16_long/data; seeds 0 / 1: 1683 / 1716
+# CPU-s, 48:36 / 42:57 wall at load 3-7): test split 31.13 / 31.17 dB; lead over per-set tuned
+# FISTA-TV (lift report generalisation): natural +2.01 / +1.90, Shepp-Logan -0.17 / -0.30,
+# ellipses -0.43 / -0.48, digits_small_dim +1.41 / +1.25, garments_large_dim +1.57 / +1.51,
+# natural_full +0.01 / +0.11 dB. The issue's target, a 3 dB lead on every set, is not met.
+# docs/learned.md, "Memory, an edge loss, an L1 loss", "Run-to-run spread ...; a 3000-step joint
+# phase" and "More flat shapes in the training mix ..." compare the variants.
 defaults:
   - lpd_fast
   - override /source: general
+
+source:
+  weights:
+    shapes: 0.75        # the flat shapes' share doubled, 0.25 -> 0.5 (the other six keep 0.75 between them:
+                        # 2/3 of their shares). 0.25 (one run, against seeds 0 / 1 here): mean -0.21 / -0.14 dB
+                        # over the six sets, ellipses -0.38 / -0.34, digits_small_dim -0.44 / -0.28, at most
+                        # +0.06 on any (natural, natural_full); test split 31.14
 
 model:
   unrolled:
