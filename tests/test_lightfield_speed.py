@@ -158,6 +158,14 @@ def test_bench_runs_both_paths_and_reports_the_ratio(capsys):
     assert res["speedup_1_frame"] == pytest.approx(res["fista_1_frame_s"] / res["onnx_1_frame_s"], rel=0.05, abs=0.05)
 
 
+@pytest.mark.parametrize("flag,value", [("--threads", "0"), ("--onnx-threads", "0"), ("--ahead", "-1")])
+def test_bench_refuses_bad_thread_counts(capsys, flag, value):
+    from lift_dl.lightfield.bench import main
+    with pytest.raises(SystemExit):
+        main(["--frames", "1", flag, value])
+    assert f"{flag} must be at least" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_capture_bench_times_several_models_against_one_fista_run(capsys):
     """The capture bench with two (tiny, untrained) models, a single-plane DANN and a focal-stack
@@ -191,7 +199,7 @@ def test_capture_bench_times_several_models_against_one_fista_run(capsys):
                      "--threads", "1", "--chunk", "2"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["onnx_2_model"].endswith("m1.onnx") and res["model"].endswith("m0.onnx")
-    assert res["depth_stage"] == "fused"
+    assert res["depth_stage"] == "fused" and res["onnx_threads"] == 1 and res["onnx_ahead"] == 1
     assert res["onnx_2_2_frames_stages"]["reconstruct_cpu_s"] > 0
     for tag in ("", "_2"):
         assert res[f"speedup{tag}_2_frames"] == pytest.approx(res["fista_2_frames_s"] / res[f"onnx{tag}_2_frames_s"],
@@ -216,19 +224,24 @@ def test_depth_stage_in_frame_chunks_is_the_same(scene):
 
 
 def test_stack_ahead_gives_the_same_blocks_and_raises_the_same_errors():
-    """Reconstructing the next chunk on a helper thread changes nothing but the timing."""
+    """Reconstructing the next chunks on helper threads (1, 2 or more than there are) changes
+    nothing but the timing: the same blocks in the same order."""
     g = LiftGeometry.preset("lift7_depth", 32)
     frames = np.random.default_rng(0).random((7, g.n_views, g.n_bins)).astype(np.float32)
     planes = sinogram_planes("fbp", g, SHEARS)
     lit = np.array([1, 0, 0, 1, 1, 0, 1], bool)
     for kw in ({}, {"lit": lit}):
-        want = list(focal_stack(planes, frames, 3, False, ahead=False, **kw))
-        got = list(focal_stack(planes, frames, 3, False, ahead=True, **kw))
-        assert len(got) == len(want) == 3
-        for a, b in zip(got, want):
-            assert np.array_equal(a, b)
-    with pytest.raises(ValueError):
-        list(focal_stack(planes, frames[:, :, :-1], 3, False, ahead=True))
+        want = list(focal_stack(planes, frames, 3, False, ahead=0, **kw))
+        for ahead in (1, 2, 5):
+            got = list(focal_stack(planes, frames, 3, False, ahead=ahead, **kw))
+            assert len(got) == len(want) == 3
+            for a, b in zip(got, want):
+                assert np.array_equal(a, b)
+    for ahead in (1, 2):
+        with pytest.raises(ValueError):
+            list(focal_stack(planes, frames[:, :, :-1], 3, False, ahead=ahead))
+    with pytest.raises(ValueError, match="ahead must be a number of chunks >= 0"):
+        list(focal_stack(planes, frames, 3, False, ahead=-1))
 
 
 def torch_depth_stage(stack, planes, window, step, threshold, min_confidence):
