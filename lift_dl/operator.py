@@ -333,7 +333,8 @@ class LiftOperator(nn.Module):
         A float32 CPU input of at least 32 frames, contiguous frames-first or frames-last, skips
         both: every part runs :mod:`lift_dl.spmm`'s kernel on its frames (A: ``scatter``, A^T:
         ``gather``, both from A^T's CSR), which gives MKL's bits at about half its CPU time."""
-        M = self._mats(x2d.device, x2d.dtype)[1 if transpose else 0]
+        mats = self._mats(x2d.device, x2d.dtype)
+        M = mats[1 if transpose else 0]
         n = x2d.shape[0]
         if n == 1:
             return torch.mv(M, x2d[0])[None]       # one frame: SpMV avoids the matmul set-up
@@ -347,7 +348,7 @@ class LiftOperator(nn.Module):
                 and (x2d.is_contiguous() or src.is_contiguous())):
             from . import spmm                     # here: numba's import and first compile only when used
             first = x2d.is_contiguous()
-            At = self._mats(x2d.device, x2d.dtype)[1]   # A^T's CSR: A's columns, A^T's rows
+            At = mats[1]                           # A^T's CSR: A's columns, A^T's rows
             kernel = partial(spmm.gather if transpose else spmm.scatter, (x2d if first else src).detach().numpy(),
                              first, At.crow_indices().numpy(), At.col_indices().numpy(), At.values().numpy(),
                              out.numpy())
