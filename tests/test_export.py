@@ -77,15 +77,16 @@ def test_bad_files_and_inputs(model, tmp_path):
         export_onnx(model, tmp_path / "x.onnx", layout="streak")
 
 
-def test_padded_dann_exports_without_pad_or_pixel_shuffles(tmp_path):
+@pytest.mark.parametrize("head_kernel", [1, 3])
+def test_padded_dann_exports_without_pad_or_pixel_shuffles(tmp_path, head_kernel):
     """A camera grid the U-net cannot halve (a calibrated capture camera's 180 / 182) is padded
-    inside the first convolution and cropped inside the head: the exported graph holds no Pad,
-    no pixel (un)shuffle and no Transpose outside the adjoint, and computes what padding, the
-    U-net and cropping compute; its scaled form (the division by the frame's scale after the first
-    convolution, the product inside the head) too, and zero for zero data."""
+    inside the first convolution and cropped inside the head (1 x 1 or 3 x 3): the exported graph
+    holds no Pad, no pixel (un)shuffle and no Transpose outside the adjoint, and computes what
+    padding, the U-net and cropping compute; its scaled form (the division by the frame's scale
+    after the first convolution, the product inside the head) too, and zero for zero data."""
     torch.manual_seed(0)
     g = LiftGeometry.preset("lift7_limited", image_size=36)               # padded to 48
-    m = DANN(g, {"depth": 2, "base_width": 8, "downscale": 4})
+    m = DANN(g, {"depth": 2, "base_width": 8, "downscale": 4, "head_kernel": head_kernel})
     m.train()
     with torch.no_grad():
         for _ in range(3):

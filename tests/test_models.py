@@ -44,17 +44,18 @@ def test_unet_downscale_folds_pixels_into_channels():
         net(torch.randn(1, 1, 24, 24))
 
 
-@pytest.mark.parametrize("downscale,channels,residual,stem",
-                         [(1, 1, True, 3), (4, 1, True, 3), (2, 2, False, 3), (4, 3, True, 1), (2, 1, True, 5)])
+@pytest.mark.parametrize("downscale,channels,residual,stem,head",
+                         [(1, 1, True, 3, 1), (4, 1, True, 3, 1), (2, 2, False, 3, 1), (4, 3, True, 1, 1),
+                          (2, 1, True, 5, 1), (4, 1, True, 3, 3), (2, 2, False, 1, 5), (1, 1, True, 3, 3)])
 @pytest.mark.parametrize("lo,hi", [(6, 6), (5, 6)])
-def test_unet_forward_padded_is_pad_forward_crop(downscale, channels, residual, stem, lo, hi, one_torch_thread):
+def test_unet_forward_padded_is_pad_forward_crop(downscale, channels, residual, stem, head, lo, hi, one_torch_thread):
     """The padding and the pixel (un)shuffles folded into the first and last layers compute
     what padding, the U-net and cropping compute, to float64 rounding, gradients included,
-    for every first-convolution size (``stem_kernel``)."""
+    for every first- and last-convolution size (``stem_kernel``, ``head_kernel``)."""
     torch.manual_seed(0)
     net = UNet(depth=2, base_width=4, downscale=downscale, in_channels=channels, out_channels=channels,
-               residual=residual, stem_kernel=stem).double()
-    assert net.down[0][0].kernel_size == (stem, stem)
+               residual=residual, stem_kernel=stem, head_kernel=head).double()
+    assert net.down[0][0].kernel_size == (stem, stem) and net.head.kernel_size == (head, head)
     net.train()
     net(torch.randn(3, channels, 16 * downscale, 16 * downscale, dtype=torch.float64))  # batch-norm statistics
     for p in net.parameters():
@@ -66,18 +67,42 @@ def test_unet_forward_padded_is_pad_forward_crop(downscale, channels, residual, 
         want = net(torch.nn.functional.pad(x, (lo, hi, lo, hi)))[..., lo:lo + size, lo:lo + size]
         got = net.forward_padded(x, lo, hi)
         torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-10)
-        gw = torch.autograd.grad(want.square().sum(), [x, net.head.bias, net.down[0][0].weight])
-        gg = torch.autograd.grad(got.square().sum(), [x, net.head.bias, net.down[0][0].weight])
+        gw = torch.autograd.grad(want.square().sum(), [x, net.head.bias, net.head.weight, net.down[0][0].weight])
+        gg = torch.autograd.grad(got.square().sum(), [x, net.head.bias, net.head.weight, net.down[0][0].weight])
         for a, b in zip(gg, gw):
             torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-9)
     with pytest.raises(ValueError, match=f"divisible by {net.multiple}"):
         net.forward_padded(x, lo + 1, hi)
 
 
-def test_unet_stem_kernel_checks():
-    for bad in (2, 0, 1.5, True):
-        with pytest.raises(ValueError, match="stem_kernel"):
-            UNet(depth=2, base_width=4, stem_kernel=bad)
+def test_unet_stem_and_head_kernel_checks():
+    for name in ("stem_kernel", "head_kernel"):
+        for bad in (2, 0, 1.5, True):
+            with pytest.raises(ValueError, match=name):
+                UNet(depth=2, base_width=4, **{name: bad})
+
+
+def test_unet_head_kernel_reads_the_neighbouring_blocks():
+    """A 3 x 3 head at downscale 4: same shapes; an output block depends on the features of the
+    blocks around it (a 1 x 1 head: of its own block only); zero weights give the residual identity."""
+    for head in (1, 3):
+        torch.manual_seed(0)
+        net = UNet(depth=2, base_width=4, downscale=4, head_kernel=head).eval()
+        assert net.head.weight.shape == (16, 4, head, head)
+        x = torch.randn(2, 1, 32, 32, requires_grad=True)
+        out = net(x)
+        assert out.shape == x.shape
+        out.square().mean().backward()
+        assert torch.isfinite(net.head.weight.grad).all() and net.head.weight.grad.abs().sum() > 0
+        # which blocks of the head's input the output block (3, 3) (pixels 12-15) reads
+        h = torch.zeros(1, 4, 8, 8, requires_grad=True)
+        g, = torch.autograd.grad(torch.nn.functional.pixel_shuffle(net.head(h), 4)[..., 12:16, 12:16].sum(), h)
+        rows, cols = g.abs().sum(dim=(0, 1, 3)).nonzero().flatten(), g.abs().sum(dim=(0, 1, 2)).nonzero().flatten()
+        assert rows.tolist() == cols.tolist() == list(range(3 - head // 2, 4 + head // 2))
+        torch.nn.init.zeros_(net.head.weight)
+        torch.nn.init.zeros_(net.head.bias)
+        y = torch.randn(2, 1, 32, 32)
+        torch.testing.assert_close(net(y), y)
 
 
 def test_unet_residual_output_is_input_plus_head():
@@ -207,7 +232,7 @@ def test_dann_weights_carry_their_geometry():
         clone.load_state_dict(foreign)
 
 
-@pytest.mark.parametrize("unet", [SMALL, {**SMALL, "downscale": 4}])
+@pytest.mark.parametrize("unet", [SMALL, {**SMALL, "downscale": 4}, {**SMALL, "downscale": 4, "head_kernel": 3}])
 def test_dann_exports_to_onnx_with_dynamic_batch(tmp_path, unet):
     ort = pytest.importorskip("onnxruntime")
     torch.manual_seed(0)
@@ -233,6 +258,7 @@ def test_unet_config_fills_options_added_later():
     """Checkpoints written before an option existed still match a model built with its default."""
     from lift_dl.models.dann import unet_config
     old = {"depth": 2, "base_width": 4, "residual": True}
-    assert unet_config(old) == DANN(G32, SMALL).config()["unet"] == {**old, "downscale": 1, "stem_kernel": 3}
+    assert unet_config(old) == DANN(G32, SMALL).config()["unet"] == {**old, "downscale": 1, "stem_kernel": 3,
+                                                                          "head_kernel": 1}
     with pytest.raises(ValueError, match="unknown U-net option"):
         unet_config({"widht": 3})

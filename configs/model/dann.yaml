@@ -4,4 +4,5 @@ unet:
   base_width: 16    # channels of the first stage, doubled per stage
   residual: true    # the U-net predicts a correction to the normalised back-projection
   downscale: 1      # >1: stages run at 1/downscale resolution on pixel-unshuffled channels
+  head_kernel: 1    # side of the last convolution (odd); 3: each output block also reads its 8 neighbours
 learn_view_weights: false  # a learnable positive weight per view before A^T

@@ -13,7 +13,7 @@ from .base import LiftModel
 from .unet import UNet
 
 
-UNET_OPTIONS = ("depth", "base_width", "residual", "downscale", "stem_kernel")
+UNET_OPTIONS = ("depth", "base_width", "residual", "downscale", "stem_kernel", "head_kernel")
 
 
 def unet_config(unet: Mapping[str, Any] | None) -> dict[str, Any]:
@@ -35,7 +35,7 @@ class DANN(LiftModel):
     Args:
         geometry: the camera the model reconstructs for.
         unet: keyword arguments of :class:`UNet` (``depth``, ``base_width``, ``residual``,
-            ``downscale``, ``stem_kernel``).
+            ``downscale``, ``stem_kernel``, ``head_kernel``).
         learn_view_weights: see :class:`AdjointLayer`.
 
     Shape:

@@ -38,6 +38,8 @@ class UNet(nn.Module):
         stem_kernel: kernel side of the very first convolution (odd; 3 as every other, or 1:
             a per-pixel mix of the input channels, much cheaper where they are many, e.g. a
             focal stack's planes times ``downscale**2``).
+        head_kernel: kernel side of the last convolution (odd; 1, or 3: with ``downscale`` > 1
+            each output pixel then reads the features of its block and the 8 around it).
 
     Shape:
         (B, in_channels, H, W) -> (B, out_channels, H, W); H and W must be divisible by
@@ -45,19 +47,22 @@ class UNet(nn.Module):
     """
 
     def __init__(self, depth: int = 3, base_width: int = 16, in_channels: int = 1,
-                 out_channels: int = 1, residual: bool = True, downscale: int = 1, stem_kernel: int = 3):
+                 out_channels: int = 1, residual: bool = True, downscale: int = 1, stem_kernel: int = 3,
+                 head_kernel: int = 1):
         super().__init__()
         for name, v in (("depth", depth), ("base_width", base_width), ("in_channels", in_channels),
-                        ("out_channels", out_channels), ("downscale", downscale), ("stem_kernel", stem_kernel)):
+                        ("out_channels", out_channels), ("downscale", downscale), ("stem_kernel", stem_kernel),
+                        ("head_kernel", head_kernel)):
             if isinstance(v, bool) or int(v) != v or v < 1:
                 raise ValueError(f"UNet {name} must be a positive integer, got {v!r}")
-        if stem_kernel % 2 == 0:
-            raise ValueError(f"UNet stem_kernel must be odd, got {stem_kernel}")
+        for name, v in (("stem_kernel", stem_kernel), ("head_kernel", head_kernel)):
+            if v % 2 == 0:
+                raise ValueError(f"UNet {name} must be odd, got {v}")
         if residual and in_channels != out_channels:
             raise ValueError(f"a residual UNet needs in_channels == out_channels, got {in_channels} and {out_channels}")
         self.depth, self.base_width, self.residual = int(depth), int(base_width), bool(residual)
         self.in_channels, self.out_channels = int(in_channels), int(out_channels)
-        self.downscale, self.stem_kernel = int(downscale), int(stem_kernel)
+        self.downscale, self.stem_kernel, self.head_kernel = int(downscale), int(stem_kernel), int(head_kernel)
         widths = [self.base_width * 2 ** k for k in range(self.depth + 1)]
         self.down = nn.ModuleList([_block(self.in_channels * self.downscale ** 2, widths[0], self.stem_kernel)] +
                                   [_block(widths[k], widths[k + 1]) for k in range(self.depth)])
@@ -65,7 +70,8 @@ class UNet(nn.Module):
         self.upsample = nn.ModuleList([nn.ConvTranspose2d(widths[k + 1], widths[k], 2, stride=2)
                                        for k in reversed(range(self.depth))])
         self.up = nn.ModuleList([_block(2 * widths[k], widths[k]) for k in reversed(range(self.depth))])
-        self.head = nn.Conv2d(widths[0], self.out_channels * self.downscale ** 2, 1)
+        self.head = nn.Conv2d(widths[0], self.out_channels * self.downscale ** 2, self.head_kernel,
+                              padding=self.head_kernel // 2)
 
     @property
     def multiple(self) -> int:
@@ -109,10 +115,10 @@ class UNet(nn.Module):
         right) pixels, cropped back, without the padded, pixel-unshuffled copies: the padding and
         the unshuffle go into the first convolution (a ``kf x kf`` kernel at stride ``f``, f =
         downscale, the k x k (``stem_kernel``) kernel's taps rearranged) and the crop and the pixel shuffle into
-        the head (a stride-``f`` transposed convolution, the 1 x 1 head's weights rearranged,
-        its bias a periodic image). Equal up to float rounding; no weights change. The form a
-        padded DANN exports: onnxruntime runs it 8 % faster per frame, eager torch 16-22 % slower
-        than the padded copy (docs/capture.md).
+        the head (a stride-``f`` transposed convolution, the 1 x 1 head's weights rearranged, or after
+        a k x k ``head_kernel`` one with one-hot weights; the bias a periodic image). Equal up to float
+        rounding; no weights change. The form a padded DANN exports: onnxruntime runs it 8 % faster
+        per frame, eager torch 16-22 % slower than the padded copy (docs/capture.md).
 
         ``scale`` (B, 1, 1, 1) >= 0: ``scale * forward_padded(x / scale)`` (``x / 1`` where the
         scale is 0) without a full-size division or product: the first convolution is linear and
@@ -140,7 +146,13 @@ class UNet(nn.Module):
             h = h / nonzero(scale)
         h = self._trunk(self.down[0][1:](h))
         # head channel c*f*f + a*f + b at (i, j) is pixel (f*i + a, f*j + b) of output channel c
-        head = self.head.weight[:, :, 0, 0].t().reshape(-1, c_out, f, f)
+        if self.head_kernel > 1:
+            # a k x k head stays a convolution at 1/f resolution (as one k*f x k*f transposed convolution
+            # onnxruntime ran it 1.3x slower per frame), then a one-hot stride-f transposed convolution shuffles
+            h = nn.functional.conv2d(h, self.head.weight, padding=self.head_kernel // 2)
+            head = torch.eye(c_out * f * f, dtype=h.dtype, device=h.device).reshape(-1, c_out, f, f)
+        else:
+            head = self.head.weight[:, :, 0, 0].t().reshape(-1, c_out, f, f)
         if scale is not None:      # s * (head(h) + bias) = head'([s h, s]): the bias as the weights of a channel s
             h = torch.cat([h * scale, scale.expand(-1, 1, *h.shape[-2:])], 1)
             head = torch.cat([head, self.head.bias.reshape(1, c_out, f, f)])
@@ -156,4 +168,4 @@ class UNet(nn.Module):
 
     def extra_repr(self) -> str:
         return (f"depth={self.depth}, base_width={self.base_width}, residual={self.residual}, "
-                f"downscale={self.downscale}, stem_kernel={self.stem_kernel}")
+                f"downscale={self.downscale}, stem_kernel={self.stem_kernel}, head_kernel={self.head_kernel}")
