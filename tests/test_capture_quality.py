@@ -119,6 +119,57 @@ def test_l1_losses_are_the_mean_absolute_error_and_its_per_frame_db(op):
     assert torch.isfinite(zero.grad).all()
 
 
+def _row_space_reference(op, eps_rel):
+    """Dense float64 ``P = M^T (M M^T + eps I)^-1 M`` of the operator's matrix ``M``, eps relative
+    to the mean eigenvalue of ``M M^T`` (its trace over its size), by a linear solve."""
+    m = torch.from_numpy(op.matrix.toarray()).double()
+    gram = m @ m.T
+    eps = eps_rel * float(torch.trace(gram)) / gram.shape[0]
+    return m.T @ torch.linalg.solve(gram + eps * torch.eye(gram.shape[0], dtype=torch.float64), m)
+
+
+def test_row_space_mc_term_is_the_seen_part_of_the_image_error():
+    """mc_metric=image: an error in the null space of A costs nothing extra, one in its row space
+    costs 1 + mc_weight times its MSE (eps -> 0), and the term equals a dense float64 reference
+    (mse and frame_db), with a gradient (gradcheck)."""
+    op = LiftOperator(LiftGeometry.preset("lift7_limited", image_size=12))     # rank 110 of 144
+    n2 = 144
+    x = torch.rand(3, 12, 12, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    z = 0.1 * torch.randn(3, n2, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    m = torch.from_numpy(op.matrix.toarray()).double()
+    seen = (z @ torch.linalg.pinv(m) @ m).reshape(3, 12, 12)
+    unseen = z.reshape(3, 12, 12) - seen
+    for name in ("mse", "frame_db"):
+        plain = SupervisedLoss(op, image_loss=name, floor=1e-30)
+        row = SupervisedLoss(op, mc_weight=2.5, image_loss=name, floor=1e-30, mc_metric="image", mc_eps=1e-9)
+        assert float(row(x + unseen, x)) == pytest.approx(float(plain(x + unseen, x)), rel=1e-6)   # no extra cost
+        e = seen.pow(2).flatten(1).mean(1) * 3.5                   # (1 + mc_weight) x the MSE, per frame
+        want = e.mean() if name == "mse" else (10 * torch.log10(e)).mean()
+        assert float(row(x + seen, x)) == pytest.approx(float(want), rel=1e-4)
+    d = z.reshape(3, 12, 12)
+    ref = (d.flatten(1) @ _row_space_reference(op, 0.05)).pow(2).mean(1)      # P symmetric: d P = (P d)^T
+    assert 0 < float(ref.mean()) < float(seen.pow(2).mean())                   # eps damps: below the exact part
+    for name in ("mse", "frame_db"):
+        loss = SupervisedLoss(op, mc_weight=4.0, image_loss=name, mc_metric="image", mc_eps=0.05)
+        e = d.pow(2).flatten(1).mean(1) + 4.0 * ref
+        want = e.mean() if name == "mse" else (10 * torch.log10(e + 1e-6)).mean()
+        assert float(loss(x + d, x)) == pytest.approx(float(want), rel=1e-10)
+    pred = (x + d).clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda t: loss(t, x), (pred,))
+
+
+def test_bad_row_space_options_are_named():
+    op = LiftOperator(LiftGeometry.preset("lift7_limited", image_size=12))
+    with pytest.raises(ValueError, match="trainer.mc_metric must be one of"):
+        SupervisedLoss(op, mc_weight=1.0, mc_metric="pixels")
+    for bad in (0, -1e-3, float("inf"), True, "0.01"):
+        with pytest.raises(ValueError, match="trainer.mc_eps must be a finite number > 0"):
+            SupervisedLoss(op, mc_weight=1.0, mc_metric="image", mc_eps=bad)
+    for name in ("l1", "frame_db_l1"):
+        with pytest.raises(ValueError, match="mc_metric=image is a squared image error: it needs"):
+            SupervisedLoss(op, mc_weight=1.0, image_loss=name, mc_metric="image")
+
+
 def test_captures_report_runs_the_rl_iterations_asked_for(tmp_path):
     """``lift report captures --rl-iterations K``: the + RL methods run K Richardson-Lucy
     iterations (their cubes change, and move farther from the blurred data), the others do not."""
@@ -147,12 +198,14 @@ def test_captures_report_runs_the_rl_iterations_asked_for(tmp_path):
 
 
 def test_training_with_frame_db_runs_and_a_bad_image_loss_stops_before_any_data(tmp_path):
+    """frame_db with the row-space mc term trains; bad loss options stop before any data."""
     from test_train import make_cfg
 
     from lift_dl.train import run
 
     metrics = run(make_cfg(tmp_path / "ok", "trainer.image_loss=frame_db", "trainer.max_epochs=1",
-                           "eval.baselines=false", "eval.bar_widths=[]"))
+                           "trainer.mc_weight=1", "trainer.mc_metric=image", "eval.baselines=false",
+                           "eval.bar_widths=[]"))
     assert math.isfinite(metrics["dann"]["psnr"])
     rows = (tmp_path / "ok" / "metrics.csv").read_text().splitlines()
     assert float(rows[1].split(",")[2]) < 0            # train_loss: mean per-frame dB error
@@ -160,4 +213,10 @@ def test_training_with_frame_db_runs_and_a_bad_image_loss_stops_before_any_data(
         run(make_cfg(tmp_path / "bad", "trainer.image_loss=l3"))
     with pytest.raises(ValueError, match="trainer.edge_weight must be a finite number >= 0"):
         run(make_cfg(tmp_path / "bad", "trainer.edge_weight=-1"))
+    with pytest.raises(ValueError, match="trainer.mc_metric must be one of"):
+        run(make_cfg(tmp_path / "bad", "trainer.mc_metric=pixels"))
+    with pytest.raises(ValueError, match="trainer.mc_eps must be a finite number > 0"):
+        run(make_cfg(tmp_path / "bad", "trainer.mc_metric=image", "trainer.mc_eps=0"))
+    with pytest.raises(ValueError, match="mc_metric=image is a squared image error"):
+        run(make_cfg(tmp_path / "bad", "trainer.mc_metric=image", "trainer.image_loss=l1"))
     assert not (tmp_path / "bad" / "data").exists()

@@ -7,6 +7,9 @@ progress: true                  # tqdm bars
 tensorboard: true               # write TensorBoard events when the package is importable
 loss: supervised                # supervised (MSE to the images) | measurement_only (lift_dl/train/losses.py)
 mc_weight: 0.0                  # supervised: + mc_weight * |g A (f(y) - x)|^2, the error the camera sees
+mc_metric: data                 # supervised mc term: data (as above) | image: the image error's row-space part,
+                                #   |A^T (A A^T + eps)^-1 A (f(y) - x)|^2 per pixel (mse / frame_db only)
+mc_eps: 0.01                    # mc_metric=image: eps = mc_eps x the mean eigenvalue of A A^T
 image_loss: mse                 # supervised: mse (over the batch) | frame_db (mean per-frame 10 log10 error: -PSNR)
                                 #   | l1 | frame_db_l1 (the same with |error|, 20 log10)
 edge_weight: 0.0                # supervised: + edge_weight * the error of the images' forward differences (edges)

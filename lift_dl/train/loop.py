@@ -155,7 +155,8 @@ def check_config(cfg: DictConfig) -> None:
     if not float(cfg.trainer.get("joint_lr_ratio", 1.0)) > 0:
         raise ValueError(f"trainer.joint_lr_ratio must be > 0, got {cfg.trainer.joint_lr_ratio!r}")
     check_supervised_options(cfg.trainer.get("mc_weight", 0.0), cfg.trainer.get("image_loss", "mse"),
-                             cfg.trainer.get("edge_weight", 0.0))
+                             cfg.trainer.get("edge_weight", 0.0), cfg.trainer.get("mc_metric", "data"),
+                             cfg.trainer.get("mc_eps", 0.01))
     init = cfg.trainer.get("init_from")
     if init is not None and not Path(str(init)).is_file():
         raise ValueError(f"trainer.init_from must be null or an existing checkpoint file, got {init!r}")
@@ -362,7 +363,9 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
     else:
         sup_loss = SupervisedLoss(LiftOperator(geometry), float(cfg.trainer.get("mc_weight", 0.0)),
                                   str(cfg.trainer.get("image_loss", "mse")),
-                                  edge_weight=float(cfg.trainer.get("edge_weight", 0.0)))
+                                  edge_weight=float(cfg.trainer.get("edge_weight", 0.0)),
+                                  mc_metric=str(cfg.trainer.get("mc_metric", "data")),
+                                  mc_eps=float(cfg.trainer.get("mc_eps", 0.01)))
         teacher = None
 
     def checkpoint(path: Path) -> None:

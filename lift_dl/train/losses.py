@@ -165,6 +165,13 @@ def image_metric(op: LiftOperator, eps_rel: float) -> torch.Tensor:
     return u * (lam.sqrt() / (lam + eps_rel * float(lam.mean())))
 
 
+def row_space_error(r: torch.Tensor, metric: torch.Tensor, image_size: int) -> torch.Tensor:
+    """Per frame (M,), the mean squared error per image pixel of the regularised back-projection
+    ``A^T (A A^T + eps)^-1 r`` of the residual ``r`` (M, V, B), ``metric`` from :func:`image_metric`:
+    for ``r = A d`` (eps -> 0) the mean square of the part of ``d`` in the row space of ``A``."""
+    return (r.flatten(1) @ metric.to(r)).pow(2).sum(1) / (image_size * image_size)
+
+
 def make_teacher(model: nn.Module) -> nn.Module:
     """The mean teacher of ``model``: a copy without gradients whose batch norms normalise by
     the batch as the live model's do in training, but leave their running statistics alone
@@ -251,9 +258,7 @@ class MeasurementOnlyLoss:
         back-projection of ``A x - y`` (``"image"``, :func:`image_metric`)."""
         if self.mc_map is None:
             return nn.functional.mse_loss(ax * self.data_scale, y * self.data_scale)
-        r = (ax - y).flatten(1) @ self.mc_map.to(ax)
-        n = self.op.geometry.image_size
-        return r.pow(2).sum() / (ax.shape[0] * n * n)
+        return row_space_error(ax - y, self.mc_map, self.op.geometry.image_size).mean()
 
     def ei_error(self, pred: torch.Tensor, target: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
         """The equivariance error of ``pred`` against ``target = T x1`` (M, N, N), ``theta`` the maps
@@ -310,12 +315,19 @@ class MeasurementOnlyLoss:
 IMAGE_LOSSES = {"mse": (2, False), "frame_db": (2, True), "l1": (1, False), "frame_db_l1": (1, True)}
 
 
-def check_supervised_options(mc_weight: Any, image_loss: Any, edge_weight: Any) -> None:
+def check_supervised_options(mc_weight: Any, image_loss: Any, edge_weight: Any, mc_metric: Any = "data",
+                             mc_eps: Any = 0.01) -> None:
     """Raises a ValueError naming the bad ``trainer.*`` option of the supervised loss."""
     for name, w in (("mc_weight", mc_weight), ("edge_weight", edge_weight)):
         _check_weight(w, f"trainer.{name}")
+    _check_weight(mc_eps, "trainer.mc_eps", positive=True)
     if image_loss not in IMAGE_LOSSES:
         raise ValueError(f"trainer.image_loss must be one of {tuple(IMAGE_LOSSES)}, got {image_loss!r}")
+    if mc_metric not in MC_METRICS:
+        raise ValueError(f"trainer.mc_metric must be one of {MC_METRICS}, got {mc_metric!r}")
+    if mc_metric == "image" and IMAGE_LOSSES[image_loss][0] != 2:
+        raise ValueError(f"trainer.mc_metric=image is a squared image error: it needs trainer.image_loss mse or "
+                         f"frame_db, got {image_loss!r}")
 
 
 class SupervisedLoss:
@@ -328,7 +340,13 @@ class SupervisedLoss:
     the image's scale): it weighs what the data determine, so the model's output explains
     its measurement (a low data residual on real captures) instead of trading it for the
     image prior. It compares with the clean ``A x``, not the noisy data: it never asks the
-    model to fit noise or offsets (``mc_weight=0``: no operator call). The third, the
+    model to fit noise or offsets (``mc_weight=0``: no operator call). With
+    ``mc_metric="image"`` (p = 2 only) it is instead the mean square per pixel of the part of
+    ``d`` in the row space of ``A``, ``|A^T (A A^T + eps)^-1 A d|^2`` (:func:`row_space_error`,
+    ``eps = mc_eps`` x the mean eigenvalue of ``A A^T``, as the measurement-only data term): an
+    image error like the first term, so ``e_i = |d_null|^2 + (1 + mc_weight) |d_row|^2``
+    (eps -> 0), an error the views determine costing ``1 + mc_weight`` times one they cannot see,
+    where ``data`` weighs the low frequencies the views repeat most. The third, the
     gradient-difference (edge) term (Mathieu et al., ICLR 2016), compares the forward
     differences ``D`` of the two images (:func:`differences`): with p = 2 it weighs the error's
     spectrum by ``1 + edge_weight * 4 (sin^2(pi k_r) + sin^2(pi k_c))``, up to 9 x at the Nyquist
@@ -346,8 +364,8 @@ class SupervisedLoss:
     """
 
     def __init__(self, op: LiftOperator, mc_weight: float = 0.0, image_loss: str = "mse", floor: float = 1e-6,
-                 edge_weight: float = 0.0):
-        check_supervised_options(mc_weight, image_loss, edge_weight)
+                 edge_weight: float = 0.0, mc_metric: str = "data", mc_eps: float = 0.01):
+        check_supervised_options(mc_weight, image_loss, edge_weight, mc_metric, mc_eps)
         if not (isinstance(floor, (int, float)) and math.isfinite(floor) and floor > 0):
             raise ValueError(f"the frame_db floor must be a finite number > 0, got {floor!r}")
         self.op, self.mc_weight, self.edge_weight = op, float(mc_weight), float(edge_weight)
@@ -355,6 +373,7 @@ class SupervisedLoss:
         self.power, self.db = IMAGE_LOSSES[image_loss]
         ones = torch.ones(op.geometry.image_size, op.geometry.image_size, dtype=torch.float64)
         self.data_scale = float(1.0 / op.A(ones).mean())
+        self.mc_map = image_metric(op, float(mc_eps)) if mc_metric == "image" and self.mc_weight > 0 else None
 
     def __call__(self, pred: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         p = self.power
@@ -365,7 +384,10 @@ class SupervisedLoss:
 
         err = mean_p(d)                                                  # (M,)
         if self.mc_weight > 0:
-            err = err + self.mc_weight * mean_p(self.op.A(d) * self.data_scale)
+            ad = self.op.A(d)
+            seen = mean_p(ad * self.data_scale) if self.mc_map is None else row_space_error(
+                ad, self.mc_map, self.op.geometry.image_size)
+            err = err + self.mc_weight * seen
         if self.edge_weight > 0:
             dr, dc = differences(d)
             err = err + self.edge_weight * (mean_p(dr) + mean_p(dc))
