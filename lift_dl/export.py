@@ -167,6 +167,9 @@ class OnnxModel:
         p = Path(self.path)
         if not p.is_file():
             raise ValueError(f"ONNX model {p} does not exist")
+        if isinstance(self.threads, bool) or int(self.threads) != self.threads or self.threads < 0:
+            raise ValueError(f"onnxruntime threads must be an integer >= 0 (0: its default), got {self.threads!r}")
+        self._wider: dict[int, OnnxModel] = {}
         options = ort.SessionOptions()
         if self.threads:
             options.intra_op_num_threads = int(self.threads)
@@ -198,6 +201,14 @@ class OnnxModel:
     @property
     def input_shape(self) -> tuple[int, ...]:
         return input_shape(self.geometry, self.layout)
+
+    def with_threads(self, threads: int) -> "OnnxModel":
+        """This model on ``threads`` intra-op threads: itself, or a second session, opened once and kept."""
+        if threads == self.threads:
+            return self
+        if threads not in self._wider:
+            self._wider[threads] = OnnxModel(self.path, threads=threads, providers=self.providers)
+        return self._wider[threads]
 
     def __call__(self, frames: np.ndarray) -> np.ndarray:
         """(T, *input_shape) float32 -> (T, N, N), or (T, D, N, N) for a focal-stack DANN."""

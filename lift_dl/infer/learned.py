@@ -1,11 +1,13 @@
 """Learned backends of :class:`Reconstructor`: the DANN through onnxruntime or torch."""
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import torch
 
 from ..geometry import LiftGeometry
-from .reconstructor import Reconstructor, register_backend
+from .reconstructor import Reconstructor, _check_factor, register_backend
 
 
 def _same_camera(model_geometry: LiftGeometry, geometry: LiftGeometry | None, source: str) -> LiftGeometry:
@@ -54,6 +56,17 @@ class OnnxReconstructor(Reconstructor):
     def solve(self, y: torch.Tensor) -> torch.Tensor:
         data = y if self.model.layout == "sinogram" else self.geometry.sinogram_to_sensor(y)
         return torch.from_numpy(self.model(data.numpy().astype(np.float32, copy=False)))
+
+    def widened(self, factor: int) -> "OnnxReconstructor":
+        """This reconstructor on a session with ``factor`` times its intra-op threads (the same
+        graph: the same images to float rounding); itself for a factor of 1 or onnxruntime's
+        default thread count (0)."""
+        factor = _check_factor(factor)
+        if factor == 1 or not self.model.threads:
+            return self
+        wide = copy.copy(self)
+        wide.model = self.model.with_threads(self.model.threads * factor)
+        return wide
 
 
 @register_backend("torch")

@@ -76,6 +76,12 @@ class SupportOperator(LiftOperator):
         return self._mask(super().A_adjoint_dense(self._mask(y, self.measured)), self.support)
 
 
+def _check_factor(factor) -> int:
+    if isinstance(factor, bool) or int(factor) != factor or factor < 1:
+        raise ValueError(f"a thread factor must be a positive integer, got {factor!r}")
+    return int(factor)
+
+
 @dataclass
 class ReconStats:
     """What a run did: frames, of them solved (the others signal-free, zeros), wall seconds in
@@ -179,6 +185,13 @@ class Reconstructor:
     def solve_info(self) -> list[int]:
         """Iterations per frame of the last :meth:`solve` (empty for direct methods)."""
         return []
+
+    def widened(self, factor: int) -> "Reconstructor":
+        """The same reconstruction on ``factor`` times this one's threads, for work too small to
+        fill the cores side by side (a lone block of a focal stack). Here: itself, since torch's
+        threads are the process's (a backend with threads of its own overrides it)."""
+        _check_factor(factor)
+        return self
 
     # --------------------------------------------------------------- frames
     def frame_kind(self, shape: tuple[int, ...]) -> str:

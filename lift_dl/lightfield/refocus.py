@@ -203,7 +203,9 @@ def focal_stack(planes: list[Plane], frames, chunk: int = 16, progress: bool = T
     stack of its lit frames (possibly none). ``ahead``: the next ``ahead`` chunks are
     reconstructed on as many helper threads while the caller works on the one yielded (the
     depth stage), so they overlap on the cores (onnxruntime and torch release the GIL); 0:
-    none. The blocks and their order are the same."""
+    none. Fewer blocks to reconstruct than ``ahead`` (one frame: one block) leave helpers
+    idle: their threads go to the blocks instead (:func:`widened`). The blocks and their
+    order are the same."""
     from collections import deque
     from concurrent.futures import ThreadPoolExecutor
     from tqdm.auto import tqdm
@@ -220,6 +222,9 @@ def focal_stack(planes: list[Plane], frames, chunk: int = 16, progress: bool = T
         return stack_block(planes, block) if len(block) else np.zeros((0, len(planes), size, size), np.float32)
 
     starts = range(0, n, chunk)
+    busy = sum(1 for s in starts if lit is None or np.any(lit[s:s + chunk]))      # blocks to reconstruct
+    if ahead > busy > 0:
+        planes = widened(planes, ahead // busy)
     with tqdm(total=n, unit="frame", desc=f"focal stack ({len(planes)} planes)", disable=not progress,
               leave=False) as bar, ThreadPoolExecutor(max(ahead, 1), thread_name_prefix="focal-stack") as pool:
         pending = deque(pool.submit(make, s) for s in starts[:ahead])
@@ -232,6 +237,16 @@ def focal_stack(planes: list[Plane], frames, chunk: int = 16, progress: bool = T
                 block = make(start)
             yield block
             bar.update(min(chunk, n - start))
+
+
+def widened(planes: list[Plane], factor: int) -> list[Plane]:
+    """The planes on their reconstructors widened to ``factor`` times their threads
+    (:meth:`Reconstructor.widened`); planes that shared a reconstructor still share one."""
+    wide: dict[int, Reconstructor] = {}
+    for p in planes:
+        if id(p.reconstructor) not in wide:
+            wide[id(p.reconstructor)] = p.reconstructor.widened(factor)
+    return [replace(p, reconstructor=wide[id(p.reconstructor)]) for p in planes]
 
 
 def stack_block(planes: list[Plane], block) -> np.ndarray:
