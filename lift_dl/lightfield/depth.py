@@ -100,8 +100,6 @@ class DepthWriter(StagedWriter):
     ``stack=False``; shifts (T, D, 2); points (K, 5) = (x, y, z, t, value) of the
     confident bright pixels (thin scenes). Attrs: depth_unit, shears, planes, options."""
 
-    KEYS = ("depth", "confidence", "all_in_focus", "shifts")
-
     def __init__(self, path, n_frames: int, n: int, planes: np.ndarray, *, stack: bool = True,
                  attrs: dict | None = None, point_threshold: float = 0.3):
         import h5py
@@ -115,10 +113,12 @@ class DepthWriter(StagedWriter):
         self.fh = h5py.File(self._tmp, "w")
         d = len(planes)
         shapes = {"depth": (n, n), "confidence": (n, n), "all_in_focus": (n, n), "shifts": (d, 2)}
-        for k, s in shapes.items():
-            self.fh.create_dataset(k, shape=(n_frames, *s), dtype=np.float32, chunks=(1, *s))
+        # the datasets' handles, kept: h5py's lookup by name costs more than a small write
+        self.sets = {k: self.fh.create_dataset(k, shape=(n_frames, *s), dtype=np.float32, chunks=(1, *s))
+                     for k, s in shapes.items()}
         if stack:
-            self.fh.create_dataset("stack", shape=(n_frames, d, n, n), dtype=np.float32, chunks=(1, 1, n, n))
+            self.sets["stack"] = self.fh.create_dataset("stack", shape=(n_frames, d, n, n), dtype=np.float32,
+                                                        chunks=(1, 1, n, n))
         for k, v in (attrs or {}).items():
             self.fh.attrs[k] = v if isinstance(v, (str, int, float)) else json.dumps(v)
         self.written, self.n_frames, self.point_threshold = 0, n_frames, point_threshold
@@ -128,8 +128,8 @@ class DepthWriter(StagedWriter):
     def write(self, block: dict) -> None:
         t = block["depth"].shape[0]
         sl = slice(self.written, self.written + t)
-        for k in self.KEYS + (("stack",) if "stack" in self.fh else ()):
-            self.fh[k][sl] = block[k]
+        for k, dset in self.sets.items():
+            dset[sl] = block[k]
         aif = block["all_in_focus"]
         self.peak = max(self.peak, float(aif.max()))
         tt, r, c = np.nonzero(np.isfinite(block["depth"]) & (aif >= self.point_threshold * self.peak))
