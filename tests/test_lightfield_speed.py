@@ -195,7 +195,7 @@ def test_capture_bench_times_several_models_against_one_fista_run(capsys):
             export_onnx(model, f"{tmp}/m{k}.onnx")
             paths += ["--model", f"{tmp}/m{k}.onnx"]
         assert main(["--capture", str(des / "HelicalFiber" / "HelicalFiber.mat"), "--calibration",
-                     str(des / "Calib_Res.mat"), *paths, "--frames", "2", "--repeats", "1", "--iterations", "2",
+                     str(des / "Calib_Res.mat"), *paths, "--frames", "2", "--repeats", "2", "--iterations", "2",
                      "--threads", "1", "--chunk", "2"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["onnx_2_model"].endswith("m1.onnx") and res["model"].endswith("m0.onnx")
@@ -204,6 +204,10 @@ def test_capture_bench_times_several_models_against_one_fista_run(capsys):
     for tag in ("", "_2"):
         assert res[f"speedup{tag}_2_frames"] == pytest.approx(res["fista_2_frames_s"] / res[f"onnx{tag}_2_frames_s"],
                                                               rel=0.1, abs=0.1)
+        for key in ("1_frame", "1_frame_median", "2_frames"):          # every job timed, paired ratios
+            assert len(res[f"onnx{tag}_{key}_runs_s"]) == len(res[f"fista_{key}_runs_cpu_s"]) == 2
+            assert res[f"speedup{tag}_{key}_paired"] > 0 and res[f"speedup{tag}_{key}_paired_cpu"] > 0
+        assert res[f"onnx{tag}_1_frame_s"] == min(res[f"onnx{tag}_1_frame_runs_s"])
 
 
 def test_depth_stage_in_frame_chunks_is_the_same(scene):
@@ -346,3 +350,80 @@ def test_fused_depth_stage_from_several_threads_on_the_workqueue_layer():
             assert np.array_equal(a, b, equal_nan=True)
     if "NUMBA_THREADING_LAYER" not in os.environ:
         assert numba.threading_layer() == "workqueue"
+
+
+def test_a_lone_block_runs_on_the_idle_helpers_threads(tmp_path, monkeypatch):
+    """Fewer blocks to reconstruct than helpers (one frame; or one lit block) run on a session with
+    the idle helpers' threads, giving the stack and depth of the one-thread path to float rounding;
+    enough blocks keep the one-thread session."""
+    from test_lightfield_focal import SHEARS as FOCAL_SHEARS, focal
+    from lift_dl.export import OnnxModel, export_onnx
+    g = LiftGeometry.preset("lift7_depth", 40)
+    path = tmp_path / "f.onnx"
+    export_onnx(focal(g), path)
+    rng = np.random.default_rng(5)
+    frames = np.concatenate([simulate("slanted_dots", g)["frames"], simulate("point", g, depth=1.0)["frames"],
+                             rng.random((1, g.n_views, g.n_bins))]).astype(np.float32)
+    planes = sinogram_planes("onnx", g, FOCAL_SHEARS, model=str(path), threads=1)
+    model = planes[0].reconstructor.model
+    seen, call = [], OnnxModel.__call__
+    monkeypatch.setattr(OnnxModel, "__call__", lambda self, x: seen.append(self.threads) or call(self, x))
+    want = next(focal_stack(planes, frames[:1], 16, False, ahead=0))
+    assert seen == [1] and not model._wider
+    got = next(focal_stack(planes, frames[:1], 16, False, ahead=2))
+    assert seen[1:] == [2] and model._wider[2].session.get_session_options().intra_op_num_threads == 2
+    assert np.abs(got - want).max() <= 1e-6 * np.abs(want).max()
+    seen.clear()
+    list(focal_stack(planes, frames, 1, False, ahead=2))                 # 3 blocks for 2 helpers: one thread
+    assert seen == [1, 1, 1]
+    seen.clear()
+    lit = np.array([False, True, False])
+    list(focal_stack(planes, frames, 1, False, ahead=3, lit=lit))        # one lit block for 3 helpers
+    assert seen == [3]
+    opts = DepthOptions(fusion="argmax")
+    for ahead in (1, 2):
+        run_depth(planes, frames[:1], opts, tmp_path / f"a{ahead}.h5", progress=False, ahead=ahead)
+    with h5py.File(tmp_path / "a1.h5") as a, h5py.File(tmp_path / "a2.h5") as b:
+        scale = np.abs(a["stack"][:]).max()
+        for key in ("stack", "all_in_focus"):
+            assert np.abs(b[key][:] - a[key][:]).max() <= 1e-6 * scale
+        assert np.abs(b["confidence"][:] - a["confidence"][:]).max() <= 1e-5
+        sure = np.isfinite(a["depth"][:]) & np.isfinite(b["depth"][:])
+        assert sure.mean() >= 0.99 * np.isfinite(a["depth"][:]).mean() > 0
+        assert np.abs(b["depth"][:][sure] - a["depth"][:][sure]).max() <= 1e-4
+
+
+def test_widening_other_backends_and_bad_thread_counts(tmp_path):
+    """Backends on the process's torch threads are their own widened version; a factor below 1 or
+    not an integer, and a negative onnxruntime thread count, are refused by name."""
+    from test_lightfield_focal import focal
+    from lift_dl.export import OnnxModel, export_onnx
+    from lift_dl.infer.reconstructor import make_reconstructor
+    g = LiftGeometry.preset("lift7_depth", 32)
+    rec = make_reconstructor("fbp", g)
+    assert rec.widened(1) is rec and rec.widened(3) is rec
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="thread factor must be a positive integer"):
+            rec.widened(bad)
+    path = tmp_path / "f.onnx"
+    export_onnx(focal(g), path)
+    default = make_reconstructor("onnx", g, model=str(path), focal=True)       # onnxruntime's own count
+    assert default.widened(2) is default
+    with pytest.raises(ValueError, match="onnxruntime threads must be an integer >= 0"):
+        OnnxModel(str(path), threads=-1)
+
+
+def test_bench_interleaves_the_methods_and_pairs_their_ratios():
+    """Each job runs every method, in turn forwards and backwards; the ratios are of the best (or
+    median) and the median of each job's own ratio."""
+    from lift_dl.lightfield.bench import interleaved, ratios
+    calls = []
+    out = interleaved({"a": "A", "b": "B", "c": "C"}, [1, 2, 3], lambda m, j: calls.append((m, j)) or (m, j))
+    assert calls == [("A", 1), ("B", 1), ("C", 1), ("C", 2), ("B", 2), ("A", 2), ("A", 3), ("B", 3), ("C", 3)]
+    assert out == {m: [(m.upper(), j) for j in (1, 2, 3)] for m in "abc"}
+    base = [(10.0, 20.0), (30.0, 60.0), (12.0, 22.0)]          # the host slowed 3x during the 2nd job
+    other = [(1.0, 1.0), (3.0, 2.0), (2.0, 2.0)]
+    r = ratios(base, other, min)
+    assert r == {"wall": 10.0, "cpu": 20.0, "paired": 10.0, "paired_cpu": 20.0}
+    r = ratios(base, other, np.median)
+    assert r["wall"] == 12.0 / 2.0 and r["cpu"] == 22.0 / 2.0

@@ -21,7 +21,13 @@ the time split into stages in a second, sequential pass (``*_stages``: data cut,
 the CPU seconds beside the wall seconds (on a shared machine the wall time follows the
 load, the CPU time less) and the load average. One frame
 is timed twice: best of ``repeats`` on the first lit row, and the median of ``repeats``
-single rows spread over the capture (``*_1_frame_median_*``). ``--model`` given again times
+single rows spread over the capture (``*_1_frame_median_*``); the ``--frames`` rows best of
+``repeats`` too. A lone block (one frame) runs on the threads of the helpers it leaves idle
+(``focal_stack``). Every job (one run of one row, of one spread row, of all rows) times all
+methods one after the other, in turn forwards and backwards, so that one job's times share
+the host's state: ``speedup*_KEY`` is the ratio of the best (of the medians for the spread
+rows), ``speedup*_KEY_paired`` the median of the jobs' own ratios, ``*_KEY_runs_s`` /
+``*_KEY_runs_cpu_s`` every job's seconds. ``--model`` given again times
 more models against the same FISTA run (keys ``onnx_2_*``, ``speedup_2_*``, ...): an old
 export against a new, or two widths, side by side. The depth stage is the fused numba kernel
 (its compilation, or its load from numba's cache, falls in the untimed warm-up);
@@ -34,6 +40,7 @@ import json
 import os
 import tempfile
 import time
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -45,19 +52,46 @@ from .refocus import plane_data, reconstruct_planes, sinogram_planes
 from .simulate import simulate
 
 
-def _time(planes, frames, out, repeats: int, options: DepthOptions, chunk: int = 64) -> float:
-    return _timed(planes, frames, out, repeats, options, chunk)[0]
+def _time(planes, frames, folder, repeats: int, options: DepthOptions, chunk: int = 64) -> float:
+    return _timed(planes, frames, folder, repeats, options, chunk)[0]
 
 
-def _timed(planes, frames, out, repeats: int, options: DepthOptions, chunk: int = 64) -> tuple[float, float]:
-    """Best wall and best CPU seconds (this process, all threads) of ``repeats`` runs: on a
-    shared machine the CPU time is what the load changes least."""
+def _timed(planes, frames, folder, repeats: int, options: DepthOptions, chunk: int = 64,
+           ahead: int = 1) -> tuple[float, float]:
+    """Best wall and best CPU seconds (this process, all threads) of ``repeats`` runs of ``lift
+    depth``'s :func:`run_depth` (``ahead`` blocks on helper threads): on a shared machine the CPU
+    time is what the load changes least. Each run writes a new ``.h5`` in ``folder``, as ``lift
+    depth --output NEW.h5`` does, removed after its timing (renamed over the last run's file, it
+    was first flushed to the disk by ext4: a wait of some ms that varies from run to run)."""
     wall = cpu = float("inf")
     for _ in range(repeats):
+        out = Path(folder) / f"run-{uuid.uuid4().hex}.h5"
         t0, c0 = time.perf_counter(), time.process_time()
-        run_depth(planes, frames, options, out, keep_stack=False, chunk=chunk, progress=False)
+        run_depth(planes, frames, options, out, keep_stack=False, chunk=chunk, progress=False, ahead=ahead)
         wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
+        out.unlink()
     return wall, cpu
+
+
+def interleaved(methods: dict, jobs: list, run) -> dict[str, list]:
+    """``run(methods[m], job)`` for every job and method, all methods of a job one after the other
+    (forwards for even jobs, backwards for odd ones), so that the methods' times of one job see
+    the same state of the host: {m: [run's result per job]}."""
+    names = list(methods)
+    out: dict[str, list] = {m: [] for m in names}
+    for j, job in enumerate(jobs):
+        for m in (names if j % 2 == 0 else names[::-1]):
+            out[m].append(run(methods[m], job))
+    return out
+
+
+def ratios(base: list, other: list, reduce) -> dict:
+    """Speed-up of ``other`` over ``base`` ((wall, cpu) per job, the same jobs): the ratio of
+    ``reduce`` (min: best, np.median) over the jobs (``wall``, ``cpu``), and the median of the
+    per-job ratios, each job's two times taken side by side (``paired``, ``paired_cpu``)."""
+    (bw, bc), (ow, oc) = (np.array(v, dtype=np.float64).T for v in (base, other))
+    return {"wall": float(reduce(bw) / reduce(ow)), "cpu": float(reduce(bc) / reduce(oc)),
+            "paired": float(np.median(bw / ow)), "paired_cpu": float(np.median(bc / oc))}
 
 
 def _overlapped(planes, frames, options: DepthOptions, chunk: int, ahead: int = 1) -> tuple[float, float]:
@@ -101,7 +135,9 @@ def _stages(planes, frames, options: DepthOptions, chunk: int) -> dict:
 
 def capture_bench(args) -> dict:
     """The capture path (see module doc): per method, one row (best of repeats after a
-    warm-up) and ``args.frames`` rows, with the stage split of the latter."""
+    warm-up), single rows over the capture (median) and ``args.frames`` rows (best of
+    repeats), each job's methods timed side by side (:func:`interleaved`), then the stage
+    split of the ``args.frames`` rows."""
     from ..io import load_capture
     from .calibration import calibration_shears
     from .refocus import capture_planes
@@ -122,27 +158,43 @@ def capture_bench(args) -> dict:
            "threads": args.threads, "onnx_threads": args.onnx_threads, "onnx_ahead": ahead,
            "model": args.model[0], "fista_iterations": args.iterations,
            "chunk_rows": args.chunk, **{f"{_onnx_key(k)}_model": m for k, m in enumerate(args.model) if k}}
+    res["load_average_start"] = [round(v, 2) for v in os.getloadavg()]
+    n = args.frames
+    spread = [lit[[i]] for i in np.linspace(0, len(lit) - 1, args.repeats).astype(int)]   # one row each
+    # key -> (the frames of each job, how the jobs' times reduce, streamed): one row or single rows
+    # over the capture through `lift depth`'s run_depth (the .h5 written), n rows streamed unwritten
+    jobs = {"1_frame": ([rows[:1]] * args.repeats, min, False), "1_frame_median": (spread, np.median, False),
+            f"{n}_frames": ([rows] * args.repeats, min, True)}
     with tempfile.TemporaryDirectory() as tmp:
+        runs = {}
         for name, (method, opts, blocks) in methods.items():
             planes = capture_planes(method, capture.calibration, lines.shape[1], shears, **opts)
-            out = Path(tmp) / f"{name}.h5"
-            one = rows[:1]
-            _time(planes, one, out, 1, options, args.chunk)                    # warm-up
-            wall, cpu = _timed(planes, one, out, args.repeats, options, args.chunk)
-            res[f"{name}_1_frame_s"], res[f"{name}_1_frame_cpu_s"] = round(wall, 4), round(cpu, 4)
-            spread = [_timed(planes, lit[[i]], out, 1, options, args.chunk)     # one row each, over the capture
-                      for i in np.linspace(0, len(lit) - 1, args.repeats).astype(int)]
-            res[f"{name}_1_frame_median_s"], res[f"{name}_1_frame_median_cpu_s"] = (
-                round(float(np.median(v)), 4) for v in zip(*spread))
-            wall, cpu = _overlapped(planes, rows, options, args.chunk, blocks)
-            res[f"{name}_{args.frames}_frames_s"], res[f"{name}_{args.frames}_frames_cpu_s"] = round(wall, 2), round(cpu, 2)
-            res[f"{name}_{args.frames}_frames_stages"] = _stages(planes, rows, options, args.chunk)
+            _timed(planes, rows[:1], tmp, 1, options, args.chunk, blocks)     # warm-up (a lone block's session too)
+            runs[name] = (planes, blocks)
+        def timed(run, frames, stream: bool) -> tuple[float, float]:
+            planes, blocks = run
+            if stream:
+                return _overlapped(planes, frames, options, args.chunk, blocks)
+            return _timed(planes, frames, tmp, 1, options, args.chunk, blocks)
+        times = {key: interleaved(runs, frames, lambda run, f, stream=stream: timed(run, f, stream))
+                 for key, (frames, _, stream) in jobs.items()}
+        for name, (planes, _) in runs.items():
+            for key, (_, reduce, _) in jobs.items():
+                wall, cpu = zip(*times[key][name])
+                digits = 2 if key == f"{n}_frames" else 4
+                res[f"{name}_{key}_s"] = round(float(reduce(wall)), digits)
+                res[f"{name}_{key}_cpu_s"] = round(float(reduce(cpu)), digits)
+                res[f"{name}_{key}_runs_s"] = [round(v, digits) for v in wall]
+                res[f"{name}_{key}_runs_cpu_s"] = [round(v, digits) for v in cpu]
+            res[f"{name}_{n}_frames_stages"] = _stages(planes, rows, options, args.chunk)
     for k in range(len(args.model)):
         name = _onnx_key(k)
         tag = name[4:]                                          # "" for the first model, "_2", ...
-        for key in ("1_frame", "1_frame_median", f"{args.frames}_frames"):
-            res[f"speedup{tag}_{key}"] = round(res[f"fista_{key}_s"] / res[f"{name}_{key}_s"], 1)
-            res[f"speedup{tag}_{key}_cpu"] = round(res[f"fista_{key}_cpu_s"] / res[f"{name}_{key}_cpu_s"], 1)
+        for key, (_, reduce, _) in jobs.items():
+            r = ratios(times[key]["fista"], times[key][name], reduce)
+            res[f"speedup{tag}_{key}"], res[f"speedup{tag}_{key}_cpu"] = round(r["wall"], 1), round(r["cpu"], 1)
+            res[f"speedup{tag}_{key}_paired"] = round(r["paired"], 1)
+            res[f"speedup{tag}_{key}_paired_cpu"] = round(r["paired_cpu"], 1)
     res["load_average"] = [round(v, 2) for v in os.getloadavg()]
     return res
 
@@ -206,10 +258,9 @@ def main(argv: list[str] | None = None) -> int:
                "trained_model": bool(args.model)}
         for name, opts in methods.items():
             planes = sinogram_planes(name, g, shears, chunk=64, **opts)
-            out = Path(tmp) / f"{name}.h5"
-            _time(planes, one, out, 1, options)                               # warm-up
-            res[f"{name}_1_frame_s"] = round(_time(planes, one, out, args.repeats, options), 4)
-            res[f"{name}_{args.frames}_frames_s"] = round(_time(planes, many, out, 1, options), 2)
+            _time(planes, one, tmp, 1, options)                               # warm-up
+            res[f"{name}_1_frame_s"] = round(_time(planes, one, tmp, args.repeats, options), 4)
+            res[f"{name}_{args.frames}_frames_s"] = round(_time(planes, many, tmp, 1, options), 2)
         res["speedup_1_frame"] = round(res["fista_1_frame_s"] / res["onnx_1_frame_s"], 1)
         res[f"speedup_{args.frames}_frames"] = round(res[f"fista_{args.frames}_frames_s"]
                                                      / res[f"onnx_{args.frames}_frames_s"], 1)
