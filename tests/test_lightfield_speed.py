@@ -1,6 +1,8 @@
 """Light-field speed work (issue 13): the fast depth stage (focus measures, depth from focus,
 fusion) equals plain NumPy / SciPy references to round-off, the batched refocus shift equals
 the per-plane one, and a lit-frame mask skips the dark frames for every backend."""
+import threading
+
 import h5py
 import numpy as np
 import pytest
@@ -367,19 +369,22 @@ def test_a_lone_block_runs_on_the_idle_helpers_threads(tmp_path, monkeypatch):
     planes = sinogram_planes("onnx", g, FOCAL_SHEARS, model=str(path), threads=1)
     model = planes[0].reconstructor.model
     seen, call = [], OnnxModel.__call__
-    monkeypatch.setattr(OnnxModel, "__call__", lambda self, x: seen.append(self.threads) or call(self, x))
+    def spy(self, x):                                     # the session's threads, the calling thread
+        seen.append((self.threads, threading.current_thread() is threading.main_thread()))
+        return call(self, x)
+    monkeypatch.setattr(OnnxModel, "__call__", spy)
     want = next(focal_stack(planes, frames[:1], 16, False, ahead=0))
-    assert seen == [1] and not model._wider
-    got = next(focal_stack(planes, frames[:1], 16, False, ahead=2))
-    assert seen[1:] == [2] and model._wider[2].session.get_session_options().intra_op_num_threads == 2
+    assert seen == [(1, True)] and not model._wider
+    got = next(focal_stack(planes, frames[:1], 16, False, ahead=2))     # on the caller's thread: no helper
+    assert seen[1:] == [(2, True)] and model._wider[2].session.get_session_options().intra_op_num_threads == 2
     assert np.abs(got - want).max() <= 1e-6 * np.abs(want).max()
     seen.clear()
     list(focal_stack(planes, frames, 1, False, ahead=2))                 # 3 blocks for 2 helpers: one thread
-    assert seen == [1, 1, 1]
+    assert seen == [(1, False)] * 3
     seen.clear()
     lit = np.array([False, True, False])
     list(focal_stack(planes, frames, 1, False, ahead=3, lit=lit))        # one lit block for 3 helpers
-    assert seen == [3]
+    assert seen == [(3, True)]
     opts = DepthOptions(fusion="argmax")
     for ahead in (1, 2):
         run_depth(planes, frames[:1], opts, tmp_path / f"a{ahead}.h5", progress=False, ahead=ahead)

@@ -204,8 +204,8 @@ def focal_stack(planes: list[Plane], frames, chunk: int = 16, progress: bool = T
     reconstructed on as many helper threads while the caller works on the one yielded (the
     depth stage), so they overlap on the cores (onnxruntime and torch release the GIL); 0:
     none. Fewer blocks to reconstruct than ``ahead`` (one frame: one block) leave helpers
-    idle: their threads go to the blocks instead (:func:`widened`). The blocks and their
-    order are the same."""
+    idle: their threads go to the blocks instead (:func:`widened`), and a lone block is
+    reconstructed by the caller's thread. The blocks and their order are the same."""
     from collections import deque
     from concurrent.futures import ThreadPoolExecutor
     from tqdm.auto import tqdm
@@ -225,6 +225,8 @@ def focal_stack(planes: list[Plane], frames, chunk: int = 16, progress: bool = T
     busy = sum(1 for s in starts if lit is None or np.any(lit[s:s + chunk]))      # blocks to reconstruct
     if ahead > busy > 0:
         planes = widened(planes, ahead // busy)
+    if busy <= 1:                  # nothing to overlap: no helper thread to start (ms on a busy host)
+        ahead = 0
     with tqdm(total=n, unit="frame", desc=f"focal stack ({len(planes)} planes)", disable=not progress,
               leave=False) as bar, ThreadPoolExecutor(max(ahead, 1), thread_name_prefix="focal-stack") as pool:
         pending = deque(pool.submit(make, s) for s in starts[:ahead])
