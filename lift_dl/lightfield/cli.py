@@ -170,7 +170,8 @@ def _inputs(args):
 def onnx_ahead() -> int:
     """Blocks the ONNX DANN reconstructs side by side, each on one onnxruntime thread, while the
     depth stage works: one per available core. On 2 cores two single-threaded blocks cost less
-    CPU than one block on 2 threads (docs/lightfield.md, lf11)."""
+    CPU than one block on 2 threads (docs/lightfield.md, lf11); fewer blocks than cores (one
+    frame) run on the idle ones' threads (:func:`~lift_dl.lightfield.refocus.focal_stack`)."""
     from ..cores import available_cores
     return max(available_cores(), 1)
 
