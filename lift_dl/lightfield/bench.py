@@ -41,6 +41,7 @@ import os
 import tempfile
 import time
 import uuid
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -171,12 +172,13 @@ def capture_bench(args) -> dict:
             planes = capture_planes(method, capture.calibration, lines.shape[1], shears, **opts)
             _timed(planes, rows[:1], tmp, 1, options, args.chunk, blocks)     # warm-up (a lone block's session too)
             runs[name] = (planes, blocks)
+
         def timed(run, frames, stream: bool) -> tuple[float, float]:
             planes, blocks = run
             if stream:
                 return _overlapped(planes, frames, options, args.chunk, blocks)
             return _timed(planes, frames, tmp, 1, options, args.chunk, blocks)
-        times = {key: interleaved(runs, frames, lambda run, f, stream=stream: timed(run, f, stream))
+        times = {key: interleaved(runs, frames, partial(timed, stream=stream))
                  for key, (frames, _, stream) in jobs.items()}
         for name, (planes, _) in runs.items():
             for key, (_, reduce, _) in jobs.items():
