@@ -183,11 +183,10 @@ def capture_bench(args) -> dict:
         for name, (planes, _) in runs.items():
             for key, (_, reduce, _) in jobs.items():
                 wall, cpu = zip(*times[key][name])
-                digits = 2 if key == f"{n}_frames" else 4
-                res[f"{name}_{key}_s"] = round(float(reduce(wall)), digits)
-                res[f"{name}_{key}_cpu_s"] = round(float(reduce(cpu)), digits)
-                res[f"{name}_{key}_runs_s"] = [round(v, digits) for v in wall]
-                res[f"{name}_{key}_runs_cpu_s"] = [round(v, digits) for v in cpu]
+                res[f"{name}_{key}_s"] = round(float(reduce(wall)), 4)
+                res[f"{name}_{key}_cpu_s"] = round(float(reduce(cpu)), 4)
+                res[f"{name}_{key}_runs_s"] = [round(v, 4) for v in wall]
+                res[f"{name}_{key}_runs_cpu_s"] = [round(v, 4) for v in cpu]
             res[f"{name}_{n}_frames_stages"] = _stages(planes, rows, options, args.chunk)
     for k in range(len(args.model)):
         name = _onnx_key(k)
