@@ -255,6 +255,25 @@ def test_evaluate_a_checkpoint_on_its_splits_and_on_a_larger_test_split(finished
         run(make_cfg(tmp_path / "missing", f"evaluate={tmp_path / 'nowhere.ckpt'}"))
 
 
+def test_channels_last_trains_the_same_model_and_resumes_bit_identically(finished_run, shared_data, tmp_path,
+                                                                         crash_after_checkpoints):
+    args = [f"data.dir={shared_data}", "eval.baselines=false", "trainer.channels_last=true"]
+    run(make_cfg(tmp_path / "whole", *args))
+    last = load_checkpoint(tmp_path / "whole" / "checkpoints" / "last.ckpt")["model"]
+    conv = last["unet.down.1.0.weight"]                                  # (8, 4, 3, 3)
+    assert conv.is_contiguous(memory_format=torch.channels_last) and not conv.is_contiguous()
+    plain = weights(finished_run[0] / "checkpoints" / "last.ckpt")
+    assert last.keys() == plain.keys()
+    for k, v in plain.items():                                            # the same training up to rounding
+        torch.testing.assert_close(last[k], v, rtol=1e-3, atol=1e-4)
+    with crash_after_checkpoints(5):
+        run(make_cfg(tmp_path / "crashed", *args))
+    run(make_cfg(tmp_path / "crashed", *args, "resume=auto"))
+    assert same_weights(weights(tmp_path / "crashed" / "checkpoints" / "last.ckpt"), last)
+    with pytest.raises(ValueError, match="trainer.channels_last must be true or false"):
+        run(make_cfg(tmp_path / "bad", "trainer.channels_last=2"))
+
+
 def test_fresh_run_refuses_to_overwrite_and_foreign_resume_fails(finished_run, shared_data):
     run_dir, _ = finished_run
     with pytest.raises(ValueError, match="resume=auto"):

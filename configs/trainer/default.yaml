@@ -16,6 +16,8 @@ edge_weight: 0.0                # supervised: + edge_weight * the error of the i
 init_from: null                 # a checkpoint whose weights start a fresh run (fine-tuning); null: random
 initialiser_fraction: 0.0       # model=unrolled: the first int(F x steps) train the initialiser (DANN part) alone
 joint_lr_ratio: 1.0             # initialiser_fraction > 0: the LR schedule restarts for the whole model at this x lr
+channels_last: false            # train with NHWC weights (and so activations): the same model up to float rounding,
+                                #   its step faster on a CPU (docs/capture.md); checkpoints and export are unchanged
 measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus equivariance to rotations/shifts
   mc_weight: 10.0               # the data term (mc_metric; with data, 1 let the EI term win over the data)
   ei_weight: 10.0               # |f(A T f(y)) - T f(y)|^2, T a random rotation and shift (docs/learned.md: rounds 3, 4)

@@ -20,7 +20,9 @@ validation and ``metrics.json`` give the data residual ``|A f(y) - y| / |y|`` in
 trains nothing: the checkpoint's model, tuned FISTA-TV and FBP on the run's own splits (e.g. a
 larger ``data.n_test``) -> ``metrics.json``, as a finished run evaluates;
 ``trainer.initialiser_fraction=F`` trains an unrolled model's initialiser alone for the first
-F of the steps, then the whole model (one run from random weights).
+F of the steps, then the whole model (one run from random weights);
+``trainer.channels_last=true`` trains with the convolutions' weights in NHWC order (the same model
+up to float rounding, a faster step on a CPU; checkpoints, evaluation and export as without it).
 """
 from __future__ import annotations
 
@@ -152,6 +154,8 @@ def check_config(cfg: DictConfig) -> None:
     fraction = cfg.trainer.get("initialiser_fraction", 0.0)
     if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 <= fraction < 1:
         raise ValueError(f"trainer.initialiser_fraction must be a number in [0, 1), got {fraction!r}")
+    if not isinstance(cfg.trainer.get("channels_last", False), bool):
+        raise ValueError(f"trainer.channels_last must be true or false, got {cfg.trainer.channels_last!r}")
     if not float(cfg.trainer.get("joint_lr_ratio", 1.0)) > 0:
         raise ValueError(f"trainer.joint_lr_ratio must be > 0, got {cfg.trainer.joint_lr_ratio!r}")
     check_supervised_options(cfg.trainer.get("mc_weight", 0.0), cfg.trainer.get("image_loss", "mse"),
@@ -301,6 +305,10 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
         log.info("distributed training: %d ranks (%s backend), device %s", ctx.world_size,
                  dist.get_backend(), ctx.device)
     model = build_model(cfg, geometry).to(ctx.device)
+    if cfg.trainer.get("channels_last", False):   # NHWC convolution weights: their outputs follow them
+        for m in model.modules():
+            if isinstance(m, (torch.nn.Conv2d, torch.nn.ConvTranspose2d)):
+                m.to(memory_format=torch.channels_last)
     if cfg.trainer.get("initialiser_fraction", 0.0) and not hasattr(model, "initialiser_only"):
         raise ValueError(f"trainer.initialiser_fraction={cfg.trainer.initialiser_fraction} needs a model with an "
                          f"initialiser (model=unrolled); this run's model is {model.kind}: set "
