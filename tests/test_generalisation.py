@@ -81,6 +81,16 @@ def test_one_set_tunes_on_its_first_frames_and_reconstructs_the_rest():
     assert not torch.equal(other["adjoint"][0], recons["adjoint"][0])      # the set's index seeds it
 
 
+def test_one_set_and_the_report_share_one_home_for_their_defaults():
+    import inspect
+    from lift_dl.report import generalisation as gen
+    home = {"frames": gen.FRAMES, "tune_frames": gen.TUNE_FRAMES, "weights": gen.FISTA_WEIGHTS,
+            "fista_iter": gen.FISTA_ITER, "seed": gen.SEED, "batch_size": gen.BATCH_SIZE}
+    for fn in (run, reconstruct_set):
+        params = inspect.signature(fn).parameters
+        assert {k: params[k].default for k in home} == home, fn.__name__
+
+
 def test_fista_tuning_steps_beyond_the_end_of_the_grid():
     from lift_dl.data.noise import NoiseModel, simulate
     from lift_dl.operator import LiftOperator

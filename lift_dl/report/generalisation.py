@@ -48,6 +48,9 @@ from ..train.evaluation import missing_wedge, score, timed_batches, tune_fista, 
 SETS = ("natural", "shepp_logan", "ellipses", "digits_small_dim", "garments_large_dim", "natural_full")
 NATURAL = ("camera", "astronaut", "coins", "brick", "grass", "gravel", "moon", "clock", "coffee", "chelsea")
 FIELDS = ("set", "method", "psnr", "ssim", "ms_per_frame")
+#: The report's defaults, :func:`run`'s and :func:`reconstruct_set`'s: test and tuning frames per set,
+#: FISTA-TV's weight grid and iterations, the seed of the sets and their noise, frames per timed batch.
+FRAMES, TUNE_FRAMES, FISTA_WEIGHTS, FISTA_ITER, SEED, BATCH_SIZE = 16, 8, (0.001, 0.003, 0.01, 0.03), 300, 0, 16
 
 
 def _natural_disc(n: int, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -118,9 +121,9 @@ def _method_names(models: Sequence[torch.nn.Module], paths: Sequence[str]) -> li
             for k, p in zip(kinds, paths)]
 
 
-def run(models: Sequence[str], output: str | Path, frames: int = 16, tune_frames: int = 8,
-        photons: float | None = 100.0, weights: Sequence[float] = (0.001, 0.003, 0.01, 0.03),
-        fista_iter: int = 300, sets: Sequence[str] = SETS, seed: int = 0, batch_size: int = 16,
+def run(models: Sequence[str], output: str | Path, frames: int = FRAMES, tune_frames: int = TUNE_FRAMES,
+        photons: float | None = 100.0, weights: Sequence[float] = FISTA_WEIGHTS, fista_iter: int = FISTA_ITER,
+        sets: Sequence[str] = SETS, seed: int = SEED, batch_size: int = BATCH_SIZE,
         progress: bool = True) -> list[dict]:
     """Score every checkpoint in ``models`` and tuned FISTA-TV on each set; write the report."""
     from ..train.checkpoints import load_model
@@ -154,8 +157,8 @@ def run(models: Sequence[str], output: str | Path, frames: int = 16, tune_frames
 
 
 def reconstruct_set(name: str, k: int, op: LiftOperator, nets: dict[str, torch.nn.Module], noise: NoiseModel,
-                    frames: int = 16, tune_frames: int = 8, weights: Sequence[float] = (0.001, 0.003, 0.01, 0.03),
-                    fista_iter: int = 300, seed: int = 0, batch_size: int = 16):
+                    frames: int = FRAMES, tune_frames: int = TUNE_FRAMES, weights: Sequence[float] = FISTA_WEIGHTS,
+                    fista_iter: int = FISTA_ITER, seed: int = SEED, batch_size: int = BATCH_SIZE):
     """Test set ``name``, the ``k``-th of the report (its noise seed), through tuned FISTA-TV and each
     of ``nets`` ({method: model}): (truth (frames, N, N), {"fista" and each method: (reconstruction
     (frames, N, N), ms per frame)}, FISTA-TV's tuned weight). The images are ``make_set``'s first
