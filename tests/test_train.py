@@ -255,6 +255,17 @@ def test_evaluate_a_checkpoint_on_its_splits_and_on_a_larger_test_split(finished
         run(make_cfg(tmp_path / "missing", f"evaluate={tmp_path / 'nowhere.ckpt'}"))
 
 
+def test_evaluate_reads_the_checkpoint_once_and_scores_its_weights(finished_run, shared_data, tmp_path,
+                                                                  monkeypatch):
+    run_dir, metrics = finished_run
+    best = run_dir / "checkpoints" / "best.ckpt"
+    reads, load = [], torch.load
+    monkeypatch.setattr(torch, "load", lambda f, *a, **k: reads.append(Path(f)) or load(f, *a, **k))
+    again = run(make_cfg(tmp_path, f"data.dir={shared_data}", f"evaluate={best}", "eval.baselines=false",
+                         "eval.bar_widths=[]"))
+    assert reads == [best] and again["dann"]["psnr"] == metrics["dann"]["psnr"]   # its weights, read once
+
+
 def test_fresh_run_refuses_to_overwrite_and_foreign_resume_fails(finished_run, shared_data):
     run_dir, _ = finished_run
     with pytest.raises(ValueError, match="resume=auto"):

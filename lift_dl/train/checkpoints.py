@@ -52,8 +52,13 @@ def load_checkpoint(path: Path, map_location="cpu") -> dict[str, Any]:
 def load_model(path: Path, map_location="cpu"):
     """The trained model (:class:`~lift_dl.models.DANN` or :class:`~lift_dl.models.LPD`) of a
     checkpoint, in eval mode."""
+    return model_from_checkpoint(load_checkpoint(path, map_location), path, map_location)
+
+
+def model_from_checkpoint(state: dict[str, Any], path: Path, map_location="cpu"):
+    """The model of a checkpoint ``state`` that :func:`load_checkpoint` read from ``path`` (named
+    in errors), in eval mode on ``map_location``."""
     from ..models import model_from_config
-    state = load_checkpoint(path, map_location)
     try:
         model = model_from_config(state["model_config"])
         model.load_state_dict(state["model"])

@@ -55,7 +55,8 @@ from ..models import LiftModel, model_from_config
 from ..models.dann import unet_config
 from ..operator import LiftOperator
 from . import distributed as D
-from .checkpoints import CheckpointError, atomic_write, capture_rng, load_checkpoint, restore_rng, save_checkpoint
+from .checkpoints import (CheckpointError, atomic_write, capture_rng, load_checkpoint, load_model,
+                          model_from_checkpoint, restore_rng, save_checkpoint)
 from .data import build_splits
 from .losses import LOSSES, MeasurementOnlyLoss, SupervisedLoss, check_supervised_options, ema_update, make_teacher
 from .record import check_same_config, config_hash, save_hydra_record
@@ -443,7 +444,8 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
     writers.close()
     if not ctx.is_main:
         return {}
-    metrics = final_evaluation(cfg, geometry, ckpt_dir / "best.ckpt", splits, ctx.device)
+    metrics = final_evaluation(cfg, geometry, load_model(ckpt_dir / "best.ckpt", map_location=ctx.device), splits,
+                               ctx.device)
     metrics["config_hash"] = config_hash(OmegaConf.to_container(cfg, resolve=True))
     metrics["train"] = {"epochs": progress.epoch, "steps": progress.global_step, "train_s": round(progress.train_s, 2),
                         "best_val_psnr": progress.best_psnr if math.isfinite(progress.best_psnr) else None, "world_size": ctx.world_size,
@@ -459,11 +461,13 @@ def _evaluate_checkpoint(cfg: DictConfig, ctx: D.DistContext, geometry: LiftGeom
     on this run's val / test splits, written to ``run_dir/metrics.json``; nothing trains."""
     if ctx.distributed:
         raise ValueError("evaluate=PATH runs in one process: start it with python, not torchrun")
-    _check_compatible(load_checkpoint(path, map_location=ctx.device), model, path, same_model=False)
+    state = load_checkpoint(path, map_location=ctx.device)
+    _check_compatible(state, model, path, same_model=False)
     run_dir = Path(str(cfg.run_dir))
     save_hydra_record(cfg, run_dir)
     splits = build_splits(cfg, geometry, run_dir, ctx)
-    metrics = {**final_evaluation(cfg, geometry, path, splits, ctx.device), "evaluated": str(path),
+    trained = model_from_checkpoint(state, path, map_location=ctx.device)
+    metrics = {**final_evaluation(cfg, geometry, trained, splits, ctx.device), "evaluated": str(path),
                "config_hash": config_hash(OmegaConf.to_container(cfg, resolve=True))}
     atomic_write(run_dir / "metrics.json", lambda f: f.write(json.dumps(metrics, indent=2).encode()))
     log.info("%s on the test split (%d frames), %s:%s", path, splits.test[0].shape[0], run_dir / "metrics.json",
@@ -471,15 +475,13 @@ def _evaluate_checkpoint(cfg: DictConfig, ctx: D.DistContext, geometry: LiftGeom
     return metrics
 
 
-def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits, device: torch.device) -> dict:
-    """The model (best checkpoint), FISTA-TV (weight tuned on validation) and FBP on the test split,
-    with the missing-wedge error where the views leave a wedge, plus the bar-target
-    resolution of each (see :mod:`lift_dl.train.evaluation`)."""
-    from .checkpoints import load_model
+def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, model: LiftModel, splits, device: torch.device) -> dict:
+    """The trained ``model`` (the best checkpoint's, in eval mode on ``device``), FISTA-TV (weight
+    tuned on validation) and FBP on the test split, with the missing-wedge error where the views
+    leave a wedge, plus the bar-target resolution of each (see :mod:`lift_dl.train.evaluation`)."""
     ev = cfg.eval
     show = bool(cfg.trainer.progress)
     (y_val, x_val), (y_test, x_test) = splits.val, splits.test
-    model = load_model(best, map_location=device)
     if not splits.ground_truth:
         return {model.kind: evaluate_residual(model, y_test, int(ev.batch_size), device, show),
                 "ground_truth": False, "note": "measurements without images: no PSNR / SSIM and no tuned "
