@@ -1,4 +1,5 @@
 import json
+import logging
 import math
 import os
 import signal
@@ -282,6 +283,90 @@ def test_dataset_of_another_camera_is_refused(tmp_path, shared_data, finished_ru
         run(make_cfg(tmp_path, f"data.dir={shared_data}", "camera=lift7_full"))
     with pytest.raises(ValueError, match="holds 48 samples but data.n_train=40"):
         run(make_cfg(tmp_path, f"data.dir={shared_data}", "data.n_train=40"))
+
+
+def test_dataset_of_another_mix_is_refused_by_run_and_evaluate(tmp_path, shared_data, finished_run):
+    best = finished_run[0] / "checkpoints" / "best.ckpt"
+    for extra in ((), (f"evaluate={best}",)):
+        with pytest.raises(ValueError, match=r"source.components\[0\].weight=0.5 \(config: 0.7\).*allow_other_source"):
+            run(make_cfg(tmp_path / str(len(extra)), f"data.dir={shared_data}", "source.components.mnist_style=0.7",
+                         "source.components.fashion_style=0.3", *extra))
+
+
+def test_files_read_with_another_source_are_split_by_their_own_families(tmp_path, shared_data, finished_run):
+    run_dir, metrics = finished_run
+    again = run(make_cfg(tmp_path, f"data.dir={shared_data}", f"evaluate={run_dir / 'checkpoints' / 'best.ckpt'}",
+                         "source=general", "data.allow_other_source=true", "eval.baselines=false",
+                         "eval.bar_widths=[]"))
+    assert again["test_split"] == metrics["test_split"] == {"fashion_style": 1, "mnist_style": 7}
+
+
+def _provenance_cfg(source, **data):
+    return OmegaConf.create({"noise": {"photons": None}, "seed": 0, "source": source, "data": data})
+
+
+@pytest.fixture(scope="module")
+def general_val(tmp_path_factory):
+    """A 2-frame val file of source=general with its own shares of two families."""
+    from lift_dl.data import generate_splits
+    folder = tmp_path_factory.mktemp("general")
+    generate_splits({"source": {"name": "general", "weights": {"shapes": 0.25, "fields": 0.75}},
+                     "camera": {"preset": "lift7_limited", "image_size": 32}, "noise": None, "n_val": 2,
+                     "splits": ["val"], "output": str(folder), "workers": 0, "progress": False})
+    return folder / "val.h5"
+
+
+def test_provenance_names_every_source_option_that_differs(general_val, caplog):
+    """Files of the same source name with other options were read silently before: now every
+    differing option is named, and data.allow_other_source reads them with a warning naming it."""
+    from lift_dl.data import read_info
+    from lift_dl.train.data import check_provenance
+    info = read_info(general_val)
+    same = {"name": "general", "weights": {"shapes": 1.0, "fields": 3.0}}       # the same shares
+    check_provenance(general_val, info, _provenance_cfg(same))
+    other = {"name": "general", "weights": {"shapes": 0.75, "fields": 0.75}, "invert": 0.3}
+    with pytest.raises(ValueError, match=r"source.invert=0.1 \(config: 0.3\), source.weights.fields=0.75 "
+                                         r"\(config: 0.5\), source.weights.shapes=0.25 \(config: 0.5\);.*"
+                                         r"data.allow_other_source=true"):
+        check_provenance(general_val, info, _provenance_cfg(other))
+    with pytest.raises(ValueError, match=r"source='general' \(config: 'mnist_style'\)"):
+        check_provenance(general_val, info, _provenance_cfg({"name": "mnist_style"}))
+    with caplog.at_level(logging.WARNING, logger="lift_dl.train.data"):
+        check_provenance(general_val, info, _provenance_cfg(other, allow_other_source=True))
+    assert "source.weights.shapes=0.25 (config: 0.5)" in caplog.text and "allow_other_source" in caplog.text
+    with pytest.raises(ValueError, match=r"data.seed=0 \(config: 1\)") as err:   # the opt-in is for the scenes only
+        check_provenance(general_val, info, _provenance_cfg(other, allow_other_source=True, seed=1))
+    assert "source." not in str(err.value)
+
+
+def test_provenance_of_a_file_that_records_fewer_or_other_options(general_val, tmp_path, caplog):
+    """An option a file does not record (made before it existed) is taken at its default; one this
+    LIFT-DL no longer has is a difference."""
+    import shutil
+    import h5py
+    from lift_dl.data import read_info
+    from lift_dl.train.data import check_provenance
+    old, foreign = tmp_path / "old.h5", tmp_path / "foreign.h5"
+    for path, change in ((old, lambda d: d.pop("invert")), (foreign, lambda d: d.update(sparkle=0.5))):
+        shutil.copy(general_val, path)
+        with h5py.File(path, "r+") as f:
+            record = json.loads(f.attrs["source"])
+            change(record)
+            f.attrs["source"] = json.dumps(record)
+    cfg = _provenance_cfg({"name": "general", "weights": {"shapes": 0.25, "fields": 0.75}})
+    with caplog.at_level(logging.INFO, logger="lift_dl.train.data"):
+        check_provenance(old, read_info(old), cfg)
+    assert "does not record source.invert" in caplog.text
+    cfg.source.invert = 0.3
+    with pytest.raises(ValueError, match=r"source.invert=0.1 \(not recorded: the default\) \(config: 0.3\)"):
+        check_provenance(old, read_info(old), cfg)
+    cfg.source.invert = 0.1
+    with pytest.raises(ValueError, match=r"source.sparkle=0.5 \(config: unset\)"):
+        check_provenance(foreign, read_info(foreign), cfg)
+    del cfg.source["weights"]       # the default shares: every family differs, the old file's invert does not
+    with pytest.raises(ValueError, match=r"source.weights.curves=0 \(config: 0.08\)") as err:
+        check_provenance(old, read_info(old), cfg)
+    assert "invert" not in str(err.value)
 
 
 def test_on_the_fly_training_makes_only_val_and_test_files(tmp_path):

@@ -8,6 +8,9 @@ batch_size: 16
 num_workers: 0
 gen_workers: 2          # processes rendering the dataset files (0: in this process, as sweep jobs must)
 dir: null               # folder with train/val/test.h5; null: <run folder>/data
+allow_other_source: false   # true: read val/test (and train) files in `dir` made with other scenes than the
+                        # run's `source` (another name or any other option), with a warning listing the
+                        # differences; false refuses them, naming every key that differs
 seed: null              # seed the files in `dir` are made with (and checked against); null: the run's `seed`.
                         # Pairs rendered on the fly follow `seed`: seed=1 data.seed=0 is another training
                         # run scored on the seed-0 val/test files

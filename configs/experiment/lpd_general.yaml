@@ -7,7 +7,8 @@
 #   python train.py experiment=lpd_general hydra.run.dir=RUN
 #   lift report generalisation --model RUN/checkpoints/best.ckpt --output OUT
 # Measured, this command as is (threads=1 data.gen_workers=0 eval.baselines=false, data.dir: the
-# shapes-0.25 val/test files of /work/runs/s8/gen6/mem16_long/data; seeds 0 / 1: 1683 / 1716
+# shapes-0.25 val/test files of /work/runs/s8/gen6/mem16_long/data, which need
+# data.allow_other_source=true; seeds 0 / 1: 1683 / 1716
 # CPU-s, 48:36 / 42:57 wall at load 3-7): test split 31.13 / 31.17 dB; lead over per-set tuned
 # FISTA-TV (lift report generalisation): natural +2.01 / +1.90, Shepp-Logan -0.17 / -0.30,
 # ellipses -0.43 / -0.48, digits_small_dim +1.41 / +1.25, garments_large_dim +1.57 / +1.51,

@@ -3,19 +3,24 @@ measurements without ground truth (``data.measurements``: an .h5 of measurements
 or a folder of captures; see :mod:`lift_dl.data.measured`)."""
 from __future__ import annotations
 
+import json
 import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import Dataset, TensorDataset
 
-from ..data import LiftDataset, NoiseModel, SyntheticPairs, generate_splits, read_info
+from ..data import ImageSource, LiftDataset, NoiseModel, SyntheticPairs, generate_splits, make_source, read_info
 from ..data.generate import camera_psf
 from ..data.measured import load_measurements
+from ..data.source_base import SPLITS
 from ..geometry import LiftGeometry
 from .distributed import DistContext, barrier
+from .record import flatten
 
 log = logging.getLogger(__name__)
 
@@ -63,17 +68,83 @@ def data_seed(cfg: DictConfig) -> int:
     return int(cfg.seed if seed is None else seed)
 
 
+def _source(name: str, options: dict, image_size: int, split: str | None) -> ImageSource:
+    """Source ``name`` with ``options`` as a file of ``split`` draws it."""
+    source = make_source(name, image_size, **options)
+    return source.for_split(split) if split in SPLITS else source
+
+
+def _described(source: ImageSource) -> dict[str, Any]:
+    """``{"source.KEY": value}`` of what a file of ``source`` records (its JSON ``describe()``)."""
+    return flatten(json.loads(json.dumps(source.describe())), "source.", lists=True)
+
+
+def file_source(info: dict) -> ImageSource:
+    """The image source a dataset file records (``info`` from :func:`read_info`), rebuilt: the
+    options it does not record (it predates them) take their defaults. Raises ValueError (or
+    TypeError, OSError) where the record cannot be built."""
+    recorded = info.get("source")
+    if not isinstance(recorded, dict) or "name" not in recorded:
+        raise ValueError("the file records no image source")
+    return _source(recorded["name"], {k: v for k, v in recorded.items() if k != "name"},
+                   info["geometry"].image_size, info.get("split"))
+
+
+def source_differences(path: Path, info: dict, cfg: DictConfig) -> list[str]:
+    """``["source.weights.shapes=0.25 (config: 0.5)", ...]``: every option the file's image source
+    (``info["source"]``) differs in from the run's ``cfg.source``, as described in the files. An
+    option the file does not record (it predates the option) takes the option's default."""
+    recorded = info.get("source")
+    if not isinstance(recorded, dict) or "name" not in recorded:
+        log.warning("%s records no image source: its scenes are not checked against source=%s", path,
+                    cfg.source.name)
+        return []
+    ours = OmegaConf.to_container(cfg.source, resolve=True)
+    name = ours.pop("name")
+    if recorded["name"] != name:
+        return [f"source={recorded['name']!r} (config: {name!r})"]
+    theirs = flatten(recorded, "source.", lists=True)
+    try:
+        unrecorded = {k: v for k, v in _described(file_source(info)).items() if k not in theirs}
+    except (ValueError, TypeError, OSError):   # an option this LIFT-DL no longer has: compared as recorded
+        unrecorded = {}
+    if unrecorded:
+        log.info("%s does not record %s (made before those options): taken as their defaults", path,
+                 ", ".join(sorted(unrecorded)))
+    ours = _described(_source(name, ours, info["geometry"].image_size, info.get("split")))
+    theirs = {**unrecorded, **theirs}
+
+    def said(d: dict, k: str) -> str:
+        if k not in d:
+            return "unset"
+        v = d[k]
+        return (f"{v:.10g}" if isinstance(v, float) else repr(v)) + \
+            (" (not recorded: the default)" if d is theirs and k in unrecorded else "")
+    return [f"{k}={said(theirs, k)} (config: {said(ours, k)})" for k in sorted(set(ours) | set(theirs))
+            if k not in ours or k not in theirs or not _same(ours[k], theirs[k])]
+
+
+def _same(a, b) -> bool:
+    """Equal, numbers to 1e-9 (the shares of equal weights written otherwise differ in their last bits)."""
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) or isinstance(b, float):
+        numbers = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (a, b))
+        return numbers and math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
+    return a == b
+
+
 def check_provenance(path: Path, info: dict, cfg: DictConfig) -> None:
-    """Refuse a dataset file made with another noise model, seed or image source than the
-    run's config says (``info`` from :func:`read_info`), naming the override that matches it."""
+    """Refuse a dataset file made with another noise model, seed or image source (any of its
+    options, see :func:`source_differences`) than the run's config says (``info`` from
+    :func:`read_info`), naming every key that differs; ``data.allow_other_source=true`` reads a file
+    of another image source with a warning that lists the differences."""
     source = (info.get("source") or {}).get("name") if isinstance(info.get("source"), dict) else None
     if source == "captured" or cfg.source.name == "captured":
         return  # a capture's file records how it was captured, not a noise model
     ours = {"noise": NoiseModel.from_dict(OmegaConf.to_container(cfg.noise, resolve=True)).to_dict(),
-            "seed": data_seed(cfg), "source": cfg.source.name,     # source=NAME picks the group
-            "deconvolve": bool(cfg.data.get("deconvolve", False))}
-    theirs = {"noise": info.get("noise"), "seed": info.get("seed"), "source": source,
-              "deconvolve": bool(info.get("deconvolve", False))}
+            "seed": data_seed(cfg), "deconvolve": bool(cfg.data.get("deconvolve", False))}
+    theirs = {"noise": info.get("noise"), "seed": info.get("seed"), "deconvolve": bool(info.get("deconvolve", False))}
     diff = []
     for key in ours:
         if theirs[key] is None or theirs[key] == ours[key]:
@@ -84,9 +155,17 @@ def check_provenance(path: Path, info: dict, cfg: DictConfig) -> None:
         else:
             name = "data.seed" if key == "seed" else key
             diff.append(f"{name}={theirs[key]!r} (config: {ours[key]!r})")
+    scenes = source_differences(path, info, cfg)
+    if scenes and cfg.data.get("allow_other_source", False):
+        log.warning("%s was made with another image source than the run's (%s); read anyway, as "
+                    "data.allow_other_source=true asks: its figures are not those of the run's source", path,
+                    ", ".join(scenes))
+    elif scenes:
+        diff += scenes
     if diff:
-        raise ValueError(f"{path} was made with {', '.join(diff)}; pass those values as overrides "
-                         "or point data.dir at data made with the run's config")
+        raise ValueError(f"{path} was made with {', '.join(diff)}; pass those values as overrides, point data.dir "
+                         "at data made with the run's config" + (" or pass data.allow_other_source=true to read "
+                                                                 "it with another source's scenes" if scenes else ""))
 
 
 def build_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path, ctx: DistContext) -> Splits:
@@ -94,7 +173,8 @@ def build_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path, ctx: Di
 
     ``cfg`` is the whole training config: ``data`` (counts, ``dir``, ``on_the_fly``),
     ``source``, ``noise``, ``camera`` and ``seed``. Files live in ``data.dir``, default
-    ``<run_dir>/data``; a file whose sample count, noise, seed or source differs from the
+    ``<run_dir>/data``; a file whose sample count, noise, seed or image source (its name or any
+    option, unless ``data.allow_other_source``: :func:`check_provenance`) differs from the
     config, or that holds NaN or Inf, is refused before training starts.
     With ``data.on_the_fly`` training pairs come from :class:`SyntheticPairs`
     (``data.n_train`` per epoch) and only val/test files are made.

@@ -48,7 +48,7 @@ from ..progress import tqdm
 from ..cores import busy_cores_warning
 from ..errors import ExpectedError
 from ..geometry import LiftGeometry
-from ..data import LiftDataset
+from ..data import LiftDataset, read_info
 from ..data.noise import NoiseModel
 from ..data.sources import make_source
 from ..models import LiftModel, model_from_config
@@ -57,7 +57,7 @@ from ..operator import LiftOperator
 from . import distributed as D
 from .checkpoints import (CheckpointError, atomic_write, capture_rng, load_checkpoint, load_model,
                           model_from_checkpoint, restore_rng, save_checkpoint)
-from .data import build_splits
+from .data import build_splits, file_source
 from .losses import LOSSES, MeasurementOnlyLoss, SupervisedLoss, check_supervised_options, ema_update, make_teacher
 from .record import check_same_config, config_hash, save_hydra_record
 from ..recon import fbp, fista
@@ -519,11 +519,15 @@ def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, model: LiftModel, 
 
 def _test_groups(cfg: DictConfig, path: Path, geometry: LiftGeometry) -> list[str] | None:
     """The family of every test frame (:func:`split_groups`), from the file's labels and the
-    run's source; None for a captured source (its labels name no family)."""
+    source the file records (read with ``data.allow_other_source``, it may not be the run's; the
+    run's where the record cannot be built); None for a captured source (its labels name no family)."""
     if cfg.source.name == "captured":
         return None
-    opts = OmegaConf.to_container(cfg.source, resolve=True)
-    source = make_source(opts.pop("name"), geometry.image_size, **opts)
+    try:
+        source = file_source(read_info(path))
+    except (ValueError, TypeError, OSError):
+        opts = OmegaConf.to_container(cfg.source, resolve=True)
+        source = make_source(opts.pop("name"), geometry.image_size, **opts)
     ds = LiftDataset(path, geometry=geometry, with_labels=True)
     try:
         labels = ds.batch(range(len(ds)))[2]

@@ -20,16 +20,21 @@ from ..files import atomic_write_text
 #: ``trainer.max_epochs`` may grow on resume (a longer schedule continues the run).
 RUNTIME_KEYS = ("run_dir", "resume", "threads", "device", "trainer.progress", "trainer.tensorboard",
                 "trainer.max_epochs", "trainer.checkpoint_every_n_steps", "trainer.log_every_n_steps",
-                "data.dir", "data.num_workers", "data.gen_workers")
+                "data.dir", "data.allow_other_source", "data.num_workers", "data.gen_workers")
 
 
-def flatten(d: Any, prefix: str = "") -> dict[str, Any]:
-    """``{"a": {"b": 1}}`` -> ``{"a.b": 1}`` (lists kept whole)."""
+def flatten(d: Any, prefix: str = "", lists: bool = False) -> dict[str, Any]:
+    """``{"a": {"b": 1}}`` -> ``{"a.b": 1}`` (lists kept whole; with ``lists``, a list of dicts
+    is flattened too: ``{"a": [{"b": 1}]}`` -> ``{"a[0].b": 1}``)."""
     if not isinstance(d, dict):
         return {prefix: d}
     out: dict[str, Any] = {}
     for k, v in d.items():
-        out.update(flatten(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {f"{prefix}{k}": v})
+        if lists and isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            for i, x in enumerate(v):
+                out.update(flatten(x, f"{prefix}{k}[{i}].", lists))
+        else:
+            out.update(flatten(v, f"{prefix}{k}.", lists) if isinstance(v, dict) and v else {f"{prefix}{k}": v})
     return out
 
 
