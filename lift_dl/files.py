@@ -8,6 +8,8 @@ removed on the way out.
 """
 from __future__ import annotations
 
+import csv
+import io
 import os
 import re
 import secrets
@@ -15,6 +17,7 @@ import signal
 import sys
 import threading
 from pathlib import Path
+from typing import Iterable, Mapping, Sequence
 
 
 def _exit_on_sigterm(signum, frame):
@@ -89,6 +92,16 @@ def atomic_write(path, write) -> Path:
 def atomic_write_text(path, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     return atomic_write(path, lambda f: f.write(text.encode()))
+
+
+def atomic_write_csv(path, rows: Iterable[Mapping], fields: Sequence[str], **options) -> Path:
+    """Write ``rows`` (one dict a row) as CSV with the header ``fields`` to ``path`` atomically;
+    ``options`` go to :class:`csv.DictWriter` (e.g. ``extrasaction="ignore"``)."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(fields), **options)
+    writer.writeheader()
+    writer.writerows(rows)
+    return atomic_write_text(path, buf.getvalue())
 
 
 def atomic_savefig(fig, path, dpi: int = 120) -> Path:

@@ -361,6 +361,18 @@ def test_stale_temp_files_are_removed_on_the_next_run(tmp_path):
     mine.unlink()
 
 
+def test_a_csv_with_a_bad_row_keeps_the_old_file(tmp_path):
+    from lift_dl.files import atomic_write_csv
+    target = tmp_path / "t.csv"
+    atomic_write_csv(target, [{"a": 1, "b": 2.5}, {"a": 3}], ("a", "b"))
+    assert target.read_text().splitlines() == ["a,b", "1,2.5", "3,"]
+    with pytest.raises(ValueError, match="'c'"):                      # a key the header lacks
+        atomic_write_csv(target, [{"a": 1, "c": 2}], ("a", "b"))
+    assert target.read_text().splitlines()[1] == "1,2.5" and len(list(tmp_path.iterdir())) == 1
+    atomic_write_csv(target, [{"a": 1, "c": 2}], ("a",), extrasaction="ignore")
+    assert target.read_text().splitlines() == ["a", "1"]
+
+
 def test_sigterm_removes_the_temp_file(tmp_path):
     code = ("import sys, time; from lift_dl.files import atomic_write\n"
             "def slow(f):\n    f.write(b'x'); print('writing', flush=True); time.sleep(60)\n"

@@ -12,8 +12,6 @@ over the time bins that hold light (5 % of the brightest bin's energy), PSNR / S
 """
 from __future__ import annotations
 
-import csv
-import io
 import time
 from pathlib import Path
 
@@ -21,7 +19,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from ..files import atomic_savefig, atomic_write_text
+from ..files import atomic_savefig, atomic_write_csv, atomic_write_text
 from ..metrics import psnr, ssim
 from .phasor import PhasorSetup, reconstruct_lattice
 from .render import poisson
@@ -122,12 +120,8 @@ def write_sweep(out: Path, rows: list[dict], mips: dict, title: str) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     out.mkdir(parents=True, exist_ok=True)
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=COLUMNS)
-    writer.writeheader()
-    for r in rows:
-        writer.writerow({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in r.items()})
-    atomic_write_text(out / "nlos_sweep.csv", buf.getvalue())
+    shown = ({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in r.items()} for r in rows)
+    atomic_write_csv(out / "nlos_sweep.csv", shown, COLUMNS)
     lines = [f"# {title}", "", "| acquisition | wall | views | photons | wall PSNR (dB) | wall SSIM | MIP PSNR (dB) | "
              "MIP SSIM | wall s | s |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:

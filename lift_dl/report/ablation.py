@@ -11,8 +11,6 @@ compression, method, psnr, ssim, ms_per_frame, status.
 """
 from __future__ import annotations
 
-import csv
-import io
 import itertools
 import json
 import math
@@ -21,7 +19,7 @@ from pathlib import Path
 import yaml
 
 from ..geometry import LiftGeometry
-from ..files import atomic_savefig, atomic_write_text
+from ..files import atomic_savefig, atomic_write_csv, atomic_write_text
 
 METHODS = ("dann", "fista", "fbp")
 LEARNED = ("dann", "lpd", "unrolled")   # a job reports the one learned model it trained (metrics.json key)
@@ -141,12 +139,8 @@ def write_ablation(rows: list[dict], output: str | Path) -> dict[str, Path]:
     if out.exists() and not out.is_dir():
         raise ValueError(f"--output {out} is a file; the report needs a folder")
     out.mkdir(parents=True, exist_ok=True)
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=FIELDS)
-    w.writeheader()
-    w.writerows(rows)
     paths = {"csv": out / "ablation.csv", "md": out / "ablation.md", "png": out / "ablation.png"}
-    atomic_write_text(paths["csv"], buf.getvalue())
+    atomic_write_csv(paths["csv"], rows, FIELDS)
 
     def fmt(v, spec):
         return "" if v is None else format(v, spec)

@@ -24,8 +24,6 @@ Figures (the functions below are also what tests/test_captures.py checks):
 """
 from __future__ import annotations
 
-import csv
-import io
 import math
 import time
 from pathlib import Path
@@ -34,7 +32,7 @@ import numpy as np
 import torch
 from scipy import ndimage as ndi
 
-from ..files import atomic_write_text
+from ..files import atomic_write_csv, atomic_write_text
 from ..io import layout_for, load_calibration, load_capture
 from ..infer import make_reconstructor
 from ..infer.flow import capture_psf
@@ -280,11 +278,7 @@ def run(model: str, captures: str, output: str, *, rows: str | None = None, ever
                          f"{path.stem} ({info['rows']} rows, shear {info['shear']:g}): {Path(model).name}")
         for m, f in figures.items():
             table += [{"capture": path.stem, "method": m, "metric": k, "value": v} for k, v in f.items()]
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=("capture", "method", "metric", "value"))
-    w.writeheader()
-    w.writerows(table)
-    atomic_write_text(out / "captures.csv", buf.getvalue())
+    atomic_write_csv(out / "captures.csv", table, ("capture", "method", "metric", "value"))
     atomic_write_text(out / "captures.md", markdown(table, infos, model))
     return table
 

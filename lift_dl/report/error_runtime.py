@@ -12,8 +12,6 @@ job took the CPU) is reported as a warning, in the table too.
 """
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 import warnings
@@ -22,7 +20,7 @@ from pathlib import Path
 import torch
 
 from ..bench import best_time
-from ..files import atomic_savefig, atomic_write_text
+from ..files import atomic_savefig, atomic_write_csv, atomic_write_text
 
 FISTA_ITERATIONS = (5, 10, 20, 50, 100, 200)
 FIELDS = ("method", "iterations", "psnr", "ssim", "ms_per_frame")
@@ -111,13 +109,9 @@ def write_report(rows: list[dict], output: Path, title: str) -> dict[str, Path]:
     import matplotlib.pyplot as plt
 
     output.mkdir(parents=True, exist_ok=True)
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=FIELDS)
-    w.writeheader()
-    w.writerows(rows)
     paths = {"csv": output / "error_runtime.csv", "md": output / "error_runtime.md",
              "png": output / "error_runtime.png"}
-    atomic_write_text(paths["csv"], buf.getvalue())
+    atomic_write_csv(paths["csv"], rows, FIELDS)
     md = [f"# {title}", "", "| method | iterations | PSNR (dB) | SSIM | ms per frame |", "|---|---|---|---|---|"]
     md += [f"| {r['method']} | {r['iterations']} | {r['psnr']:.2f} | {r['ssim']:.3f} | {r['ms_per_frame']:.3f} |"
            for r in rows]

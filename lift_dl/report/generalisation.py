@@ -26,8 +26,6 @@ frequency), ``generalisation.png`` (one row per set: truth, FISTA-TV, each model
 """
 from __future__ import annotations
 
-import csv
-import io
 import math
 from pathlib import Path
 from typing import Sequence
@@ -38,7 +36,7 @@ from tqdm.auto import tqdm
 
 from ..data.noise import NoiseModel, simulate
 from ..data.sources import make_source
-from ..files import atomic_savefig, atomic_write_text
+from ..files import atomic_savefig, atomic_write_csv, atomic_write_text
 from ..geometry import LiftGeometry
 from ..operator import LiftOperator
 from ..phantoms import random_ellipses, rasterize_ellipses, shepp_logan_ellipses
@@ -213,11 +211,8 @@ def write(rows: list[dict], shown: dict, output: str | Path, geometry: LiftGeome
 
     out = Path(output)
     out.mkdir(parents=True, exist_ok=True)
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=FIELDS, extrasaction="ignore")
-    w.writeheader()
-    w.writerows({k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()} for r in rows)
-    atomic_write_text(out / "generalisation.csv", buf.getvalue())
+    rounded = ({k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()} for r in rows)
+    atomic_write_csv(out / "generalisation.csv", rounded, FIELDS, extrasaction="ignore")
     fista_psnr = {r["set"]: r["psnr"] for r in rows if r["method"] == "fista"}
     md = [f"Camera {geometry.name}, N = {geometry.image_size}, "
           f"{'noiseless' if photons is None else f'{photons:g} photons'}; FISTA-TV weight tuned per set.", "",
