@@ -41,7 +41,7 @@ def main(argv: list[str]) -> int:
     ge.add_argument("--photons", type=float, default=100.0, help="photons per measurement pixel (0: noiseless)")
     ge.add_argument("--fista-iter", type=int, default=300)
     ge.add_argument("--sets", nargs="+", help="default: all (natural shepp_logan ellipses digits_small_dim "
-                    "garments_large_dim)")
+                    "garments_large_dim natural_full)")
     args = p.parse_args(argv)
     try:
         if args.what == "error-runtime":
