@@ -30,14 +30,16 @@ defaults:
 model:
   unet:
     base_width: 16       # 32 ran 1.8x slower per frame in onnxruntime (27 vs 15 ms under load 17)
+    head_kernel: 3       # a 3 x 3 head at 1/4 resolution (1 x 1 with 24,000 pairs: +2.95 / +2.90 dB, session 10)
 data:
-  n_train: 24000        # fresh pairs per epoch (was 5,000, then 16,000), as experiment=capture_dof
+  n_train: 26400        # fresh pairs per epoch (24,000 with the 1 x 1 head; capture_dof: 24,000)
   n_val: 64
   n_test: 100
   batch_size: 16
   on_the_fly: true
 trainer:
   max_epochs: 6
+  channels_last: true    # NHWC weights: the head-3 step 112.6 against 123.7 ms wall at 2 threads (session 12)
   checkpoint_every_n_steps: 100
   mc_weight: 0.0         # no consistency term, as experiment=capture_dof
   image_loss: frame_db   # mean per-frame dB error (-PSNR), as experiment=capture_dof

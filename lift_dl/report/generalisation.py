@@ -26,8 +26,6 @@ frequency), ``generalisation.png`` (one row per set: truth, FISTA-TV, each model
 """
 from __future__ import annotations
 
-import csv
-import io
 import math
 from pathlib import Path
 from typing import Sequence
@@ -38,7 +36,7 @@ from tqdm.auto import tqdm
 
 from ..data.noise import NoiseModel, simulate
 from ..data.sources import make_source
-from ..files import atomic_savefig, atomic_write_text
+from ..files import atomic_savefig, atomic_write_csv, atomic_write_text
 from ..geometry import LiftGeometry
 from ..operator import LiftOperator
 from ..phantoms import random_ellipses, rasterize_ellipses, shepp_logan_ellipses
@@ -48,6 +46,9 @@ from ..train.evaluation import missing_wedge, score, timed_batches, tune_fista, 
 SETS = ("natural", "shepp_logan", "ellipses", "digits_small_dim", "garments_large_dim", "natural_full")
 NATURAL = ("camera", "astronaut", "coins", "brick", "grass", "gravel", "moon", "clock", "coffee", "chelsea")
 FIELDS = ("set", "method", "psnr", "ssim", "ms_per_frame")
+#: The report's defaults, :func:`run`'s and :func:`reconstruct_set`'s: test and tuning frames per set,
+#: FISTA-TV's weight grid and iterations, the seed of the sets and their noise, frames per timed batch.
+FRAMES, TUNE_FRAMES, FISTA_WEIGHTS, FISTA_ITER, SEED, BATCH_SIZE = 16, 8, (0.001, 0.003, 0.01, 0.03), 300, 0, 16
 
 
 def _natural_disc(n: int, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -118,9 +119,9 @@ def _method_names(models: Sequence[torch.nn.Module], paths: Sequence[str]) -> li
             for k, p in zip(kinds, paths)]
 
 
-def run(models: Sequence[str], output: str | Path, frames: int = 16, tune_frames: int = 8,
-        photons: float | None = 100.0, weights: Sequence[float] = (0.001, 0.003, 0.01, 0.03),
-        fista_iter: int = 300, sets: Sequence[str] = SETS, seed: int = 0, batch_size: int = 16,
+def run(models: Sequence[str], output: str | Path, frames: int = FRAMES, tune_frames: int = TUNE_FRAMES,
+        photons: float | None = 100.0, weights: Sequence[float] = FISTA_WEIGHTS, fista_iter: int = FISTA_ITER,
+        sets: Sequence[str] = SETS, seed: int = SEED, batch_size: int = BATCH_SIZE,
         progress: bool = True) -> list[dict]:
     """Score every checkpoint in ``models`` and tuned FISTA-TV on each set; write the report."""
     from ..train.checkpoints import load_model
@@ -154,8 +155,8 @@ def run(models: Sequence[str], output: str | Path, frames: int = 16, tune_frames
 
 
 def reconstruct_set(name: str, k: int, op: LiftOperator, nets: dict[str, torch.nn.Module], noise: NoiseModel,
-                    frames: int = 16, tune_frames: int = 8, weights: Sequence[float] = (0.001, 0.003, 0.01, 0.03),
-                    fista_iter: int = 300, seed: int = 0, batch_size: int = 16):
+                    frames: int = FRAMES, tune_frames: int = TUNE_FRAMES, weights: Sequence[float] = FISTA_WEIGHTS,
+                    fista_iter: int = FISTA_ITER, seed: int = SEED, batch_size: int = BATCH_SIZE):
     """Test set ``name``, the ``k``-th of the report (its noise seed), through tuned FISTA-TV and each
     of ``nets`` ({method: model}): (truth (frames, N, N), {"fista" and each method: (reconstruction
     (frames, N, N), ms per frame)}, FISTA-TV's tuned weight). The images are ``make_set``'s first
@@ -210,11 +211,8 @@ def write(rows: list[dict], shown: dict, output: str | Path, geometry: LiftGeome
 
     out = Path(output)
     out.mkdir(parents=True, exist_ok=True)
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=FIELDS, extrasaction="ignore")
-    w.writeheader()
-    w.writerows({k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()} for r in rows)
-    atomic_write_text(out / "generalisation.csv", buf.getvalue())
+    rounded = ({k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()} for r in rows)
+    atomic_write_csv(out / "generalisation.csv", rounded, FIELDS, extrasaction="ignore")
     fista_psnr = {r["set"]: r["psnr"] for r in rows if r["method"] == "fista"}
     md = [f"Camera {geometry.name}, N = {geometry.image_size}, "
           f"{'noiseless' if photons is None else f'{photons:g} photons'}; FISTA-TV weight tuned per set.", "",

@@ -50,15 +50,16 @@ from ..progress import tqdm
 from ..cores import busy_cores_warning
 from ..errors import ExpectedError
 from ..geometry import LiftGeometry
-from ..data import LiftDataset
+from ..data import LiftDataset, read_info
 from ..data.noise import NoiseModel
 from ..data.sources import make_source
 from ..models import LiftModel, model_from_config
 from ..models.dann import unet_config
 from ..operator import LiftOperator
 from . import distributed as D
-from .checkpoints import CheckpointError, atomic_write, capture_rng, load_checkpoint, restore_rng, save_checkpoint
-from .data import build_splits
+from .checkpoints import (CheckpointError, atomic_write, capture_rng, load_checkpoint, load_model,
+                          model_from_checkpoint, restore_rng, save_checkpoint)
+from .data import build_splits, file_source
 from .losses import LOSSES, MeasurementOnlyLoss, SupervisedLoss, check_supervised_options, ema_update, make_teacher
 from .record import check_same_config, config_hash, save_hydra_record
 from ..recon import fbp, fista
@@ -454,7 +455,8 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
     writers.close()
     if not ctx.is_main:
         return {}
-    metrics = final_evaluation(cfg, geometry, ckpt_dir / "best.ckpt", splits, ctx.device)
+    metrics = final_evaluation(cfg, geometry, load_model(ckpt_dir / "best.ckpt", map_location=ctx.device), splits,
+                               ctx.device)
     metrics["config_hash"] = config_hash(OmegaConf.to_container(cfg, resolve=True))
     metrics["train"] = {"epochs": progress.epoch, "steps": progress.global_step, "train_s": round(progress.train_s, 2),
                         "best_val_psnr": progress.best_psnr if math.isfinite(progress.best_psnr) else None, "world_size": ctx.world_size,
@@ -470,11 +472,13 @@ def _evaluate_checkpoint(cfg: DictConfig, ctx: D.DistContext, geometry: LiftGeom
     on this run's val / test splits, written to ``run_dir/metrics.json``; nothing trains."""
     if ctx.distributed:
         raise ValueError("evaluate=PATH runs in one process: start it with python, not torchrun")
-    _check_compatible(load_checkpoint(path, map_location=ctx.device), model, path, same_model=False)
+    state = load_checkpoint(path, map_location=ctx.device)
+    _check_compatible(state, model, path, same_model=False)
     run_dir = Path(str(cfg.run_dir))
     save_hydra_record(cfg, run_dir)
     splits = build_splits(cfg, geometry, run_dir, ctx)
-    metrics = {**final_evaluation(cfg, geometry, path, splits, ctx.device), "evaluated": str(path),
+    trained = model_from_checkpoint(state, path, map_location=ctx.device)
+    metrics = {**final_evaluation(cfg, geometry, trained, splits, ctx.device), "evaluated": str(path),
                "config_hash": config_hash(OmegaConf.to_container(cfg, resolve=True))}
     atomic_write(run_dir / "metrics.json", lambda f: f.write(json.dumps(metrics, indent=2).encode()))
     log.info("%s on the test split (%d frames), %s:%s", path, splits.test[0].shape[0], run_dir / "metrics.json",
@@ -482,15 +486,13 @@ def _evaluate_checkpoint(cfg: DictConfig, ctx: D.DistContext, geometry: LiftGeom
     return metrics
 
 
-def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits, device: torch.device) -> dict:
-    """The model (best checkpoint), FISTA-TV (weight tuned on validation) and FBP on the test split,
-    with the missing-wedge error where the views leave a wedge, plus the bar-target
-    resolution of each (see :mod:`lift_dl.train.evaluation`)."""
-    from .checkpoints import load_model
+def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, model: LiftModel, splits, device: torch.device) -> dict:
+    """The trained ``model`` (the best checkpoint's, in eval mode on ``device``), FISTA-TV (weight
+    tuned on validation) and FBP on the test split, with the missing-wedge error where the views
+    leave a wedge, plus the bar-target resolution of each (see :mod:`lift_dl.train.evaluation`)."""
     ev = cfg.eval
     show = bool(cfg.trainer.progress)
     (y_val, x_val), (y_test, x_test) = splits.val, splits.test
-    model = load_model(best, map_location=device)
     if not splits.ground_truth:
         return {model.kind: evaluate_residual(model, y_test, int(ev.batch_size), device, show),
                 "ground_truth": False, "note": "measurements without images: no PSNR / SSIM and no tuned "
@@ -528,11 +530,15 @@ def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, best: Path, splits
 
 def _test_groups(cfg: DictConfig, path: Path, geometry: LiftGeometry) -> list[str] | None:
     """The family of every test frame (:func:`split_groups`), from the file's labels and the
-    run's source; None for a captured source (its labels name no family)."""
+    source the file records (read with ``data.allow_other_source``, it may not be the run's; the
+    run's where the record cannot be built); None for a captured source (its labels name no family)."""
     if cfg.source.name == "captured":
         return None
-    opts = OmegaConf.to_container(cfg.source, resolve=True)
-    source = make_source(opts.pop("name"), geometry.image_size, **opts)
+    try:
+        source = file_source(read_info(path))
+    except (ValueError, TypeError, OSError):
+        opts = OmegaConf.to_container(cfg.source, resolve=True)
+        source = make_source(opts.pop("name"), geometry.image_size, **opts)
     ds = LiftDataset(path, geometry=geometry, with_labels=True)
     try:
         labels = ds.batch(range(len(ds)))[2]
