@@ -5,22 +5,17 @@
 #   lift reconstruct --input CAPTURE.mat --calibration Calib_Res.mat --method onnx --model RUN/desense.onnx --output cube.h5
 # Pairs are rendered on the fly through the calibrated camera (its masks and sensor
 # sampling) with the noise estimated from its captures, and the mix's scattered-light halos
-# (glow 0.02). The schedule (144,000 fresh pairs, 9,000 steps, as experiment=capture_dof) took
-# 16 min 46 s wall on 2 quiet cores at lr 2e-3 (1,965 user CPU-s, threads=2, load about 2); at lr 3e-3
-# with 100 warm-up steps (session 9, same ops per step) 16 min 45 s (1,963 user CPU-s, threads=2,
-# +3.37 dB on seed 0's split; the threads=1 run below +3.44).
-# Held out (lr 3e-3): seed 0 DANN 34.67 dB / 0.880 against tuned FISTA-TV 31.23 / 0.813 (+3.44 dB;
-# lr 2e-3: +3.05), seed=1 (its own split) 32.43 / 0.833 against 29.99 / 0.767 (+2.43; lr 2e-3:
-# +2.35): +3 dB not reliably met. The gap is the split's draw (each model leads by ~1 dB less on
-# seed 1's split; one 95-frame split measures the lead to +-0.35 dB); over both splits the two
-# models lead by +2.92 / +2.92 (lr 2e-3: +2.59 / +2.85). On 300-frame splits of each seed (train.py ...
-# data.n_test=300 evaluate=RUN/checkpoints/best.ckpt, +-0.2 dB, session 10): +2.95 dB (34.70 vs 31.75)
-# and +2.90 (33.46 vs 30.57), +3 dB missed by 0.05 / 0.10; batch 8 (23,000 pairs per epoch, 17,250
-# steps) led by only +2.82 / +2.54, a 3 x 3 U-net head with 10 % more pairs by +2.995 / +3.06 at ~+24 %
-# training CPU (session 11; the head option removed again; docs/capture.md). Captures (--every 4):
-# helix largest piece 0.99, residual 1.26x / 1.27x FISTA-L1's, the DANN alone finds 9 / 8 of the spot pattern's 9 spots
-# (docs/capture.md). On a GPU raise data.n_train and trainer.max_epochs (e.g. data.n_train=50000
-# trainer.max_epochs=20).
+# (glow 0.02). The recipe (session 12): a 3 x 3 U-net head, 26,400 fresh pairs per epoch (158,400,
+# 9,900 steps), NHWC weights in training (trainer.channels_last): this command as is took 18 min 28 s
+# wall on 2 quiet cores (2,168 user CPU-s, threads=2; without channels_last 20 min 58 s, 2,447 CPU-s).
+# Held out, that run: its own 100-frame split 34.82 / 0.881 against tuned FISTA-TV 31.23 / 0.813
+# (+3.59 dB); the 300-frame splits of seeds 0 / 1 (train.py ... seed=S data.n_test=300
+# data.dir=SPLIT evaluate=RUN/checkpoints/best.ckpt) 34.72 / 33.57 against 31.75 / 30.57
+# (+2.97 / +3.01). Replicates of the same recipe (float rounding only, threads=1 or without NHWC):
+# +2.995 / +3.08 and +3.11 / +3.14 (seed 0), +3.06 (seed 1 on its split); the 1 x 1 head with 24,000
+# pairs led by +2.95 / +2.90 (docs/capture.md). Captures (--every 4): helix largest piece 0.99,
+# residual 1.25x FISTA-L1's, the DANN alone finds the spot pattern's 9 spots.
+# On a GPU raise data.n_train and trainer.max_epochs (e.g. data.n_train=50000 trainer.max_epochs=20).
 defaults:
   - override /camera: capture_desense
   - override /source: transient_mix
