@@ -10,7 +10,7 @@ import torch
 from lift_dl.export import OnnxModel, export_onnx
 from lift_dl.geometry import LiftGeometry
 from lift_dl.models import DANN, Unrolled, model_from_config
-from lift_dl.models.unrolled import TV_EPS
+from lift_dl.models.unrolled import TV_EPS, TV_STAGE_INIT, TVStage
 from lift_dl.operator import LiftOperator
 from lift_dl.recon import smooth_tv_gradient
 from lift_dl.train import load_checkpoint, load_model, run
@@ -32,10 +32,10 @@ def _perturbed(model, amount=0.05):
     return model.eval()
 
 
-@pytest.mark.parametrize("tv, memory", [(0, 0), (1, 0), (0, 3)])
-def test_shapes_homogeneity_inputs_and_gradients(tv, memory):
+@pytest.mark.parametrize("tv, memory, tv_stages", [(0, 0, 0), (1, 0, 0), (0, 3, 0), (0, 3, 2)])
+def test_shapes_homogeneity_inputs_and_gradients(tv, memory, tv_stages):
     torch.manual_seed(0)
-    m = Unrolled(G32, UNET, **SMALL, tv=tv, memory=memory)
+    m = Unrolled(G32, UNET, **SMALL, tv=tv, memory=memory, tv_stages=tv_stages)
     y = LiftOperator(G32).A(torch.rand(2, 3, 32, 32))
     out = m(y)
     assert out.shape == (2, 3, 32, 32)
@@ -45,6 +45,7 @@ def test_shapes_homogeneity_inputs_and_gradients(tv, memory):
     assert torch.equal(m(torch.zeros(1, 7, G32.n_bins)), torch.zeros(1, 32, 32))
     out.square().mean().backward()
     assert all(float(p.grad.abs().sum()) > 0 for p in m.stages.parameters())      # the stages are used
+    assert all(float(p.grad.abs().sum()) > 0 for p in m.tv_stages.parameters())
     with pytest.raises(ValueError, match="NaN or Inf"):
         m(torch.full((1, 7, G32.n_bins), float("nan")))
 
@@ -91,6 +92,56 @@ def test_a_tv_stage_sees_the_smoothed_tv_gradient_of_x():
     torch.testing.assert_close(m(y), x0 - beta * s * smooth_tv_gradient(x0 / s, TV_EPS), rtol=1e-6, atol=1e-9)
 
 
+def test_a_tv_stage_is_a_weighted_tv_gradient_step():
+    """tv_stages=1 after no stages: a constant weight map (CNN zeroed) gives
+    x0 - s a [c A^T (A x0 / s - y / s) + lambda grad TV_eps(x0 / s)] with the learned scalars (float64);
+    a spatial map weighs the TV gradient pixel by pixel, and lambda >= 0 always."""
+    m = Unrolled(G32, UNET, stages=0, width=8, fold=2, tv_stages=1).double().eval()
+    stage = m.tv_stages[0]
+    assert {k: round(float(v.detach()), 6) for k, v in stage.scalars().items()} == TV_STAGE_INIT   # the softplus round trip
+    with torch.no_grad():
+        for c in stage.weight:
+            if isinstance(c, torch.nn.Conv2d):
+                c.weight.zero_()
+        stage.raw_step.fill_(0.4)
+        stage.raw_eps.fill_(-2.0)
+    op = LiftOperator(G32)
+    y = op.A(torch.rand(3, 32, 32, dtype=torch.float64))
+    dann = DANN(G32, UNET).double().eval()
+    dann.load_state_dict({k: v for k, v in m.state_dict().items() if not k.startswith(("tv_stages", "project"))})
+    s = m.adjoint.back_project(y).abs().mean(dim=(-3, -2, -1))[:, None, None]
+    x0 = dann(y) / s
+    k = stage.scalars()
+    r = m.adjoint.calibration * op.A_adjoint(op.A(x0) - y / s)
+    want = s * (x0 - k["step"] * (r + k["level"] * smooth_tv_gradient(x0, k["eps"])))
+    torch.testing.assert_close(m(y), want, rtol=1e-6, atol=1e-9)   # float32 operator blocks
+    torch.manual_seed(2)
+    x, r = torch.randn(2, 4, 16, 16, dtype=torch.float64), torch.randn(2, 4, 16, 16, dtype=torch.float64)
+    for c in stage.weight:
+        if isinstance(c, torch.nn.Conv2d):
+            c.weight.data.normal_(0, 0.5)
+    lam = torch.nn.functional.softplus(stage.weight(torch.cat([x, r], 1)) + stage.raw_level)
+    assert float(lam.min()) >= 0 and float(lam.std()) > 0.1 * float(lam.mean())    # a spatial map
+    tv = torch.nn.functional.pixel_unshuffle(smooth_tv_gradient(torch.nn.functional.pixel_shuffle(x, 2),
+                                                                k["eps"]), 2)
+    torch.testing.assert_close(stage(x, r), x - k["step"] * (r + lam * tv))
+
+
+def test_tv_stage_gradcheck_float64():
+    torch.manual_seed(3)
+    stage = TVStage(width=4, layers=2, fold=2).double()
+    with torch.no_grad():
+        for p in stage.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    x = torch.randn(1, 4, 6, 6, dtype=torch.float64, requires_grad=True)
+    r = torch.randn(1, 4, 6, 6, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(stage, (x, r), eps=1e-6, atol=1e-5)
+    params = list(stage.parameters())
+    assert torch.autograd.gradcheck(lambda *ps: torch.func.functional_call(
+        stage, dict(zip([n for n, _ in stage.named_parameters()], ps)), (x.detach(), r.detach())),
+        tuple(p.detach().requires_grad_() for p in params), eps=1e-6, atol=1e-5)
+
+
 def test_memory_starts_at_zero_and_carries_to_later_stages():
     """memory=m: the first stage's memory input is zero (its weights there do not matter); a later
     stage reads what the earlier ones wrote (its weights there do)."""
@@ -110,7 +161,7 @@ def test_memory_starts_at_zero_and_carries_to_later_stages():
 
 
 def test_config_round_trip_and_bad_options():
-    m = _perturbed(Unrolled(G32, UNET, **SMALL, tv=1, memory=2))
+    m = _perturbed(Unrolled(G32, UNET, **SMALL, tv=1, memory=2, tv_stages=1))
     again = model_from_config(json.loads(json.dumps(m.config())))
     assert isinstance(again, Unrolled) and again.config() == m.config()
     again.load_state_dict(m.state_dict())
@@ -122,6 +173,10 @@ def test_config_round_trip_and_bad_options():
         Unrolled(G32, UNET, layers=1)
     with pytest.raises(ValueError, match="memory must be an integer >= 0"):
         Unrolled(G32, UNET, memory=-1)
+    with pytest.raises(ValueError, match="tv_stages must be an integer >= 0"):
+        Unrolled(G32, UNET, tv_stages=-1)
+    with pytest.raises(ValueError, match="tv_stages must be an integer >= 0"):
+        Unrolled(G32, UNET, tv_stages=1.5)
     with pytest.raises(ValueError, match="tv must be 0 or 1"):
         Unrolled(G32, UNET, tv=2)
     with pytest.raises(ValueError, match="not divisible by model.unrolled.fold=3"):
@@ -130,15 +185,15 @@ def test_config_round_trip_and_bad_options():
         Unrolled(G32, {"depth": 4, "downscale": 4})
 
 
-@pytest.mark.parametrize("tv, memory", [(0, 0), (1, 0), (0, 3)])
-def test_exports_with_dense_ops_only_and_matches_torch(tmp_path, tv, memory):
-    m = _perturbed(Unrolled(G32, UNET, **SMALL, tv=tv, memory=memory))
+@pytest.mark.parametrize("tv, memory, tv_stages", [(0, 0, 0), (1, 0, 0), (0, 3, 0), (0, 3, 2)])
+def test_exports_with_dense_ops_only_and_matches_torch(tmp_path, tv, memory, tv_stages):
+    m = _perturbed(Unrolled(G32, UNET, **SMALL, tv=tv, memory=memory, tv_stages=tv_stages))
     path = tmp_path / "unrolled.onnx"
     frames = LiftOperator(G32).A(torch.rand(9, 32, 32))
     assert export_onnx(m, path, verify_frames=frames)["max_abs_diff"] <= 1e-4
     ops = {n.op_type for n in onnx.load(str(path)).graph.node}
     allowed = DENSE_OPS | {"BatchNormalization", "MaxPool", "ConvTranspose", "SpaceToDepth", "Sub", "Squeeze",
-                           "Pad", "Sqrt"}
+                           "Pad", "Sqrt", "Softplus"}
     assert ops <= allowed, ops - allowed
     more = LiftOperator(G32).A(torch.rand(5, 32, 32)) * 2.0
     with torch.no_grad():
@@ -165,6 +220,30 @@ def test_trains_from_a_dann_checkpoint(tmp_path):
     assert 0 < trained["unrolled"]["psnr"] < 60
     with pytest.raises(CheckpointError, match="do not fit this run's unrolled"):
         run(dann_cfg(tmp_path / "bad", *tiny, "model.unet.base_width=8", f"trainer.init_from={start}"))
+
+
+def test_tv_stages_fine_tune_an_unrolled_checkpoint_at_their_own_rate(tmp_path):
+    """trainer.init_from=an unrolled run without TV stages: its weights load, the TV stages start fresh
+    (at their initial scalars); trainer.lr_ratios puts them in their own optimiser group; bad ratios named."""
+    from lift_dl.train.loop import parameter_groups
+    data = tmp_path / "data"
+    tiny = [f"data.dir={data}", "model=unrolled", "model.unet.base_width=4", "model.unet.downscale=2",
+            "model.unrolled.stages=1", "model.unrolled.width=8", "eval.baselines=false", "eval.bar_widths=[]",
+            "trainer.max_epochs=1"]
+    run(dann_cfg(tmp_path / "base", *tiny))
+    start = tmp_path / "base" / "checkpoints" / "best.ckpt"
+    run(dann_cfg(tmp_path / "tv", *tiny, "model.unrolled.tv_stages=1", f"trainer.init_from={start}",
+                 "optim.optimizer.lr=0", "trainer.lr_ratios={tv_stages:10}"))
+    base, tv = load_model(start), load_model(tmp_path / "tv" / "checkpoints" / "best.ckpt")
+    ours = dict(tv.named_parameters())
+    assert all(torch.equal(v, ours[k]) for k, v in base.named_parameters())
+    assert {k: round(float(v.detach()), 6) for k, v in tv.tv_stages[0].scalars().items()} == TV_STAGE_INIT
+    groups = parameter_groups(tv, {"tv_stages": 10, "tv_stages.0.raw": 3})    # the longest prefix wins
+    assert [(g["lr_ratio"], len(g["params"])) for g in groups] == [(1.0, len(ours) - 6), (10.0, 3), (3.0, 3)]
+    with pytest.raises(ValueError, match=r"no parameter of the unrolled starts with \['tv'\]"):
+        parameter_groups(base, {"tv": 2})
+    with pytest.raises(ValueError, match="lr_ratios must map parameter-name prefixes to numbers > 0"):
+        run(dann_cfg(tmp_path / "bad", *tiny, "trainer.lr_ratios={stages:0}"))
 
 
 def test_ablation_collects_the_unrolled_model(tmp_path):

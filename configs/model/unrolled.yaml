@@ -18,3 +18,4 @@ unrolled:
   fold: 4           # stage CNNs run at 1/fold resolution on fold**2 channels (1: full resolution)
   tv: 0             # 1: each stage also sees the smoothed-TV gradient of x (TV-like structure inside stages)
   memory: 0         # state channels the stages carry from one to the next, as learned primal-dual (0: none)
+  tv_stages: 0      # learned, spatially weighted TV-gradient steps at full resolution after the stages (0: none)

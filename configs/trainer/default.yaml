@@ -16,6 +16,7 @@ edge_weight: 0.0                # supervised: + edge_weight * the error of the i
 init_from: null                 # a checkpoint whose weights start a fresh run (fine-tuning); null: random
 initialiser_fraction: 0.0       # model=unrolled: the first int(F x steps) train the initialiser (DANN part) alone
 joint_lr_ratio: 1.0             # initialiser_fraction > 0: the LR schedule restarts for the whole model at this x lr
+lr_ratios: null                 # {parameter-name prefix: R}: those parameters train at R x lr (e.g. {tv_stages: 10})
 channels_last: false            # train with NHWC weights (and so activations): the same model up to float rounding,
                                 #   its step faster on a CPU (docs/capture.md); checkpoints and export are unchanged
 measurement:                    # trainer.loss=measurement_only: A f(y) ~ y plus equivariance to rotations/shifts

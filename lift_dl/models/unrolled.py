@@ -18,9 +18,17 @@ piecewise-constant prior, which its ReLU convolutions cannot form themselves (a 
 the local gradient magnitude). With ``memory=m`` the stages also carry m state channels from
 one to the next (zero before the first; each stage adds its update to them, as learned
 primal-dual keeps its primal memory), so a stage can pass on what the earlier ones saw.
+With ``tv_stages=K'`` K' learned, spatially weighted TV-gradient steps follow at full resolution,
+
+    x <- x - a_k [c A^T (A x - y) + Lambda_k * grad TV_eps_k(x)],
+
+with a per-pixel weight map ``Lambda_k >= 0`` from a small CNN on ``[x, c A^T (A x - y)]`` (at
+1/fold resolution, its fold**2 outputs the full-resolution map; softplus) and learned scalars
+``a_k, eps_k > 0``: the network decides where TV keeps edges sharp and where it stays off.
 """
 from __future__ import annotations
 
+import math
 from contextlib import contextmanager
 from typing import Any, Iterator, Mapping
 
@@ -35,14 +43,19 @@ from .base import LiftModel, integer_options
 from .dann import unet_config
 from .unet import UNet
 
-UNROLLED_OPTIONS = {"stages": 3, "width": 32, "layers": 3, "fold": 4, "tv": 0, "memory": 0}   # as configs/model/unrolled.yaml
+UNROLLED_OPTIONS = {"stages": 3, "width": 32, "layers": 3, "fold": 4, "tv": 0, "memory": 0,
+                    "tv_stages": 0}   # as configs/model/unrolled.yaml
 #: smoothing of the stages' TV input (``tv=1``), in the model's normalised units (x / mean |c A^T y|)
 TV_EPS = 0.05
+#: a TV stage's step a, weight level and eps at initialisation (normalised units; |c A^T A| is about 1 for
+#: lift7_limited at 128 x 128): a tenth of a gradient step, so a new stage starts near the identity
+TV_STAGE_INIT = {"step": 0.1, "level": 0.03, "eps": TV_EPS}
 
 
 def unrolled_config(options: Mapping[str, Any] | None) -> dict[str, int]:
     """Every stage option, the given ones over the defaults; raises on unknown or bad values."""
-    cfg = integer_options("unrolled", options, UNROLLED_OPTIONS, {"stages": 0, "layers": 2, "tv": 0, "memory": 0})
+    cfg = integer_options("unrolled", options, UNROLLED_OPTIONS,
+                          {"stages": 0, "layers": 2, "tv": 0, "memory": 0, "tv_stages": 0})
     if cfg["tv"] > 1:
         raise ValueError(f"unrolled tv must be 0 or 1, got {cfg['tv']}")
     return cfg
@@ -61,6 +74,33 @@ def _stage(width: int, layers: int, fold: int, inputs: int = 2, memory: int = 0)
     with torch.no_grad():
         mods[-1].weight.mul_(0.1)
     return nn.Sequential(*mods)
+
+
+def _inverse_softplus(v: float) -> float:
+    return v + math.log(-math.expm1(-v))
+
+
+class TVStage(nn.Module):
+    """One learned, spatially weighted smoothed-TV gradient step at full resolution on the folded x:
+    ``x - a [r + Lambda * grad TV_eps(x)]`` with ``Lambda = softplus(CNN([x, r]) + level)`` per pixel and
+    ``a = softplus(.)``, ``eps = softplus(.)`` learned scalars. (M, f*f, N/f, N/f) x 2 -> the same."""
+
+    def __init__(self, width: int, layers: int, fold: int):
+        super().__init__()
+        self.fold = fold
+        self.weight = _stage(width, layers, fold)                     # [x, r] -> the map's logits
+        for name, v in TV_STAGE_INIT.items():                         # raw values, through softplus
+            setattr(self, f"raw_{name}", nn.Parameter(torch.tensor(_inverse_softplus(v))))
+
+    def scalars(self) -> dict[str, torch.Tensor]:
+        """The positive scalars ``{"step": a, "level": softplus(level), "eps": eps}``."""
+        return {k: nn.functional.softplus(getattr(self, f"raw_{k}")) for k in TV_STAGE_INIT}
+
+    def forward(self, x: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
+        f, soft = self.fold, nn.functional.softplus
+        lam = soft(self.weight(torch.cat([x, r], dim=1)) + self.raw_level)           # (M, f*f, N/f, N/f) >= 0
+        tv = _refold(smooth_tv_gradient(_refold(x, f, 1), soft(self.raw_eps)), 1, f)
+        return x - soft(self.raw_step) * (r + lam * tv)
 
 
 def _refold(x: torch.Tensor, have: int, want: int) -> torch.Tensor:
@@ -84,6 +124,7 @@ class Unrolled(LiftModel):
             resolution); ``image_size`` must be divisible by it.
         tv: 1: every stage also gets the smoothed-TV gradient of x as input (0: not).
         memory: state channels (at 1/fold resolution) the stages carry from one to the next (0: none).
+        tv_stages: learned, spatially weighted TV-gradient steps after the stages (:class:`TVStage`; 0: none).
 
     Shape:
         sinogram ``(..., V, B)`` or sensor line ``(..., sensor_length)`` -> ``(..., N, N)``.
@@ -106,6 +147,8 @@ class Unrolled(LiftModel):
         self.stages = nn.ModuleList([_stage(self._cfg["width"], self._cfg["layers"], self._cfg["fold"],
                                             2 + self._cfg["tv"], self._cfg["memory"])
                                      for _ in range(self._cfg["stages"])])
+        self.tv_stages = nn.ModuleList([TVStage(self._cfg["width"], self._cfg["layers"], self._cfg["fold"])
+                                        for _ in range(self._cfg["tv_stages"])])
         self._skip_stages = False
         self._keep_geometry()
 
@@ -142,8 +185,7 @@ class Unrolled(LiftModel):
         m = self._cfg["memory"]
         mem = x.new_zeros(x.shape[0], m, *x.shape[-2:]) if m else None  # (M, memory, N/f, N/f)
         for stage in ([] if self._skip_stages else self.stages):
-            r = self.adjoint.back_project(self.project(x if f > 1 else x[:, 0]) - y)
-            inputs = [x, _refold(r.unsqueeze(1) if d == 1 else r, d, f)]
+            inputs = [x, self._data_gradient(x, y)]
             if self._cfg["tv"]:
                 inputs.append(_refold(smooth_tv_gradient(_refold(x, f, 1), TV_EPS), 1, f))
             if m:
@@ -152,8 +194,16 @@ class Unrolled(LiftModel):
             x = x + (update[:, :f * f] if m else update)
             if m:
                 mem = mem + update[:, f * f:]
+        for stage in ([] if self._skip_stages else self.tv_stages):
+            x = stage(x, self._data_gradient(x, y))
         x = nn.functional.pixel_shuffle(x, f) if f > 1 else x
         return x[:, 0] * scale[:, 0]
+
+    def _data_gradient(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """c A^T (A x - y) in x's layout (M, f*f, N/f, N/f), for x and y in normalised units."""
+        d, f = self.adjoint.fold, self._cfg["fold"]
+        r = self.adjoint.back_project(self.project(x if f > 1 else x[:, 0]) - y)
+        return _refold(r.unsqueeze(1) if d == 1 else r, d, f)
 
     def _load_from_state_dict(self, state_dict, prefix, *args):
         # weights saved before the stages kept x folded: their Sequential began with a PixelUnshuffle

@@ -21,6 +21,8 @@ trains nothing: the checkpoint's model, tuned FISTA-TV and FBP on the run's own 
 larger ``data.n_test``) -> ``metrics.json``, as a finished run evaluates;
 ``trainer.initialiser_fraction=F`` trains an unrolled model's initialiser alone for the first
 F of the steps, then the whole model (one run from random weights);
+``trainer.lr_ratios={PREFIX: R}`` trains the parameters whose names start with PREFIX at R times the
+learning rate (e.g. new parts of a fine-tuned model faster than the rest);
 ``trainer.channels_last=true`` trains with the convolutions' weights in NHWC order (the same model
 up to float rounding, a faster step on a CPU; checkpoints, evaluation and export as without it).
 """
@@ -55,6 +57,7 @@ from ..data.noise import NoiseModel
 from ..data.sources import make_source
 from ..models import LiftModel, model_from_config
 from ..models.dann import unet_config
+from ..models.unrolled import unrolled_config
 from ..operator import LiftOperator
 from . import distributed as D
 from .checkpoints import (CheckpointError, atomic_write, capture_rng, load_checkpoint, load_model,
@@ -165,6 +168,25 @@ def check_config(cfg: DictConfig) -> None:
     init = cfg.trainer.get("init_from")
     if init is not None and not Path(str(init)).is_file():
         raise ValueError(f"trainer.init_from must be null or an existing checkpoint file, got {init!r}")
+    ratios = cfg.trainer.get("lr_ratios") or {}
+    if not isinstance(ratios, (dict, DictConfig)) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in ratios.values()):
+        raise ValueError(f"trainer.lr_ratios must map parameter-name prefixes to numbers > 0, got {ratios!r}")
+
+
+def parameter_groups(model: torch.nn.Module, ratios: Any) -> list[dict[str, Any]]:
+    """The optimiser's parameter groups for ``trainer.lr_ratios`` ({name prefix: ratio}): each parameter
+    in the group of the longest prefix its name starts with (``lr_ratio`` that ratio), the rest at 1.
+    Raises ValueError naming a prefix that matches no parameter."""
+    ratios = {str(k): float(v) for k, v in dict(ratios or {}).items()}
+    groups: dict[str, list[torch.nn.Parameter]] = {k: [] for k in ["", *ratios]}
+    for name, p in model.named_parameters():
+        groups[max((k for k in ratios if name.startswith(k)), key=len, default="")].append(p)
+    unused = [k for k in ratios if not groups[k]]
+    if unused:
+        raise ValueError(f"trainer.lr_ratios: no parameter of the {getattr(model, 'kind', 'model')} starts with "
+                         f"{unused}; its parameters start with {sorted({n.split('.')[0] for n, _ in model.named_parameters()})}")
+    return [{"params": ps, "lr_ratio": ratios.get(k, 1.0)} for k, ps in groups.items() if ps]
 
 
 def _checkpoint_to_resume(cfg: DictConfig, ckpt_dir: Path) -> Path | None:
@@ -186,13 +208,15 @@ def build_model(cfg: DictConfig, geometry: LiftGeometry) -> LiftModel:
 
 def _init_weights(state: dict[str, Any], model: LiftModel, path: Path) -> None:
     """``trainer.init_from``: the checkpoint's weights into ``model``. A checkpoint of another
-    kind (a DANN for ``model=unrolled``) fills the parts it has; every one of its tensors must
-    exist in the model with the same shape."""
-    if state["model_config"].get("name", "dann") == model.config().get("name", "dann"):
+    kind (a DANN for ``model=unrolled``) or with other options (fewer stages, no TV stages) fills
+    the parts it has; every one of its tensors must exist in the model with the same shape."""
+    try:
         _check_compatible(state, model, path)
+    except CheckpointError:
+        _check_compatible(state, model, path, same_model=False)     # the camera must still match
+    else:
         model.load_state_dict(state["model"])
         return
-    _check_compatible(state, model, path, same_model=False)
     ours = model.state_dict()
     bad = [k for k, v in state["model"].items() if k not in ours or ours[k].shape != v.shape]
     if bad:
@@ -205,8 +229,10 @@ def _init_weights(state: dict[str, Any], model: LiftModel, path: Path) -> None:
 
 def _check_compatible(state: dict[str, Any], model: LiftModel, path: Path, same_model: bool = True) -> None:
     theirs, ours = dict(state["model_config"]), model.config()
-    if theirs.get("name", "dann") == "dann":
-        theirs["unet"] = unet_config(theirs.get("unet"))      # options added later take their defaults
+    if theirs.get("name", "dann") in ("dann", "unrolled"):   # options added later take their defaults
+        theirs["unet"] = unet_config(theirs.get("unet"))
+    if theirs.get("name") == "unrolled":
+        theirs["unrolled"] = unrolled_config(theirs.get("unrolled"))
     fp = LiftGeometry.from_dict(theirs["geometry"]).fingerprint()
     if fp != model.geometry.fingerprint():
         raise CheckpointError(f"checkpoint {path} was trained for geometry {theirs['geometry'].get('name')} ({fp}); "
@@ -316,7 +342,7 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
                          "trainer.initialiser_fraction=0")
     if cfg.get("evaluate") is not None:
         return _evaluate_checkpoint(cfg, ctx, geometry, model, Path(str(cfg.evaluate)))
-    optimizer = instantiate(cfg.optim.optimizer)(model.parameters())
+    optimizer = instantiate(cfg.optim.optimizer)(parameter_groups(model, cfg.trainer.get("lr_ratios")))
     progress, history = Progress(), []
 
     resume_from = _checkpoint_to_resume(cfg, ckpt_dir)
@@ -404,7 +430,7 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
             y, x = y.to(ctx.device, non_blocking=True), x.to(ctx.device, non_blocking=True)
             lr = phase_learning_rate(cfg, progress.global_step, total_steps)
             for group in optimizer.param_groups:
-                group["lr"] = lr
+                group["lr"] = lr * group.get("lr_ratio", 1.0)
             if measurement_only:        # transforms and noise draws: a function of seed and step (resume)
                 mo_loss.generator.manual_seed(int(cfg.seed) * 1_000_003 + progress.global_step)
             with model.initialiser_only() if progress.global_step < warm else nullcontext():
