@@ -98,7 +98,7 @@ def test_a_tv_stage_is_a_weighted_tv_gradient_step():
     a spatial map weighs the TV gradient pixel by pixel, and lambda >= 0 always."""
     m = Unrolled(G32, UNET, stages=0, width=8, fold=2, tv_stages=1).double().eval()
     stage = m.tv_stages[0]
-    assert {k: round(float(v.detach()), 6) for k, v in stage.scalars().items()} == TV_STAGE_INIT   # the softplus round trip
+    assert {k: round(float(v.detach()), 6) for k, v in stage.scalars().items()} == TV_STAGE_INIT   # softplus round trip
     with torch.no_grad():
         for c in stage.weight:
             if isinstance(c, torch.nn.Conv2d):

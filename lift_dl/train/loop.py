@@ -184,8 +184,9 @@ def parameter_groups(model: torch.nn.Module, ratios: Any) -> list[dict[str, Any]
         groups[max((k for k in ratios if name.startswith(k)), key=len, default="")].append(p)
     unused = [k for k in ratios if not groups[k]]
     if unused:
+        tops = sorted({n.split(".")[0] for n, _ in model.named_parameters()})
         raise ValueError(f"trainer.lr_ratios: no parameter of the {getattr(model, 'kind', 'model')} starts with "
-                         f"{unused}; its parameters start with {sorted({n.split('.')[0] for n, _ in model.named_parameters()})}")
+                         f"{unused}; its parameters start with {tops}")
     return [{"params": ps, "lr_ratio": ratios.get(k, 1.0)} for k, ps in groups.items() if ps]
 
 
