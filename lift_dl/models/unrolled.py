@@ -47,9 +47,11 @@ UNROLLED_OPTIONS = {"stages": 3, "width": 32, "layers": 3, "fold": 4, "tv": 0, "
                     "tv_stages": 0}   # as configs/model/unrolled.yaml
 #: smoothing of the stages' TV input (``tv=1``), in the model's normalised units (x / mean |c A^T y|)
 TV_EPS = 0.05
-#: a TV stage's step a, weight level and eps at initialisation (normalised units; |c A^T A| is about 1 for
-#: lift7_limited at 128 x 128): a tenth of a gradient step, so a new stage starts near the identity
-TV_STAGE_INIT = {"step": 0.1, "level": 0.03, "eps": TV_EPS}
+#: a TV stage's step a, weight level and eps at initialisation, in normalised units (|c A^T A| is 1.03 for
+#: lift7_limited at 128 x 128, so a = 1 is a full gradient step; three such steps at a constant weight 0.03 move
+#: the s11 recipe model by +0.04 to +0.16 dB on four generalisation sets: a mild start that the weight map can
+#: then shape; a = 0.1 barely moved in 1000 fine-tuning steps)
+TV_STAGE_INIT = {"step": 1.0, "level": 0.03, "eps": TV_EPS}
 
 
 def unrolled_config(options: Mapping[str, Any] | None) -> dict[str, int]:
