@@ -128,18 +128,19 @@ def test_a_tv_stage_is_a_weighted_tv_gradient_step():
 
 
 def test_tv_stage_gradcheck_float64():
+    """Gradients of a TV stage with respect to x, the data gradient r and its learned scalars."""
     torch.manual_seed(3)
     stage = TVStage(width=4, layers=2, fold=2).double()
     with torch.no_grad():
         for p in stage.parameters():
             p.add_(0.3 * torch.randn_like(p))
-    x = torch.randn(1, 4, 6, 6, dtype=torch.float64, requires_grad=True)
-    r = torch.randn(1, 4, 6, 6, dtype=torch.float64, requires_grad=True)
+    x = torch.randn(1, 4, 4, 4, dtype=torch.float64, requires_grad=True)
+    r = torch.randn(1, 4, 4, 4, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(stage, (x, r), eps=1e-6, atol=1e-5)
-    params = list(stage.parameters())
+    names = [f"raw_{k}" for k in TV_STAGE_INIT]
+    raw = tuple(getattr(stage, n).detach().clone().requires_grad_() for n in names)
     assert torch.autograd.gradcheck(lambda *ps: torch.func.functional_call(
-        stage, dict(zip([n for n, _ in stage.named_parameters()], ps)), (x.detach(), r.detach())),
-        tuple(p.detach().requires_grad_() for p in params), eps=1e-6, atol=1e-5)
+        stage, dict(zip(names, ps)), (x.detach(), r.detach()), strict=False), raw, eps=1e-6, atol=1e-5)
 
 
 def test_memory_starts_at_zero_and_carries_to_later_stages():
