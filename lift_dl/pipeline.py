@@ -11,22 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-
-
-def compose_train_config(overrides: list[str]):
-    """The training config as ``python train.py OVERRIDES`` would compose it."""
-    from hydra import compose, initialize_config_dir
-
-    if not (CONFIGS / "train.yaml").is_file():
-        raise ValueError(f"the Hydra configs are not at {CONFIGS}; run from a LIFT-DL source checkout")
-    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
-        return compose(config_name="train", overrides=overrides)
-
-
 def quick_pipeline(out: Path, overrides: tuple[str, ...] = ()) -> dict:
     """Train (resuming a finished or interrupted run in ``out/train``), export, reconstruct
     the test split as one streamed datacube through onnxruntime, write the report."""
+    from .configs import compose_config
     from .export import export_checkpoint
     from .infer import make_reconstructor
     from .io import CubeWriter
@@ -42,7 +30,7 @@ def quick_pipeline(out: Path, overrides: tuple[str, ...] = ()) -> dict:
         print(f"   {metrics_path} exists: training already done (delete {run_dir} to retrain)")
         metrics = json.loads(metrics_path.read_text())
     else:
-        cfg = compose_train_config(["experiment=quick", f"run_dir={run_dir}",
+        cfg = compose_config("train", ["experiment=quick", f"run_dir={run_dir}",
                                     "resume=auto" if (run_dir / "checkpoints" / "last.ckpt").is_file()
                                     else "resume=null", *overrides])
         metrics = train(cfg)

@@ -297,6 +297,37 @@ def test_fresh_run_refuses_to_overwrite_and_foreign_resume_fails(finished_run, s
                      "model.unet.base_width=8"))
 
 
+def test_resume_accepts_a_key_added_since_at_its_default_only(finished_run, shared_data, tmp_path, caplog):
+    """A run saved before a config key existed (trainer.channels_last) resumes where the run holds
+    the key's default, saying so; the key set otherwise, or a changed value, is refused naming both."""
+    import shutil
+    from lift_dl.train.record import check_same_config, default_values
+    run_dir = tmp_path / "old"
+    shutil.copytree(finished_run[0], run_dir)
+    last = run_dir / "checkpoints" / "last.ckpt"
+    state = load_checkpoint(last)
+    del state["config"]["trainer"]["channels_last"]
+    save_checkpoint(last, {k: v for k, v in state.items() if k not in ("format", "version")})
+    args = (f"data.dir={shared_data}", "resume=auto")
+    with caplog.at_level(logging.INFO, logger="lift_dl.train.record"):
+        again = run(make_cfg(run_dir, *args))        # complete: its metrics, after the config check
+    assert again["dann"]["psnr"] == finished_run[1]["dann"]["psnr"]
+    assert "before the config had trainer.channels_last: accepted, as this run holds the default " \
+           "(trainer.channels_last=False)" in caplog.text
+    with pytest.raises(ValueError, match=r"trainer.channels_last unset \(the saved config predates it; its "
+                                         r"default False\) -> True"):
+        run(make_cfg(run_dir, *args, "trainer.channels_last=true"))
+    with pytest.raises(ValueError, match=r"trainer.mc_weight 0.0 -> 0.5"):
+        run(make_cfg(run_dir, *args, "trainer.mc_weight=0.5"))
+    old = OmegaConf.to_container(make_cfg(run_dir), resolve=True)
+    old["trainer"]["brand_new"] = 1          # a key the configs no longer have: a difference
+    with pytest.raises(ValueError, match=r"trainer.brand_new 1 -> '<unset>'"):
+        check_same_config(old, make_cfg(run_dir), run_dir)
+    with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):   # Hydra already initialised
+        assert default_values(["trainer.channels_last", "model.unet.depth", "no.such"]) == \
+            {"trainer.channels_last": False, "model.unet.depth": 3}
+
+
 def test_dataset_of_another_camera_is_refused(tmp_path, shared_data, finished_run):
     with pytest.raises(ValueError, match="was made for camera 'lift7_limited'"):
         run(make_cfg(tmp_path, f"data.dir={shared_data}", "camera=lift7_full"))

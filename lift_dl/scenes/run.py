@@ -13,7 +13,7 @@ import json
 import time
 from pathlib import Path
 
-from ..pipeline import CONFIGS
+from ..configs import CONFIGS, compose_config
 from . import stages as st
 
 SCENE_DIR = CONFIGS / "scene"
@@ -37,7 +37,6 @@ def _scene_override(overrides: list[str]) -> str:
 
 def compose(overrides: list[str]) -> dict:
     """The run config for ``lift run OVERRIDES`` as a plain dict (``+stages.X=`` may add or replace)."""
-    from hydra import compose as hydra_compose, initialize_config_dir
     from omegaconf import OmegaConf
     from omegaconf.errors import MissingMandatoryValue
     scene = _scene_override(overrides)
@@ -45,8 +44,7 @@ def compose(overrides: list[str]) -> dict:
         raise ValueError(f"unknown scene {scene!r}; known: {', '.join(scene_names())}")
     # a stage switch may add or replace (check_scene names the stages a scene cannot run)
     overrides = ["++" + o.lstrip("+") if o.lstrip("+").startswith("stages.") else o for o in overrides]
-    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
-        cfg = hydra_compose(config_name="run", overrides=overrides)
+    cfg = compose_config("run", overrides)
     for key in ("input", "output"):
         try:
             getattr(cfg, key)

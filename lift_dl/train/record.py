@@ -9,12 +9,16 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
 from ..files import atomic_write_text
+
+log = logging.getLogger(__name__)
+_NONE = object()
 
 #: Keys that change where, how fast or how verbosely a run goes, not what it computes.
 #: ``trainer.max_epochs`` may grow on resume (a longer schedule continues the run).
@@ -48,22 +52,71 @@ def config_hash(config: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def config_diff(old: dict, new: dict) -> list[str]:
-    """``["noise.photons 4 -> 64", ...]``: result-changing keys that differ."""
-    a, b = _result_keys(old), _result_keys(new)
-    return [f"{k} {a.get(k, '<unset>')!r} -> {b.get(k, '<unset>')!r}" for k in sorted(set(a) | set(b))
-            if a.get(k, "<unset>") != b.get(k, "<unset>")]
+def config_diff(old: dict, new: dict, defaults: dict | None = None) -> list[str]:
+    """``["noise.photons 4 -> 64", ...]``: result-changing keys that differ. A key ``old`` lacks
+    (it predates the key) is no difference where ``new`` holds its default (``defaults``, the flat
+    ``{key: value}`` of :func:`default_values`)."""
+    a, b, defaults = _result_keys(old), _result_keys(new), defaults or {}
+
+    def was(k: str) -> str:
+        if k in a:
+            return repr(a[k])
+        return f"unset (the saved config predates it; its default {defaults[k]!r})" if k in defaults \
+            else "unset (the saved config predates it; it has no default)"
+
+    def differs(k: str) -> bool:
+        if k in a and k in b:
+            return a[k] != b[k]
+        return k in a or k not in defaults or defaults[k] != b[k]
+    return [f"{k} {was(k)} -> {b[k]!r}" if k in b else f"{k} {a[k]!r} -> '<unset>'"
+            for k in sorted(set(a) | set(b)) if differs(k)]
+
+
+def group_choices() -> dict[str, str]:
+    """The config groups the running Hydra app chose (``{"model": "lpd", ...}``), its experiment
+    and Hydra's own groups left out; empty outside Hydra."""
+    from hydra.core.hydra_config import HydraConfig
+    if not HydraConfig.initialized():
+        return {}
+    return {g: c for g, c in HydraConfig.get().runtime.choices.items()
+            if c is not None and g != "experiment" and not g.startswith("hydra")}
+
+
+def default_values(keys: list[str]) -> dict[str, Any]:
+    """``{key: value}`` of the flat ``keys`` in the ``train`` config of the configs' defaults:
+    the run's config groups (:func:`group_choices`), no experiment and no overrides (a key
+    without a default is left out)."""
+    from omegaconf.errors import OmegaConfBaseException
+    from ..configs import compose_config
+    defaults = compose_config("train", [f"{g}={c}" for g, c in group_choices().items()])
+    out = {}
+    for k in keys:
+        try:
+            value = OmegaConf.select(defaults, k, default=_NONE)
+        except (OmegaConfBaseException, ValueError):     # an interpolation that resolves in a running app only
+            continue
+        if value is not _NONE:
+            out[k] = OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+    return out
 
 
 def check_same_config(old: dict | None, cfg: DictConfig, run_dir: Path) -> None:
-    """Refuse to continue or reuse the run in ``run_dir`` (made with ``old``) under another config."""
+    """Refuse to continue or reuse the run in ``run_dir`` (made with ``old``) under another config.
+    A key ``old`` lacks (added to the configs after the run started) is accepted, with a log
+    line, where this config holds the key's default (:func:`default_values`)."""
     if old is None:
         return
-    diff = config_diff(old, OmegaConf.to_container(cfg, resolve=True))
+    new = OmegaConf.to_container(cfg, resolve=True)
+    added = sorted(set(_result_keys(new)) - set(_result_keys(old)))
+    defaults = default_values(added) if added else {}
+    diff = config_diff(old, new, defaults)
     if diff:
         shown = "; ".join(diff[:6]) + (f"; and {len(diff) - 6} more" if len(diff) > 6 else "")
         raise ValueError(f"{run_dir} holds a run made with another config ({shown}); give the run its own "
                          "folder (hydra.run.dir / hydra.sweep.dir) or repeat the run's own values")
+    if added:
+        log.info("%s was made before the config had %s: accepted, as this run holds the default%s (%s)", run_dir,
+                 ", ".join(added), "s" if len(added) > 1 else "", ", ".join(f"{k}={defaults[k]!r}" for k in added))
 
 
 def save_hydra_record(cfg: DictConfig, run_dir: Path) -> None:
