@@ -297,6 +297,27 @@ def test_fresh_run_refuses_to_overwrite_and_foreign_resume_fails(finished_run, s
                      "model.unet.base_width=8"))
 
 
+def test_metrics_csv_goes_through_the_one_csv_writer(tmp_path, monkeypatch):
+    """metrics.csv: files.atomic_write_csv, the header CSV_FIELDS and one row per epoch as given;
+    a row with a key outside the columns is an error, not a silently dropped figure."""
+    import csv
+    import lift_dl.train.loop as loop
+    calls, real = [], loop.atomic_write_csv
+    monkeypatch.setattr(loop, "atomic_write_csv", lambda path, *a, **k: calls.append(path) or real(path, *a, **k))
+    writers = loop._Writers(tmp_path, 0, enabled=False)
+    history = [{"epoch": e, "global_step": 6 * e, "train_loss": 0.5 / e, "val_loss": 0.25 / e, "val_psnr": 20.0 + e,
+                "val_ssim": 0.7, "lr": 1e-3, "epoch_s": 1.5, "images_per_s": 32.0} for e in (1, 2)]
+    writers.epoch(history)
+    assert calls == [tmp_path / "metrics.csv"]
+    with open(tmp_path / "metrics.csv", newline="") as f:
+        reader = csv.DictReader(f)
+        assert tuple(reader.fieldnames) == loop.CSV_FIELDS
+        assert list(reader) == [{k: str(v) for k, v in row.items()} for row in history]
+    with pytest.raises(ValueError, match="extra"):
+        writers.epoch([{**history[0], "extra": 1}])
+    assert len((tmp_path / "metrics.csv").read_text().splitlines()) == 3     # the earlier file kept
+
+
 def test_resume_accepts_a_key_added_since_at_its_default_only(finished_run, shared_data, tmp_path, caplog):
     """A run saved before a config key existed (trainer.channels_last) resumes where the run holds
     the key's default, saying so; the key set otherwise, or a changed value, is refused naming both."""

@@ -26,8 +26,6 @@ up to float rounding, a faster step on a CPU; checkpoints, evaluation and export
 """
 from __future__ import annotations
 
-import csv
-import io
 import json
 import logging
 import math
@@ -49,6 +47,7 @@ from ..progress import tqdm
 
 from ..cores import busy_cores_warning
 from ..errors import ExpectedError
+from ..files import atomic_write_csv, atomic_write_text
 from ..geometry import LiftGeometry
 from ..data import LiftDataset, read_info
 from ..data.noise import NoiseModel
@@ -57,7 +56,7 @@ from ..models import LiftModel, model_from_config
 from ..models.dann import unet_config
 from ..operator import LiftOperator
 from . import distributed as D
-from .checkpoints import (CheckpointError, atomic_write, capture_rng, load_checkpoint, load_model,
+from .checkpoints import (CheckpointError, capture_rng, load_checkpoint, load_model,
                           model_from_checkpoint, restore_rng, save_checkpoint)
 from .data import build_splits, file_source
 from .losses import LOSSES, MeasurementOnlyLoss, SupervisedLoss, check_supervised_options, ema_update, make_teacher
@@ -239,11 +238,7 @@ class _Writers:
             self.tb.add_scalar(tag, value, step)
 
     def epoch(self, history: list[dict[str, Any]]) -> None:
-        buf = io.StringIO()
-        writer = csv.DictWriter(buf, fieldnames=CSV_FIELDS)
-        writer.writeheader()
-        writer.writerows(history)
-        atomic_write(self.csv_path, lambda f: f.write(buf.getvalue().encode()))
+        atomic_write_csv(self.csv_path, history, CSV_FIELDS)
         row = history[-1]
         for key in ("train_loss", "val_loss", "val_psnr", "val_ssim", "lr"):
             self.scalar(f"epoch/{key}", row[key], row["global_step"])
@@ -461,7 +456,7 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
     metrics["train"] = {"epochs": progress.epoch, "steps": progress.global_step, "train_s": round(progress.train_s, 2),
                         "best_val_psnr": progress.best_psnr if math.isfinite(progress.best_psnr) else None, "world_size": ctx.world_size,
                         "device": str(ctx.device)}
-    atomic_write(metrics_path, lambda f: f.write(json.dumps(metrics, indent=2).encode()))
+    atomic_write_text(metrics_path, json.dumps(metrics, indent=2))
     log.info("test split (%d frames), %s:%s", splits.test[0].shape[0], metrics_path, summary(metrics))
     return metrics
 
@@ -480,7 +475,7 @@ def _evaluate_checkpoint(cfg: DictConfig, ctx: D.DistContext, geometry: LiftGeom
     trained = model_from_checkpoint(state, path, map_location=ctx.device)
     metrics = {**final_evaluation(cfg, geometry, trained, splits, ctx.device), "evaluated": str(path),
                "config_hash": config_hash(OmegaConf.to_container(cfg, resolve=True))}
-    atomic_write(run_dir / "metrics.json", lambda f: f.write(json.dumps(metrics, indent=2).encode()))
+    atomic_write_text(run_dir / "metrics.json", json.dumps(metrics, indent=2))
     log.info("%s on the test split (%d frames), %s:%s", path, splits.test[0].shape[0], run_dir / "metrics.json",
              summary(metrics))
     return metrics
