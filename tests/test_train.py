@@ -281,9 +281,33 @@ def test_evaluate_reads_the_checkpoint_once_and_scores_its_weights(finished_run,
     best = run_dir / "checkpoints" / "best.ckpt"
     reads, load = [], torch.load
     monkeypatch.setattr(torch, "load", lambda f, *a, **k: reads.append(Path(f)) or load(f, *a, **k))
+    import lift_dl.train.data as train_data
+    import lift_dl.train.loop as loop
+    infos = []
+    for module in (train_data, loop):       # every reader of the files' info in a run
+        if hasattr(module, "read_info"):
+            real = module.read_info
+            monkeypatch.setattr(module, "read_info", lambda p, real=real: infos.append(Path(p).name) or real(p))
     again = run(make_cfg(tmp_path, f"data.dir={shared_data}", f"evaluate={best}", "eval.baselines=false",
                          "eval.bar_widths=[]"))
     assert reads == [best] and again["dann"]["psnr"] == metrics["dann"]["psnr"]   # its weights, read once
+    assert sorted(infos) == ["test.h5", "train.h5", "val.h5"] and again["test_split"] == metrics["test_split"]
+
+
+def test_test_families_of_a_file_whose_source_cannot_be_rebuilt_are_the_runs(finished_run, shared_data, tmp_path):
+    """A test file recording a source this LIFT-DL cannot build (an option it does not know), read
+    with data.allow_other_source: its frames' families come from the run's own source."""
+    import shutil
+    import h5py
+    data = tmp_path / "data"
+    shutil.copytree(shared_data, data)
+    with h5py.File(data / "test.h5", "a") as f:
+        source = json.loads(f.attrs["source"])
+        f.attrs["source"] = json.dumps({**source, "no_such_option": 1})
+    run_dir, metrics = finished_run
+    again = run(make_cfg(tmp_path / "run", f"data.dir={data}", f"evaluate={run_dir / 'checkpoints' / 'best.ckpt'}",
+                         "data.allow_other_source=true", "eval.baselines=false", "eval.bar_widths=[]"))
+    assert again["test_split"] == metrics["test_split"]
 
 
 def test_fresh_run_refuses_to_overwrite_and_foreign_resume_fails(finished_run, shared_data):

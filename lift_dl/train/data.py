@@ -29,13 +29,15 @@ log = logging.getLogger(__name__)
 class Splits:
     """The training Dataset and the validation and test splits in memory as (y, x) pairs;
     x is None for measurements without ground truth (``photons_per_unit``: their absolute
-    scale when they have one, see :class:`lift_dl.data.measured.Measurements`)."""
+    scale when they have one, see :class:`lift_dl.data.measured.Measurements`); ``test_info``: the
+    test file's :func:`read_info` (None for measurements)."""
 
     train: Dataset
     val: tuple[torch.Tensor, torch.Tensor | None]
     test: tuple[torch.Tensor, torch.Tensor | None]
     dir: Path
     photons_per_unit: float | None = None
+    test_info: dict[str, Any] | None = None
 
     @property
     def ground_truth(self) -> bool:
@@ -68,7 +70,7 @@ def data_seed(cfg: DictConfig) -> int:
     return int(cfg.seed if seed is None else seed)
 
 
-def _source(name: str, options: dict, image_size: int, split: str | None) -> ImageSource:
+def split_source(name: str, options: dict, image_size: int, split: str | None) -> ImageSource:
     """Source ``name`` with ``options`` as a file of ``split`` draws it."""
     source = make_source(name, image_size, **options)
     return source.for_split(split) if split in SPLITS else source
@@ -86,7 +88,7 @@ def file_source(info: dict) -> ImageSource:
     recorded = info.get("source")
     if not isinstance(recorded, dict) or "name" not in recorded:
         raise ValueError("the file records no image source")
-    return _source(recorded["name"], {k: v for k, v in recorded.items() if k != "name"},
+    return split_source(recorded["name"], {k: v for k, v in recorded.items() if k != "name"},
                    info["geometry"].image_size, info.get("split"))
 
 
@@ -111,7 +113,7 @@ def source_differences(path: Path, info: dict, cfg: DictConfig) -> list[str]:
     if unrecorded:
         log.info("%s does not record %s (made before those options): taken as their defaults", path,
                  ", ".join(sorted(unrecorded)))
-    ours = _described(_source(name, ours, info["geometry"].image_size, info.get("split")))
+    ours = _described(split_source(name, ours, info["geometry"].image_size, info.get("split")))
     theirs = {**unrecorded, **theirs}
 
     def said(d: dict, k: str) -> str:
@@ -196,8 +198,9 @@ def build_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path, ctx: Di
                          "deconvolve": bool(data.get("deconvolve", False)),
                          **{f"n_{s}": counts[s] for s in missing}})
     barrier(ctx)
+    infos = {}
     for s in splits:
-        info = read_info(folder / f"{s}.h5")
+        info = infos[s] = read_info(folder / f"{s}.h5")
         have = info["n_samples"]
         if have != counts[s]:
             raise ValueError(f"{folder / f'{s}.h5'} holds {have} samples but data.n_{s}={counts[s]}; pass "
@@ -213,4 +216,5 @@ def build_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path, ctx: Di
     else:
         train = LiftDataset(folder / "train.h5", geometry=geometry)
         train.check_finite(progress=ctx.is_main and bool(cfg.trainer.progress))  # every rank: none waits
-    return Splits(train, _load_all(folder / "val.h5", geometry), _load_all(folder / "test.h5", geometry), folder)
+    return Splits(train, _load_all(folder / "val.h5", geometry), _load_all(folder / "test.h5", geometry), folder,
+                  test_info=infos["test"])

@@ -49,16 +49,15 @@ from ..cores import busy_cores_warning
 from ..errors import ExpectedError
 from ..files import atomic_write_csv, atomic_write_text
 from ..geometry import LiftGeometry
-from ..data import LiftDataset, read_info
+from ..data import LiftDataset
 from ..data.noise import NoiseModel
-from ..data.sources import make_source
 from ..models import LiftModel, model_from_config
 from ..models.dann import unet_config
 from ..operator import LiftOperator
 from . import distributed as D
 from .checkpoints import (CheckpointError, capture_rng, load_checkpoint, load_model,
                           model_from_checkpoint, restore_rng, save_checkpoint)
-from .data import build_splits, file_source
+from .data import build_splits, file_source, split_source
 from .losses import LOSSES, MeasurementOnlyLoss, SupervisedLoss, check_supervised_options, ema_update, make_teacher
 from .record import check_same_config, config_hash, save_hydra_record
 from ..recon import fbp, fista
@@ -496,7 +495,7 @@ def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, model: LiftModel, 
                 "image_size": geometry.image_size, "n_test": int(y_test.shape[0])}
     wedge = missing_wedge(geometry)
     op = LiftOperator(geometry)
-    groups = _test_groups(cfg, splits.dir / "test.h5", geometry)
+    groups = _test_groups(cfg, splits, geometry)
     out: dict[str, Any] = {model.kind: evaluate_model(model, y_test, x_test, int(ev.batch_size), device, show,
                                                       wedge, groups)}
     if ev.baselines:
@@ -523,18 +522,20 @@ def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, model: LiftModel, 
     return out
 
 
-def _test_groups(cfg: DictConfig, path: Path, geometry: LiftGeometry) -> list[str] | None:
+def _test_groups(cfg: DictConfig, splits, geometry: LiftGeometry) -> list[str] | None:
     """The family of every test frame (:func:`split_groups`), from the file's labels and the
-    source the file records (read with ``data.allow_other_source``, it may not be the run's; the
-    run's where the record cannot be built); None for a captured source (its labels name no family)."""
+    source the file records (``splits.test_info``; read with ``data.allow_other_source``, it may
+    not be the run's; the run's where the record cannot be built); None for a captured source
+    (its labels name no family)."""
     if cfg.source.name == "captured":
         return None
+    info = splits.test_info
     try:
-        source = file_source(read_info(path))
+        source = file_source(info)
     except (ValueError, TypeError, OSError):
         opts = OmegaConf.to_container(cfg.source, resolve=True)
-        source = make_source(opts.pop("name"), geometry.image_size, **opts)
-    ds = LiftDataset(path, geometry=geometry, with_labels=True)
+        source = split_source(opts.pop("name"), opts, geometry.image_size, info.get("split"))
+    ds = LiftDataset(splits.dir / "test.h5", geometry=geometry, with_labels=True)
     try:
         labels = ds.batch(range(len(ds)))[2]
     finally:
