@@ -421,6 +421,17 @@ def test_error_runtime_checks_before_work_and_warns_on_folded_timings(tiny_run, 
     assert monotonicity_warnings(rows[:2]) == []
 
 
+def test_error_runtime_report_records_its_files_source_and_noise(tiny_run, tmp_path, capsys):
+    data = tiny_run[0] / "data" / "test.h5"
+    assert lift(["report", "error-runtime", "--checkpoint", str(tiny_run[0] / "checkpoints" / "best.ckpt"),
+                 "--data", str(data), "--output", str(tmp_path), "--frames", "2", "--repeat", "1"]) == 0
+    md = (tmp_path / "error_runtime.md").read_text()
+    info = json.loads(h5py.File(data, "r").attrs["noise"])
+    assert f"Test frames: the first 2 of {data}: source {{\"name\": \"mix\"" in md
+    assert f"noise {json.dumps(info, separators=(', ', ': '))}, seed 0, split \"test\"." in md
+    assert '"photons": 100' in md
+
+
 def test_docstrings_say_what_the_api_does():
     import lift_dl
     from lift_dl.models import DANN

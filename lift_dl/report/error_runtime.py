@@ -2,8 +2,8 @@
 (eager torch and onnxruntime) on the same test frames.
 
 Writes ``error_runtime.csv`` (method, iterations, psnr, ssim, ms_per_frame),
-``error_runtime.md`` and ``error_runtime.png`` (PSNR and SSIM against ms per frame,
-log axis). This is the check of the exported model against the FISTA baselines.
+``error_runtime.md`` (with the test file's image source, noise and seed) and
+``error_runtime.png`` (PSNR and SSIM against ms per frame, log axis). This is the check of the exported model against the FISTA baselines.
 
 Timings hold on a shared machine: every method runs at one thread count (``threads``,
 torch and onnxruntime alike), each is warmed up on its own first, each time is the best
@@ -102,8 +102,17 @@ def _error_runtime(model, measurements, images, onnx_path, fista_weight, iterati
     return rows
 
 
-def write_report(rows: list[dict], output: Path, title: str) -> dict[str, Path]:
-    """CSV + markdown + PNG plot of ``rows`` into ``output``."""
+def data_note(path, info: dict, frames: int) -> str:
+    """What the test frames are: the first ``frames`` of dataset ``path`` and the image source,
+    noise, seed and split its ``info`` (:func:`~lift_dl.data.read_info`) records."""
+    said = {k: json.dumps(info.get(k), separators=(", ", ": ")) if k in info else "not recorded"
+            for k in ("source", "noise", "seed", "split")}
+    return (f"Test frames: the first {frames} of {path}: source {said['source']}, noise {said['noise']}, "
+            f"seed {said['seed']}, split {said['split']}.")
+
+
+def write_report(rows: list[dict], output: Path, title: str, notes: tuple[str, ...] = ()) -> dict[str, Path]:
+    """CSV + markdown + PNG plot of ``rows`` into ``output``; ``notes``: lines under the markdown's title."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -112,7 +121,7 @@ def write_report(rows: list[dict], output: Path, title: str) -> dict[str, Path]:
     paths = {"csv": output / "error_runtime.csv", "md": output / "error_runtime.md",
              "png": output / "error_runtime.png"}
     atomic_write_csv(paths["csv"], rows, FIELDS)
-    md = [f"# {title}", "", "| method | iterations | PSNR (dB) | SSIM | ms per frame |", "|---|---|---|---|---|"]
+    md = [f"# {title}", "", *(line for note in notes for line in (note, "")), "| method | iterations | PSNR (dB) | SSIM | ms per frame |", "|---|---|---|---|---|"]
     md += [f"| {r['method']} | {r['iterations']} | {r['psnr']:.2f} | {r['ssim']:.3f} | {r['ms_per_frame']:.3f} |"
            for r in rows]
     md += [""] + [f"Warning: {line}" for line in monotonicity_warnings(rows)]
@@ -174,5 +183,6 @@ def run(checkpoint: str, data: str, output: str, onnx: str | None = None, frames
     rows = error_runtime(model, measurements, images, onnx, weight, repeat=repeat, threads=threads)
     g = model.geometry
     write_report(rows, out, f"Error against run time: {g.name}, N={g.image_size}, {g.n_views} views, "
-                            f"{n} test frames, {threads} CPU thread(s) for every method, best of {repeat} runs")
+                            f"{n} test frames, {threads} CPU thread(s) for every method, best of {repeat} runs",
+                 (data_note(data, ds.info, n),))
     return rows
