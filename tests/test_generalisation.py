@@ -1,5 +1,6 @@
 """`lift report generalisation`: the test sets and the report files."""
 import csv
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -89,6 +90,23 @@ def test_one_set_and_the_report_share_one_home_for_their_defaults():
     for fn in (run, reconstruct_set):
         params = inspect.signature(fn).parameters
         assert {k: params[k].default for k in home} == home, fn.__name__
+
+
+def test_the_command_line_takes_the_reports_defaults_without_importing_torch():
+    """``lift report generalisation`` parses with the defaults of run() from their one home, and
+    building its parser imports no torch (lift report --help stays fast)."""
+    import inspect
+    import subprocess
+    import sys
+    code = ("import sys; from lift_dl.report.cli import build_parser; "
+            "a = build_parser().parse_args(['generalisation', '--model', 'm', '--output', 'o']); "
+            "print(a.frames, a.tune_frames, a.photons, a.fista_iter, ' '.join(a.sets), 'torch' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert done.returncode == 0, done.stderr
+    params = inspect.signature(run).parameters
+    expect = [params[k].default for k in ("frames", "tune_frames", "photons", "fista_iter")]
+    assert done.stdout.split() == [*map(str, expect), *params["sets"].default, "False"]
 
 
 def test_fista_tuning_steps_beyond_the_end_of_the_grid():

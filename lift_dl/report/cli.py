@@ -4,9 +4,10 @@ from __future__ import annotations
 import argparse
 
 from ..errors import one_line
+from . import generalisation_defaults as G
 
 
-def main(argv: list[str]) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lift report")
     sub = p.add_subparsers(dest="what", required=True)
     er = sub.add_parser("error-runtime", help="PSNR/SSIM against ms per frame: FBP, FISTA-TV, DANN torch/ONNX")
@@ -36,12 +37,16 @@ def main(argv: list[str]) -> int:
     ge = sub.add_parser("generalisation", help="learned models and tuned FISTA-TV on scenes no model trains on")
     ge.add_argument("--model", action="append", required=True, help="a training checkpoint (repeat for more)")
     ge.add_argument("--output", required=True, help="folder for generalisation.csv/.md/.png, generalisation_errors.png")
-    ge.add_argument("--frames", type=int, default=16, help="test frames per set")
-    ge.add_argument("--tune-frames", type=int, default=8, help="frames per set that tune FISTA-TV's weight")
-    ge.add_argument("--photons", type=float, default=100.0, help="photons per measurement pixel (0: noiseless)")
-    ge.add_argument("--fista-iter", type=int, default=300)
-    ge.add_argument("--sets", nargs="+", help="default: all (natural shepp_logan ellipses digits_small_dim "
-                    "garments_large_dim natural_full)")
+    ge.add_argument("--frames", type=int, default=G.FRAMES, help="test frames per set")
+    ge.add_argument("--tune-frames", type=int, default=G.TUNE_FRAMES, help="frames per set that tune FISTA-TV's weight")
+    ge.add_argument("--photons", type=float, default=G.PHOTONS, help="photons per measurement pixel (0: noiseless)")
+    ge.add_argument("--fista-iter", type=int, default=G.FISTA_ITER)
+    ge.add_argument("--sets", nargs="+", default=list(G.SETS), help=f"default: all ({' '.join(G.SETS)})")
+    return p
+
+
+def main(argv: list[str]) -> int:
+    p = build_parser()
     args = p.parse_args(argv)
     try:
         if args.what == "error-runtime":
@@ -62,9 +67,9 @@ def main(argv: list[str]) -> int:
             print(f"{len({r['capture'] for r in rows})} captures, {len(rows)} figures -> {args.output}/captures.csv, "
                   "captures.md and one PNG per capture")
         elif args.what == "generalisation":
-            from .generalisation import SETS, run as generalise
+            from .generalisation import run as generalise
             rows = generalise(args.model, args.output, args.frames, args.tune_frames, args.photons or None,
-                              fista_iter=args.fista_iter, sets=args.sets or SETS)
+                              fista_iter=args.fista_iter, sets=args.sets)
             for r in rows:
                 print(f"{r['set']:<20} {r['method']:<14} PSNR {r['psnr']:6.2f} dB  SSIM {r['ssim']:.3f}  "
                       f"{r['ms_per_frame']:9.3f} ms/frame")

@@ -42,13 +42,10 @@ from ..operator import LiftOperator
 from ..phantoms import random_ellipses, rasterize_ellipses, shepp_logan_ellipses
 from ..recon import fista
 from ..train.evaluation import missing_wedge, score, timed_batches, tune_fista, wedge_error
+from .generalisation_defaults import BATCH_SIZE, FISTA_ITER, FISTA_WEIGHTS, FRAMES, PHOTONS, SEED, SETS, TUNE_FRAMES
 
-SETS = ("natural", "shepp_logan", "ellipses", "digits_small_dim", "garments_large_dim", "natural_full")
 NATURAL = ("camera", "astronaut", "coins", "brick", "grass", "gravel", "moon", "clock", "coffee", "chelsea")
 FIELDS = ("set", "method", "psnr", "ssim", "ms_per_frame")
-#: The report's defaults, :func:`run`'s and :func:`reconstruct_set`'s: test and tuning frames per set,
-#: FISTA-TV's weight grid and iterations, the seed of the sets and their noise, frames per timed batch.
-FRAMES, TUNE_FRAMES, FISTA_WEIGHTS, FISTA_ITER, SEED, BATCH_SIZE = 16, 8, (0.001, 0.003, 0.01, 0.03), 300, 0, 16
 
 
 def _natural_disc(n: int, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -120,7 +117,7 @@ def _method_names(models: Sequence[torch.nn.Module], paths: Sequence[str]) -> li
 
 
 def run(models: Sequence[str], output: str | Path, frames: int = FRAMES, tune_frames: int = TUNE_FRAMES,
-        photons: float | None = 100.0, weights: Sequence[float] = FISTA_WEIGHTS, fista_iter: int = FISTA_ITER,
+        photons: float | None = PHOTONS, weights: Sequence[float] = FISTA_WEIGHTS, fista_iter: int = FISTA_ITER,
         sets: Sequence[str] = SETS, seed: int = SEED, batch_size: int = BATCH_SIZE,
         progress: bool = True) -> list[dict]:
     """Score every checkpoint in ``models`` and tuned FISTA-TV on each set; write the report."""
