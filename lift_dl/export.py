@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import warnings
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -166,7 +167,8 @@ class OnnxModel:
 
         p = Path(self.path)
         if not p.is_file():
-            raise ValueError(f"ONNX model {p} does not exist")
+            raise ValueError(f"ONNX model {p} is a folder; give the .onnx file" if p.is_dir()
+                             else f"ONNX model {p} does not exist")
         if isinstance(self.threads, bool) or int(self.threads) != self.threads or self.threads < 0:
             raise ValueError(f"onnxruntime threads must be an integer >= 0 (0: its default), got {self.threads!r}")
         self._wider: dict[int, OnnxModel] = {}
@@ -222,6 +224,10 @@ class OnnxModel:
 def _diagnose(p: Path) -> None:
     """Raise the reason an ONNX file does not open: truncated or corrupt, or external data missing."""
     import onnx
+    if zipfile.is_zipfile(p):
+        raise ValueError(f"{p} is a training checkpoint (torch.save), not an exported ONNX model: take it where a "
+                         f"checkpoint is taken (lift reconstruct --method torch), or export it: python "
+                         f"export/export_onnx.py checkpoint={p} output=MODEL.onnx")
     try:
         proto = onnx.load(str(p), load_external_data=False)
     except Exception as err:

@@ -190,7 +190,8 @@ def test_cli_reconstructs_a_capture(tmp_path):
 
 
 @pytest.mark.parametrize("argv, msg", [
-    (["--rows", "7:9"], "selects no rows"),
+    (["--rows", "7:9"], "--rows 7:9 reaches past the 5 rows available"),
+    (["--rows", "3:3"], "selects no rows"),
     (["--rows", "x"], "--rows must look like"),
     (["--shear", "far"], "--shear must be a number or 'auto'"),
     (["--no-calibration"], None),

@@ -72,3 +72,36 @@ def test_learned_backends_refuse_other_cameras_and_bad_frames(trained, tmp_path)
         lift(["reconstruct", "--input", str(trained["frames"]), "--output", str(tmp_path / "d.npy"),
               "--method", "onnx"])
     assert not (tmp_path / "c.npy").exists() and not (tmp_path / "d.npy").exists()
+
+
+def test_reconstruct_names_a_model_of_the_other_kind_and_refuses_stray_options(trained, tmp_path, capsys):
+    """A checkpoint given as the ONNX model (and back), a folder as the model or input, options that
+    would be ignored (--psf without --deconvolve, --key of a .npy), a folder as the montage, and
+    a file without frames: exit 2 with a message naming the fix, nothing written, no traceback."""
+    frames, out = str(trained["frames"]), tmp_path / "c.npy"
+    (tmp_path / "m.png").mkdir()
+    np.save(tmp_path / "psf.npy", np.ones((3, 3)))
+    np.save(tmp_path / "none.npy", np.zeros((0, 7, trained["g"].n_bins), np.float32))
+    for argv, msg in [
+        (["--method", "onnx", "--model", str(trained["ckpt"])], "is a training checkpoint (torch.save), not an "
+                                                                "exported ONNX model"),
+        (["--method", "torch", "--model", str(trained["onnx"])], "is an exported ONNX model, not a training "
+                                                                 "checkpoint"),
+        (["--method", "onnx", "--model", str(tmp_path)], "is a folder; give the .onnx file"),
+        (["--method", "torch", "--model", str(tmp_path)], "is a folder; give the checkpoint file in it"),
+        (["--method", "onnx", "--model", str(trained["onnx"]), "--psf", str(tmp_path / "psf.npy")],
+         "--psf is the PSF of --deconvolve"),
+        (["--method", "onnx", "--model", str(trained["onnx"]), "--key", "frames"], "--key names a dataset of an .h5"),
+        (["--method", "onnx", "--model", str(trained["onnx"]), "--montage", str(tmp_path / "m.png")],
+         "--montage " + str(tmp_path / "m.png") + " is a folder"),
+        (["--method", "onnx", "--model", str(trained["onnx"]), "--input", str(tmp_path)], "is a folder; give a "
+                                                                                          "frames file"),
+        (["--method", "onnx", "--model", str(trained["onnx"]), "--input", str(tmp_path / "none.npy")],
+         "holds no frames (shape (0, 7,"),
+    ]:
+        args = ["reconstruct", "--input", frames, "--output", str(out), "--quiet"]
+        with pytest.raises(SystemExit) as err:
+            lift(args + argv)           # a later --input replaces the first
+        text = capsys.readouterr().err
+        assert err.value.code == 2 and msg in text and "Traceback" not in text, (argv, text)
+        assert not out.exists()

@@ -66,8 +66,14 @@ def test_rows_errors_name_the_option_of_each_entry_point():
     assert flow.parse_rows("2:", 5) == slice(2, 5) and flow.parse_rows("3", 5) == slice(3, 4)
     with pytest.raises(ValueError, match=r"^--rows must look like a:b or k, got 'x'$"):
         flow.parse_rows("x", 5)
-    with pytest.raises(ValueError, match=r"^rows 9:12 selects no rows of the 5 available$"):
-        flow.parse_rows("9:12", 5, "rows")
+    with pytest.raises(ValueError, match=r"^rows 3:3 selects no rows of the 5 available$"):
+        flow.parse_rows("3:3", 5, "rows")
+    assert flow.parse_rows("-2:", 5) == slice(3, 5) and flow.parse_rows("0:5", 5) == slice(0, 5)
+    assert flow.parse_rows("4", 5) == slice(4, 5) and flow.parse_rows(":-1", 5) == slice(0, 4)
+    assert flow.parse_rows("-1", 5) == slice(4, 5)
+    for text in ("9:12", "2:6", "5", "-6:", "7:", "-6"):      # rows that do not exist: refused, not cut short
+        with pytest.raises(ValueError, match=rf"^rows {text} reaches past the 5 rows available \(rows 0:5 is all"):
+            flow.parse_rows(text, 5, "rows")
 
 
 def test_write_behind_keeps_order_bounds_the_queue_and_raises_write_errors():

@@ -180,7 +180,7 @@ def test_dry_run_prints_the_plan_and_runs_nothing(tmp_path, capsys, monkeypatch)
     (["scene=transient", f"input={DOF / 'HelicalFiber' / 'HelicalFiber.mat'}"], "carries no Calib_Res"),
     (["scene=transient", f"input={DOF / 'Calib_Res.mat'}"], "holds no streak image image_t"),
     (["scene=transient", "input=/nonexistent/x.mat"], "does not exist"),
-    (["scene=transient", "INPUT_DOF", "rows=2000:3000"], "selects no rows"),
+    (["scene=transient", "INPUT_DOF", "rows=2000:3000"], "rows 2000:3000 reaches past the 1016 rows"),
     (["scene=transient", "INPUT_DOF", "--fast"], "unknown option(s) --fast"),
     (["scene=nlos", f"input={LETTER_N}", f"calibration={DOF / 'Calib_Res.mat'}"], "drop calibration="),
     (["scene=nlos", f"input={LETTER_N}", "method=onnx"], "method=fista or fbp, not onnx"),

@@ -60,8 +60,16 @@ def check_args(args) -> None:
             float(args.shear)
         except ValueError:
             raise ValueError(f"--shear must be a number or 'auto', got {args.shear!r}") from None
+    if args.psf is not None and not args.deconvolve:
+        raise ValueError("--psf is the PSF of --deconvolve; pass --deconvolve too, or leave --psf out")
+    if args.psf is not None and Path(args.input).suffix.lower() == ".mat":
+        raise ValueError("--psf applies to frame files; a capture is deconvolved with its calibration's PSF")
     if args.montage is not None and Path(args.montage).suffix.lower() != ".png":
         raise ValueError(f"--montage must name a .png file, got {args.montage}")
+    if args.montage is not None and Path(args.montage).is_dir():
+        raise ValueError(f"--montage {args.montage} is a folder; name the .png file")
+    if args.key is not None and Path(args.input).suffix.lower() not in (".h5", ".hdf5"):
+        raise ValueError(f"--key names a dataset of an .h5 input; {args.input} is not one")
     out, inp = Path(args.output), Path(args.input)
     if out.is_dir():
         raise ValueError(f"--output {out} is a folder; name the cube file, e.g. {out / 'cube.h5'}")
@@ -167,6 +175,8 @@ def _file_frames(args, notes: dict):
                          f"({model_geometry.fingerprint()}), --geometry is {geometry.name} ({geometry.fingerprint()}): "
                          f"{model_geometry.differences(geometry)}")
     frames = read_frames(args.input, args.key)
+    if frames.ndim >= 1 and frames.shape[0] == 0:
+        raise ValueError(f"{args.input} holds no frames (shape {tuple(frames.shape)})")
     if frames.ndim == 1 or (frames.ndim == 2 and frames.shape[-1] != geometry.sensor_length):
         raise ValueError(f"{args.input}: frames of shape {frames.shape} need a leading time axis "
                          f"(T, views, bins) or (T, sensor_length={geometry.sensor_length})")

@@ -14,7 +14,8 @@ from ..io.capture import TD_PSF_MARGIN, calibration_psf  # noqa: F401  (TD_PSF_M
 
 
 def parse_rows(text: str | None, total: int, flag: str = "--rows") -> slice:
-    """``"a:b"`` (either end optional) or ``"k"`` -> a non-empty slice within ``total`` rows."""
+    """``"a:b"`` (either end optional, negative ends count from the end) or ``"k"`` -> a non-empty
+    slice within ``total`` rows; an end past the rows is an error, not cut short."""
     if text is None:
         return slice(0, total)
     try:
@@ -23,9 +24,16 @@ def parse_rows(text: str | None, total: int, flag: str = "--rows") -> slice:
             start, stop = int(a) if a.strip() else 0, int(b) if b.strip() else total
         else:
             start = int(text)
-            stop = start + 1
     except ValueError:
         raise ValueError(f"{flag} must look like a:b or k, got {text!r}") from None
+    if ":" in text:
+        past = not (-total <= start <= total and -total <= stop <= total)
+    else:                                   # row k (from the end when negative)
+        past = not -total <= start < total
+        start = start + total if start < 0 else start
+        stop = start + 1
+    if past:
+        raise ValueError(f"{flag} {text} reaches past the {total} rows available ({flag} 0:{total} is all of them)")
     start, stop, _ = slice(start, stop).indices(total)
     if stop <= start:
         raise ValueError(f"{flag} {text} selects no rows of the {total} available")

@@ -215,7 +215,8 @@ def read_frames(path, key: str | None = None):
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"no such file: {path}")
+        raise (IsADirectoryError(f"{path} is a folder; give a frames file") if path.is_dir()
+               else FileNotFoundError(f"no such file: {path}"))
     fmt = _suffix(path, (".npy", ".h5", ".hdf5", ".tif", ".tiff"), "input")
     if fmt == ".npy":
         try:

@@ -7,6 +7,7 @@ It loads with ``weights_only=True`` (plain containers and tensors only).
 from __future__ import annotations
 
 import random
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -32,12 +33,19 @@ def load_checkpoint(path: Path, map_location="cpu") -> dict[str, Any]:
     """Read and validate a checkpoint written by :func:`save_checkpoint`."""
     path = Path(path)
     if not path.is_file():
-        raise CheckpointError(f"checkpoint {path} does not exist")
+        raise CheckpointError(f"checkpoint {path} is a folder; give the checkpoint file in it (e.g. "
+                              f"{path / 'checkpoints' / 'best.ckpt'})" if path.is_dir()
+                              else f"checkpoint {path} does not exist")
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:  # torch raises many types for truncated / foreign pickles
+        if _is_onnx(path):
+            raise CheckpointError(f"{path} is an exported ONNX model, not a training checkpoint: give the run's "
+                                  "checkpoints/best.ckpt, or take the .onnx where an ONNX model is taken "
+                                  "(lift reconstruct --method onnx)") from None
+        why = str(err).splitlines()[0].split(". ")[0] if str(err) else ""
         raise CheckpointError(f"checkpoint {path} is corrupt or not a LIFT-DL checkpoint "
-                              f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from None
+                              f"({type(err).__name__}: {why})") from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a LIFT-DL DANN training checkpoint "
                               f"(format tag {state.get('format') if isinstance(state, dict) else None!r})")
@@ -47,6 +55,15 @@ def load_checkpoint(path: Path, map_location="cpu") -> dict[str, Any]:
     if missing:
         raise CheckpointError(f"checkpoint {path} lacks {missing}; it is incomplete")
     return state
+
+
+def _is_onnx(path: Path) -> bool:
+    """An ONNX model rather than a torch.save file: not a zip archive, named .onnx or starting as an
+    ONNX ModelProto does (field 1, ir_version)."""
+    if zipfile.is_zipfile(path):
+        return False
+    with open(path, "rb") as f:
+        return path.suffix.lower() == ".onnx" or f.read(1) == b"\x08"
 
 
 def load_model(path: Path, map_location="cpu"):
