@@ -248,9 +248,11 @@ def export_checkpoint(checkpoint: str | os.PathLike, output: str | os.PathLike, 
     ``data`` (a dataset .h5 of the same geometry) or on random frames when None."""
     from .train.checkpoints import load_model
 
+    if not isinstance(frames, int) or isinstance(frames, bool) or frames < 1:
+        raise ValueError(f"frames must be a positive integer (frames that verify the export), got {frames!r}")
+    if isinstance(atol, bool) or not (isinstance(atol, (int, float)) and 0 < atol < float("inf")):
+        raise ValueError(f"atol must be a finite number > 0 (the largest |onnxruntime - torch|), got {atol!r}")
     ckpt = Path(checkpoint)
-    if not ckpt.is_file():
-        raise ValueError(f"checkpoint {ckpt} does not exist")
     model = load_model(ckpt)
     verify = None
     if data is not None:

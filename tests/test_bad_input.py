@@ -432,6 +432,54 @@ def test_error_runtime_report_records_its_files_source_and_noise(tiny_run, tmp_p
     assert '"photons": 100' in md
 
 
+LIF = ROOT.parent / "shared" / "lift-data" / "LIF"
+
+
+def test_reports_and_export_refuse_bad_folders_and_models_before_any_work(tiny_run, tmp_path, capsys):
+    """The reports: a missing folder, a file for a folder (and back), one run for a sweep, an
+    ONNX model of another camera than the checkpoint (error-runtime) or than the captures; the
+    export: a folder for the checkpoint, frames or atol out of range. Each is refused with a message
+    naming it before any work: no report folder appears, no traceback."""
+    from lift_dl.export import export_checkpoint, export_onnx
+    from lift_dl.models import DANN
+    ckpt, data, out = tiny_run[0] / "checkpoints" / "best.ckpt", tiny_run[0] / "data" / "test.h5", tmp_path / "r"
+    (tmp_path / "file").write_text("x")
+    (tmp_path / "one" / ".hydra").mkdir(parents=True)
+    (tmp_path / "one" / ".hydra" / "config.yaml").write_text("seed: 0\n")
+    other = tmp_path / "full.onnx"
+    export_onnx(DANN(LiftGeometry.preset("lift7_full", image_size=N), {"depth": 2, "base_width": 4}).eval(), other)
+    cases = [
+        (["captures", "--model", str(ckpt), "--captures", str(tmp_path / "none"), "--output", str(out)],
+         "--captures " + str(tmp_path / "none") + " is not a folder"),
+        (["captures", "--model", str(ckpt), "--captures", str(tmp_path), "--output", str(tmp_path / "file")],
+         "is a file; the report needs a folder"),
+        (["captures", "--model", str(ckpt), "--captures", str(tmp_path), "--output", str(out), "--every", "0"],
+         "--every must be a positive integer"),
+        (["generalisation", "--model", str(ckpt), "--output", str(tmp_path / "file")], "is a file; the report needs"),
+        (["error-runtime", "--checkpoint", str(ckpt), "--data", str(data), "--onnx", str(other), "--output", str(out)],
+         f"--onnx {other} is for camera lift7_full"),
+        (["error-runtime", "--checkpoint", str(ckpt), "--data", str(tmp_path), "--output", str(out)],
+         f"--data {tmp_path} is a folder"),
+        (["ablation", str(tmp_path / "file"), "--output", str(out)], "is a file"),
+        (["ablation", str(tmp_path / "one"), "--output", str(out)], "is the folder of one run, not of a sweep"),
+    ]
+    if (LIF / "DOF_Ver" / "Calib_Res.mat").is_file():
+        cases.append((["captures", "--model", str(other), "--captures", str(LIF / "DOF_Ver"), "--output", str(out),
+                       "--rows", "300:301"], "the model was made for camera lift7_full (no calibration: a preset"))
+    for argv, msg in cases:
+        with pytest.raises(SystemExit) as e:
+            lift(["report", *argv])
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and msg in err and "Traceback" not in err, (argv, err)
+        assert not out.exists(), argv
+    for kwargs, msg in (({"checkpoint": tiny_run[0]}, "is a folder; give the checkpoint file in it"),
+                        ({"checkpoint": ckpt, "frames": 0}, "frames must be a positive integer"),
+                        ({"checkpoint": ckpt, "atol": -1.0}, "atol must be a finite number > 0")):
+        with pytest.raises(ValueError, match=msg):
+            export_checkpoint(output=out / "m.onnx", **kwargs)
+        assert not out.exists()
+
+
 def test_docstrings_say_what_the_api_does():
     import lift_dl
     from lift_dl.models import DANN

@@ -467,8 +467,9 @@ def layout_for(geometry: LiftGeometry, calibration: CameraCalibration, sensor_le
     its shear recovered from the sub-image centres (raw-pixel windows, ``cntx_depth`` unused);
     raises, naming both, when they differ."""
     if geometry.calibration_id != calibration.fingerprint():
-        raise ValueError(f"the model was made for camera {geometry.name} (calibration "
-                         f"{geometry.calibration_id}), the capture is reconstructed with calibration "
+        made = "no calibration: a preset camera" if geometry.calibration_id is None \
+            else f"calibration {geometry.calibration_id}"
+        raise ValueError(f"the model was made for camera {geometry.name} ({made}), the capture is reconstructed with calibration "
                          f"{calibration.source} ({calibration.fingerprint()}): use the model of this "
                          "camera or the calibration the model was trained for")
     u = np.arange(calibration.n_views) - (calibration.n_views - 1) / 2

@@ -73,12 +73,13 @@ def collect(sweep: str | Path) -> list[dict]:
     """Rows of FIELDS for every job folder of ``sweep``."""
     sweep = Path(sweep)
     if not sweep.is_dir():
-        raise ValueError(f"sweep folder {sweep} does not exist")
+        raise ValueError(f"sweep folder {sweep} {'is a file' if sweep.exists() else 'does not exist'}")
     jobs = sorted((p for p in sweep.iterdir() if (p / ".hydra" / "config.yaml").is_file()),
                   key=lambda p: (len(p.name), p.name))
     if not jobs:
-        raise ValueError(f"{sweep} holds no sweep jobs (no <job>/.hydra/config.yaml); give the folder "
-                         "of a train.py -m run (its hydra.sweep.dir)")
+        what = "is the folder of one run, not of a sweep" if (sweep / ".hydra" / "config.yaml").is_file() \
+            else "holds no sweep jobs (no <job>/.hydra/config.yaml)"
+        raise ValueError(f"{sweep} {what}; give the folder of a train.py -m run (its hydra.sweep.dir)")
     rows = []
     for job in jobs:
         try:

@@ -257,18 +257,22 @@ def run(model: str, captures: str, output: str, *, rows: str | None = None, ever
     folder, out = Path(captures), Path(output)
     if not Path(model).is_file():
         raise ValueError(f"--model {model} does not exist")
-    calib_path = folder / "Calib_Res.mat"
-    calibration = load_calibration(calib_path) if calib_path.is_file() else None
+    if not folder.is_dir():
+        raise ValueError(f"--captures {folder} is not a folder (of capture .mat files)")
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--output {out} is a file; the report needs a folder")
     if isinstance(refine, bool) or int(refine) != refine or refine < 0:
         raise ValueError(f"--refine must be an integer >= 0, got {refine}")
     if isinstance(rl_iterations, bool) or int(rl_iterations) != rl_iterations or rl_iterations < 1:
         raise ValueError(f"--rl-iterations must be an integer >= 1, got {rl_iterations}")
-    out.mkdir(parents=True, exist_ok=True)
+    if isinstance(every, bool) or int(every) != every or every < 1:
+        raise ValueError(f"--every must be a positive integer, got {every}")
+    files = find_captures(folder)
+    calib_path = folder / "Calib_Res.mat"
+    calibration = load_calibration(calib_path) if calib_path.is_file() else None
     table, infos = [], {}
-    for path in tqdm(find_captures(folder), desc="captures", unit="capture", disable=not progress):
+    for path in tqdm(files, desc="captures", unit="capture", disable=not progress):
         n_rows = load_capture(path, calibration).n_rows
-        if isinstance(every, bool) or int(every) != every or every < 1:
-            raise ValueError(f"--every must be a positive integer, got {every}")
         sel = parse_rows(rows, n_rows) if rows else slice(0, n_rows)
         sel = slice(sel.start, sel.stop, int(every))
         cubes, figures, info = reconstruct_capture(path, calibration, model, rows=sel, threads=threads,

@@ -166,12 +166,16 @@ def run(checkpoint: str, data: str, output: str, onnx: str | None = None, frames
     if not ckpt.is_file():
         raise ValueError(f"checkpoint {ckpt} does not exist")
     if not Path(data).is_file():
-        raise ValueError(f"--data {data} does not exist (a dataset .h5 of the model's camera, e.g. RUN/data/test.h5)")
+        raise ValueError(f"--data {data} {'is a folder' if Path(data).is_dir() else 'does not exist'} (a dataset "
+                         ".h5 of the model's camera, e.g. RUN/data/test.h5)")
     if out.exists() and not out.is_dir():
         raise ValueError(f"--output {out} is a file; the report needs a folder")
     model = load_model(ckpt)
-    if onnx is not None:
-        OnnxModel(onnx)  # a missing or foreign model fails here, before the timings
+    if onnx is not None:    # a missing, foreign or other camera's model fails here, before the timings
+        g, theirs = model.geometry, OnnxModel(onnx).geometry
+        if theirs.fingerprint() != g.fingerprint():
+            raise ValueError(f"--onnx {onnx} is for camera {theirs.name} ({theirs.fingerprint()}), --checkpoint "
+                             f"{ckpt} for {g.name} ({g.fingerprint()}): {theirs.differences(g)}")
     ds = LiftDataset(data, geometry=model.geometry)
     n = min(int(frames), len(ds))
     measurements, images = (t.float() for t in ds.batch(range(n)))

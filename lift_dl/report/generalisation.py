@@ -131,6 +131,8 @@ def run(models: Sequence[str], output: str | Path, frames: int = FRAMES, tune_fr
     unknown = [s for s in sets if s not in MAKERS]
     if unknown:
         raise ValueError(f"unknown generalisation set(s) {unknown}; known: {list(SETS)}")
+    if Path(output).exists() and not Path(output).is_dir():
+        raise ValueError(f"--output {output} is a file; the report needs a folder")
     nets = [load_model(Path(p)) for p in models]
     g: LiftGeometry = nets[0].geometry
     for p, m in zip(models, nets):
