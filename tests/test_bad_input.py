@@ -193,6 +193,16 @@ def test_train_py_errors_are_one_line_and_leave_the_run_record(tmp_path):
     (["device=cuda:7"], "device 'cuda:7'"),
     (["optim.scheduler=linear"], "optim.scheduler"),
     (["resume=nowhere.ckpt"], "resume must be"),
+    (["optim.optimizer.lr=-1"], "optim.optimizer: Invalid learning rate: -1"),
+    (["optim.optimizer.lr=abc"], "optim.optimizer: '<=' not supported"),
+    (["optim.warmup_steps=-3"], "optim.warmup_steps must be an integer >= 0, got -3"),
+    (["optim.min_lr_ratio=2"], "optim.min_lr_ratio must be a number in [0, 1], got 2"),
+    (["trainer.gradient_clip_val=-1"], "trainer.gradient_clip_val must be a finite number >= 0"),
+    (["trainer.log_every_n_steps=0"], "trainer.log_every_n_steps must be an integer >= 1, got 0"),
+    (["seed=abc"], "seed must be an integer >= 0, got 'abc'"),
+    (["data.num_workers=-1"], "data.num_workers must be an integer >= 0, got -1"),
+    (["eval.batch_size=0"], "eval.batch_size must be an integer >= 1, got 0"),
+    (["eval.tune_frames=-2"], "eval.tune_frames must be an integer >= 1, got -2"),
 ])
 def test_expected_train_errors_become_one_line_and_exit_1(tmp_path, capsys, overrides, msg):
     from lift_dl.errors import user_errors

@@ -132,13 +132,25 @@ def check_config(cfg: DictConfig) -> None:
         if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
             raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
 
+    positive_int(cfg.seed, "seed", 0)
     positive_int(cfg.trainer.max_epochs, "trainer.max_epochs")
     positive_int(cfg.trainer.checkpoint_every_n_steps, "trainer.checkpoint_every_n_steps", 0)
+    positive_int(cfg.trainer.log_every_n_steps, "trainer.log_every_n_steps")
     positive_int(cfg.data.batch_size, "data.batch_size")
+    positive_int(cfg.data.get("num_workers", 0), "data.num_workers", 0)
+    for key in ("batch_size", "fista_max_iter", "tune_frames"):
+        positive_int(cfg.eval[key], f"eval.{key}")
+    clip = cfg.trainer.get("gradient_clip_val") or 0.0
+    if isinstance(clip, bool) or not isinstance(clip, (int, float)) or not 0 <= clip < math.inf:
+        raise ValueError(f"trainer.gradient_clip_val must be a finite number >= 0 (0: no clipping), got {clip!r}")
     for split in ("n_train", "n_val", "n_test"):
         positive_int(cfg.data[split], f"data.{split}")
     if cfg.optim.scheduler not in SCHEDULERS:
         raise ValueError(f"optim.scheduler must be one of {SCHEDULERS}, got {cfg.optim.scheduler!r}")
+    positive_int(cfg.optim.get("warmup_steps", 0), "optim.warmup_steps", 0)
+    low = cfg.optim.get("min_lr_ratio", 0.0)
+    if isinstance(low, bool) or not isinstance(low, (int, float)) or not 0 <= low <= 1:
+        raise ValueError(f"optim.min_lr_ratio must be a number in [0, 1], got {low!r}")
     if cfg.get("evaluate") is not None and not Path(str(cfg.evaluate)).is_file():
         raise ValueError(f"evaluate must be null or an existing checkpoint file, got {cfg.evaluate!r}")
     if cfg.resume not in (None, "auto") and not Path(str(cfg.resume)).is_file():
@@ -310,7 +322,10 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
                          "trainer.initialiser_fraction=0")
     if cfg.get("evaluate") is not None:
         return _evaluate_checkpoint(cfg, ctx, geometry, model, Path(str(cfg.evaluate)))
-    optimizer = instantiate(cfg.optim.optimizer)(model.parameters())
+    try:
+        optimizer = instantiate(cfg.optim.optimizer)(model.parameters())
+    except (TypeError, ValueError) as err:    # torch's own checks (a negative or text lr) name no key
+        raise ValueError(f"optim.optimizer: {err}") from None
     progress, history = Progress(), []
 
     resume_from = _checkpoint_to_resume(cfg, ckpt_dir)
