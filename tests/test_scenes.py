@@ -189,6 +189,18 @@ def test_dry_run_prints_the_plan_and_runs_nothing(tmp_path, capsys, monkeypatch)
     (["scene=transient", "INPUT_DOF", "method=onnx"], "method=onnx needs model_path=FILE"),
     (["scene=transient", "INPUT_DOF", "method=torch", "model_path=/nonexistent.pt"], "/nonexistent.pt does not exist"),
     (["scene=transient", "INPUT_DOF", "stages.sinogram=false"], "stage reconstruct needs sinograms"),
+    (["scene=transient", "INPUT_DOF", "reconstruct.reg=foo"], "reconstruct.reg must be l1, tv or none, got 'foo'"),
+    (["scene=transient", "INPUT_DOF", "reconstruct.iterations=-5"], "reconstruct.iterations must be null"),
+    (["scene=transient", "INPUT_DOF", "reconstruct.weight=-1"], "reconstruct.weight must be a finite number >= 0"),
+    (["scene=transient", "INPUT_DOF", "reconstruct.chunk=0"], "reconstruct.chunk must be an integer >= 1, got 0"),
+    (["scene=transient", "INPUT_DOF", "threads=0"], "threads must be an integer >= 1, got 0"),
+    (["scene=transient", "INPUT_DOF", "refocus.shear=abc"], "refocus.shear must be null (the best shear) or a"),
+    (["scene=transient", "INPUT_DOF", "+stages.deconvolve=maybe"], "stages.deconvolve must be true or false"),
+    (["scene=transient", "INPUT_DOF", "+stages.depth=true", "depth.planes=1"], "depth.planes must be an integer"),
+    (["scene=transient", "INPUT_DOF", "depth.measure=foo"], "depth: unknown measure 'foo'; known: sml"),
+    (["scene=transient", "INPUT_DOF", "deconvolve.iterations=0"], "deconvolve.iterations must be an integer >= 1"),
+    (["scene=nlos", f"input={LETTER_N}", "phasor.shape=[0,10,10]"], "phasor.shape must be [Z, Y, X], three"),
+    (["scene=nlos", f"input={LETTER_N}", "phasor.method=foo"], "phasor.method must be rsd or backprojection"),
 ])
 def test_bad_input_one_clear_line(tmp_path, capsys, args, message):
     argv = [a for x in args for a in (DOF_HELICAL if x == "INPUT_DOF" else [x])]
@@ -197,6 +209,13 @@ def test_bad_input_one_clear_line(tmp_path, capsys, args, message):
     rc, _, err = _lift_run([*argv, f"output={tmp_path / 'o'}", "--dry-run"], capsys)
     assert rc == 2 and err.count("\n") == 1 and message in err, err
     assert not (tmp_path / "o").exists()
+
+
+def test_an_output_that_is_a_file_is_refused_before_any_stage(tmp_path, capsys):
+    (tmp_path / "o").write_text("kept")
+    rc, _, err = _lift_run([*DOF_HELICAL, "scene=transient", f"output={tmp_path / 'o'}", "--dry-run"], capsys)
+    assert rc == 2 and "output " + str(tmp_path / "o") + " is a file; lift run writes into a folder" in err
+    assert (tmp_path / "o").read_text() == "kept"
 
 
 def test_missing_output_is_named(capsys):

@@ -108,7 +108,8 @@ def detect_scene(info: dict) -> tuple[str, str]:
 
 
 def check_scene(cfg: dict, info: dict) -> None:
-    """Raise for stages the scene cannot run or an input that contradicts the scene."""
+    """Raise for stages the scene cannot run, an input that contradicts the scene or an option
+    value out of range (:func:`check_options`)."""
     from ..infer.flow import parse_rows
     scene, possible = cfg["scene_name"], declared_stages(cfg["scene_name"])
     wrong = [s for s in cfg["stages"] if s not in possible]
@@ -116,6 +117,7 @@ def check_scene(cfg: dict, info: dict) -> None:
         why = " (one view set: no focal stack)" if scene == "planar" and "depth" in wrong else ""
         raise ValueError(f"scene {scene} cannot run stage(s) {', '.join(wrong)}{why}; its stages: "
                          f"{', '.join(possible)}")
+    check_options(cfg)
     if info["frames"] is not None:
         _check_frames(cfg, info)
     if info["nlos"] != (scene == "nlos"):
@@ -145,6 +147,61 @@ def check_scene(cfg: dict, info: dict) -> None:
     if cfg["calibration"] is None and not info["own_calibration"] and info["frames"] is None:
         raise ValueError(f"input {cfg['input']} carries no Calib_Res: give calibration=Calib_Res.mat")
     _check_flow(cfg, {"sinograms", "layout"} if info["frames"] is not None else set())
+
+
+def check_options(cfg: dict) -> None:
+    """The output folder and the values of the run's options and stage switches, checked before any
+    stage runs (and by ``--dry-run``); an error names the key, e.g. ``reconstruct.chunk must be an
+    integer >= 1, got 0``."""
+    import math
+    from ..lightfield.depth import DepthOptions
+    from ..nlos.phasor import METHODS
+
+    def integer(low):
+        return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= low
+
+    def number(low=-math.inf, above=False):
+        return lambda v: (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                          and (v > low if above else v >= low))
+
+    def null_or(ok):
+        return lambda v: v is None or ok(v)
+
+    flag, one_of = (lambda v: isinstance(v, bool)), (lambda *known: lambda v: v in known)
+    rules = [("threads", integer(1), "an integer >= 1"), ("progress", flag, "true or false"),
+             ("refocus.shear", null_or(number()), "null (the best shear) or a number"),
+             ("reconstruct.iterations", null_or(integer(1)), "null (the default) or an integer >= 1"),
+             ("reconstruct.reg", one_of("l1", "tv", "none"), "l1, tv or none"),
+             ("reconstruct.weight", number(0), "a finite number >= 0"),
+             ("reconstruct.chunk", integer(1), "an integer >= 1"),
+             ("reconstruct.support", one_of("disc", "none"), "disc or none"),
+             ("reconstruct.all_frames", flag, "true or false"),
+             ("deconvolve.iterations", integer(1), "an integer >= 1"),
+             ("depth.planes", integer(2), "an integer >= 2"), ("depth.window", integer(1), "an integer >= 1"),
+             ("depth.min_confidence", number(0), "a finite number >= 0"), ("depth.stack", flag, "true or false"),
+             ("depth.chunk", integer(1), "an integer >= 1"),
+             ("depth.iterations", null_or(integer(1)), "null (as reconstruct) or an integer >= 1"),
+             ("wall.weight", number(0), "a finite number >= 0"), ("wall.iterations", integer(1), "an integer >= 1"),
+             ("phasor.method", one_of(*METHODS), " or ".join(METHODS)), ("phasor.coherence", flag, "true or false"),
+             ("phasor.wavelength", number(0, above=True), "a number > 0"),
+             ("phasor.cycles", number(0, above=True), "a number > 0"),
+             ("phasor.voxel_mm", number(0, above=True), "a number > 0"),
+             ("phasor.shape", lambda v: isinstance(v, list) and len(v) == 3 and all(map(integer(1), v)),
+              "[Z, Y, X], three integers >= 1"),
+             ("phasor.depth_start", null_or(number(0)), "null (one voxel) or a number >= 0")]
+    if Path(cfg["output"]).exists() and not Path(cfg["output"]).is_dir():
+        raise ValueError(f"output {cfg['output']} is a file; lift run writes into a folder")
+    rules += [(f"stages.{name}", flag, "true or false") for name in cfg["stages"]]
+    for key, ok, what in rules:
+        block, _, name = key.rpartition(".")
+        value = (cfg[block] if block else cfg).get(name)
+        if not ok(value):
+            raise ValueError(f"{key} must be {what}, got {value!r}")
+    d = cfg["depth"]
+    try:
+        DepthOptions(measure=d["measure"], denoise=d["denoise"], fusion=d["fusion"])
+    except ValueError as err:
+        raise ValueError(f"depth: {err}") from None
 
 
 def _check_frames(cfg: dict, info: dict) -> None:
@@ -349,8 +406,6 @@ def run_scene(cfg: dict, why: str = "") -> dict:
     import torch
     from ..files import atomic_write_text
     out = Path(cfg["output"])
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"output {out} is a file; lift run writes into a folder")
     out.mkdir(parents=True, exist_ok=True)
     inputs = [checksum(p) for p in (cfg["input"], cfg["calibration"]) if p is not None]
     ctx = st.Context(cfg, out)
