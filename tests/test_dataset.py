@@ -9,6 +9,7 @@ from torch.utils.data import DataLoader
 
 from lift_dl.data import (DatasetWriter, LiftDataset, NoiseModel, SyntheticPairs, make_source, read_info,
                           simulate, write_dataset)
+from lift_dl.data.synthetic import dihedral
 from lift_dl.geometry import LiftGeometry
 from lift_dl.operator import LiftOperator
 
@@ -257,6 +258,36 @@ def test_synthetic_pairs_in_a_dataloader_match_direct_access():
     assert torch.equal(torch.cat([b[1] for b in got]), want[1])
 
 
+def test_scene_reuse_measures_each_scene_under_distinct_dihedral_transforms(op):
+    """scene_reuse=4: items 4s..4s+3 show scene s (the scene item s of scene_reuse=1 shows), the first
+    as drawn, the others rotated / flipped, each measured as A of its own image with its own noise."""
+    plain = SyntheticPairs(G, "mnist_style", None, length=16, seed=2, with_labels=True)
+    reuse = SyntheticPairs(G, "mnist_style", None, length=16, seed=2, with_labels=True, scene_reuse=4)
+    m, x, lab = reuse.batch(range(16))
+    _, scenes, scene_lab = plain.batch(range(4))
+    assert torch.equal(m, op.A(x)) and torch.equal(lab, scene_lab.repeat_interleave(4))
+    for s in range(4):
+        got = [next(d for d in range(8) if torch.equal(x[4 * s + j], torch.from_numpy(dihedral(scenes[s].numpy(), d).copy())))
+               for j in range(4)]
+        assert got[0] == 0 and len(set(got)) == 4            # as drawn, then three distinct other transforms
+    noisy = SyntheticPairs(G, "mnist_style", NoiseModel(50), length=16, seed=2, scene_reuse=4)
+    mn, xn = noisy.batch(range(16))
+    assert torch.equal(xn, x)
+    alone = noisy.batch([6, 13])                             # an item never depends on its batch mates
+    assert torch.equal(alone[0], mn[[6, 13]]) and torch.equal(alone[1], xn[[6, 13]])
+    assert not torch.equal(mn[0] - m[0], mn[1] - m[1])       # each copy its own noise
+    noisy.set_epoch(1)
+    assert not torch.equal(noisy.batch([0])[1], xn[:1])
+
+
+def test_dihedral_transforms():
+    a = np.arange(12.0).reshape(1, 3, 4)
+    assert np.array_equal(dihedral(a, 0), a) and np.array_equal(dihedral(a, 1), np.rot90(a, 1, (-2, -1)))
+    assert np.array_equal(dihedral(a, 4), a.transpose(0, 2, 1))
+    sq = np.arange(9.0).reshape(3, 3)
+    assert len({dihedral(sq, d).tobytes() for d in range(8)}) == 8   # the 8 elements are distinct
+
+
 def test_synthetic_pairs_errors():
     with pytest.raises(ValueError, match="N=24"):
         SyntheticPairs(G, make_source("mnist_style", 32), None, 10)
@@ -268,3 +299,8 @@ def test_synthetic_pairs_errors():
         SyntheticPairs(G, "mnist_style", {"photons": -1}, 10)
     with pytest.raises(IndexError):
         SyntheticPairs(G, "mnist_style", None, 10)[10]
+    for bad in (0, 9, True, 1.5):
+        with pytest.raises(ValueError, match="scene_reuse must be an integer in 1..8"):
+            SyntheticPairs(G, "mnist_style", None, 12, scene_reuse=bad)
+    with pytest.raises(ValueError, match=r"length \(10\) must be a multiple of scene_reuse \(4\)"):
+        SyntheticPairs(G, "mnist_style", None, 10, scene_reuse=4)

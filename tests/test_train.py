@@ -160,6 +160,60 @@ def test_resumable_sampler_skips_and_shards():
     assert len(shards[0]) == len(shards[1]) == 11 and set(shards[0]) | set(shards[1]) == set(data)
 
 
+def test_resumable_sampler_keeps_blocks_whole():
+    data = list(range(24))
+    full = list(ResumableSampler(data, 1, 0, seed=3, block=4))
+    assert sorted(full) == data and full != data
+    assert all(full[i:i + 4] == list(range(full[i], full[i] + 4)) and full[i] % 4 == 0 for i in range(0, 24, 4))
+    s = ResumableSampler(data, 1, 0, seed=3, block=4)
+    s.set_position(0, 2, 4)
+    assert list(s) == full[8:] and len(s) == 16
+    s.set_position(1, 0, 4)
+    assert list(s) != full
+    shards = [list(ResumableSampler(data[:20], 2, r, seed=3, block=4)) for r in (0, 1)]   # 5 blocks on 2 ranks
+    assert len(shards[0]) == len(shards[1]) == 12 and set(shards[0]) | set(shards[1]) == set(range(20))
+    assert all(sh[i] % 4 == 0 and sh[i:i + 4] == list(range(sh[i], sh[i] + 4)) for sh in shards for i in range(0, 12, 4))
+    with pytest.raises(ValueError, match="block must be an integer >= 1 that divides the 24 items"):
+        ResumableSampler(data, 1, 0, seed=3, block=5)
+
+
+def test_scene_reuse_and_fused_adam_train_and_resume_bit_identically(shared_data, tmp_path, crash_after_checkpoints):
+    """data.scene_reuse=2 with optim.optimizer.fused=true: a run killed after a checkpoint resumes to the
+    uninterrupted weights; the pairs differ from scene_reuse=1's (the copies are transformed)."""
+    args = [f"data.dir={shared_data}", "eval.baselines=false", "data.on_the_fly=true", "data.scene_reuse=2",
+            "optim.optimizer.fused=true"]
+    run(make_cfg(tmp_path / "whole", *args))
+    whole = load_checkpoint(tmp_path / "whole" / "checkpoints" / "last.ckpt")
+    assert whole["optimizer"]["param_groups"][0]["fused"] is True
+    with crash_after_checkpoints(5):
+        run(make_cfg(tmp_path / "crashed", *args))
+    run(make_cfg(tmp_path / "crashed", *args, "resume=auto"))
+    assert same_weights(weights(tmp_path / "crashed" / "checkpoints" / "last.ckpt"), whole["model"])
+    run(make_cfg(tmp_path / "once", *args[:-2], "trainer.max_epochs=1"))
+    run(make_cfg(tmp_path / "twice", *args[:-1], "trainer.max_epochs=1"))
+    assert not same_weights(weights(tmp_path / "once" / "checkpoints" / "last.ckpt"),
+                            weights(tmp_path / "twice" / "checkpoints" / "last.ckpt"))
+
+
+@pytest.mark.parametrize("override, message", [
+    ("data.scene_reuse=9", "data.scene_reuse must be an integer in 1..8"),
+    ("data.scene_reuse=true", "data.scene_reuse must be an integer in 1..8"),
+    ("data.scene_reuse=5", "data.n_train=48 must be a multiple of data.scene_reuse=5"),
+    ("optim.optimizer.fused=1", "optim.optimizer.fused must be true or false"),
+])
+def test_scene_reuse_and_fused_errors(tmp_path, override, message):
+    with pytest.raises(ValueError, match=message):
+        run(make_cfg(tmp_path, "data.on_the_fly=true", override))
+    with pytest.raises(ValueError, match="reuses scenes rendered on the fly: set data.on_the_fly=true"):
+        run(make_cfg(tmp_path, "data.scene_reuse=2"))
+
+
+def test_fused_adam_needs_torch_2_4(tmp_path, monkeypatch):
+    monkeypatch.setattr(torch, "__version__", "2.3.1")
+    with pytest.raises(ValueError, match="fused=true needs torch >= 2.4.*torch 2.3.1"):
+        run(make_cfg(tmp_path, "optim.optimizer.fused=true"))
+
+
 # ---------------------------------------------------------------------- checkpoints
 def test_atomic_write_keeps_the_old_file_on_failure(tmp_path):
     path = tmp_path / "f.bin"

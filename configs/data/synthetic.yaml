@@ -16,6 +16,8 @@ seed: null              # seed the files in `dir` are made with (and checked aga
                         # run scored on the seed-0 val/test files
 on_the_fly: false       # training pairs rendered on the fly (SyntheticPairs, n_train per epoch)
 fresh_each_epoch: true  # on the fly: new pairs every epoch (false: the same n_train pairs)
+scene_reuse: 1          # on the fly: pairs per rendered scene (1..8; n_train a multiple): the copies after the
+                        # first under distinct 90-degree rotations / flips, each with its own noise
 measurements: null      # measurement-only data (no images; needs trainer.loss=measurement_only): an .h5
                         # holding `measurements`, a capture .mat or a folder of captures (camera=capture_*)
 deconvolve: false       # true: scenes blurred by the capture camera's calibrated PSF before they are

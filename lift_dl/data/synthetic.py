@@ -7,6 +7,12 @@ vectorised call (the DataLoader uses it automatically), so pairs come much faste
 than a U-net consumes them. Call ``set_epoch(e)`` between epochs to draw new pairs
 (with ``persistent_workers=False`` the workers see the new epoch).
 
+``scene_reuse=k`` measures every scene k times: items ``k s ... k s + k - 1`` show scene s
+(seeded by ``(seed, epoch, s)``), the first as drawn, the others under distinct random
+dihedral transforms (90-degree rotations and flips of the image, :func:`dihedral`), each
+measured with its own noise. A batch renders each scene it holds once, so keep the copies
+together (``ResumableSampler(..., block=k)``); the scenes, not A, are most of a batch's cost.
+
 Example::
 
     ds = SyntheticPairs(geometry, "mix", NoiseModel(photons=100), length=30000, seed=0)
@@ -39,11 +45,12 @@ class SyntheticPairs(Dataset):
         with_labels: items are (measurement, image, label).
         psf: a 2D PSF (h, w) that blurs each scene before it is measured while the image
             stays sharp (a model trained on such pairs outputs the deconvolved image), or None.
+        scene_reuse: k in 1..8, pairs per scene (see module doc); ``length`` must be a multiple.
     """
 
     def __init__(self, geometry: LiftGeometry, source: ImageSource | str | dict[str, Any],
                  noise: NoiseModel | dict | None = None, length: int = 10000, seed: int = 0,
-                 with_labels: bool = False, psf=None):
+                 with_labels: bool = False, psf=None, scene_reuse: int = 1):
         if not isinstance(geometry, LiftGeometry):
             raise TypeError(f"geometry must be a LiftGeometry, got {type(geometry).__name__}")
         if isinstance(source, str):
@@ -61,7 +68,12 @@ class SyntheticPairs(Dataset):
             raise ValueError(f"length must be a positive integer, got {length!r}")
         if isinstance(seed, bool) or int(seed) != seed or seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+        if isinstance(scene_reuse, bool) or int(scene_reuse) != scene_reuse or not 1 <= scene_reuse <= 8:
+            raise ValueError(f"scene_reuse must be an integer in 1..8 (the 8 dihedral transforms), got {scene_reuse!r}")
+        if length % scene_reuse:
+            raise ValueError(f"length ({length}) must be a multiple of scene_reuse ({scene_reuse})")
         self.geometry, self.source, self.length, self.seed = geometry, source, int(length), int(seed)
+        self.scene_reuse = int(scene_reuse)
         self.with_labels, self.epoch = bool(with_labels), 0
         self.psf = None if psf is None else torch.as_tensor(np.asarray(psf, dtype=np.float32))
         self._op: LiftOperator | None = None
@@ -89,9 +101,17 @@ class SyntheticPairs(Dataset):
             raise IndexError(f"index out of range for {self.length} items")
         idx = np.where(idx < 0, idx + self.length, idx)
         seqs = [np.random.SeedSequence([self.seed, self.epoch, int(i)]) for i in idx]
-        images, labels = self.source.sample_each([np.random.default_rng(s.spawn(1)[0]) for s in seqs])
+        if self.scene_reuse == 1:
+            images, labels = self.source.sample_each([np.random.default_rng(s.spawn(1)[0]) for s in seqs])
+        else:   # each scene once, then every item's copy of it
+            scenes, where = np.unique(idx // self.scene_reuse, return_inverse=True)
+            scene_seqs = [np.random.SeedSequence([self.seed, self.epoch, int(s)]).spawn(2) for s in scenes]
+            images, labels = self.source.sample_each([np.random.default_rng(c[0]) for c in scene_seqs])
+            order = [self.transforms(c[1]) for c in scene_seqs]
+            images = np.stack([dihedral(images[w], order[w][i % self.scene_reuse]) for w, i in zip(where, idx)])
+            labels = labels[where]
         images = self.geometry.visible(images)
-        x = torch.from_numpy(images)
+        x = torch.from_numpy(np.ascontiguousarray(images))
         with torch.no_grad():
             clean = self.op.A(x if self.psf is None else blur(x, self.psf))
             if self.noise.noiseless:
@@ -101,6 +121,11 @@ class SyntheticPairs(Dataset):
                     int(s.generate_state(1, np.uint64)[0]))) for j, s in enumerate(seqs)])
         out = (meas, x)
         return out + (torch.from_numpy(labels),) if self.with_labels else out
+
+    def transforms(self, seq: np.random.SeedSequence) -> np.ndarray:
+        """(scene_reuse,) the dihedral transform of each copy of a scene: 0 (as drawn), then
+        distinct others drawn from ``seq``."""
+        return np.concatenate([[0], np.random.default_rng(seq).permutation(np.arange(1, 8))[:self.scene_reuse - 1]])
 
     def __getitem__(self, i: int):
         return tuple(t[0] for t in self.batch([i]))
@@ -112,3 +137,10 @@ class SyntheticPairs(Dataset):
         state = dict(self.__dict__)
         state["_op"] = None
         return state
+
+
+def dihedral(image: np.ndarray, d: int) -> np.ndarray:
+    """``image`` (..., N, N) under dihedral transform d in 0..7: rotated by 90 * (d % 4)
+    degrees, then transposed when d >= 4 (0: unchanged)."""
+    out = np.rot90(image, int(d) % 4, axes=(-2, -1))
+    return np.swapaxes(out, -1, -2) if d >= 4 else out

@@ -7,6 +7,7 @@ logs and writes files; every rank reads the same checkpoint on resume.
 from __future__ import annotations
 
 import datetime
+import math
 import os
 from dataclasses import dataclass
 from typing import Iterator
@@ -122,19 +123,36 @@ class ResumableSampler(DistributedSampler):
 
     ``set_position(epoch, batches_done, batch_size)`` skips the batches this rank already
     trained on, so a resumed run sees exactly the samples an uninterrupted one would.
-    Works without a process group (``num_replicas=1, rank=0``).
+    Works without a process group (``num_replicas=1, rank=0``). ``block=k`` shuffles blocks
+    of k consecutive items (``len(dataset)`` a multiple of k) and keeps each block together
+    on one rank, in order: the copies of a scene of ``SyntheticPairs(scene_reuse=k)``.
     """
 
-    def __init__(self, dataset: Dataset, num_replicas: int, rank: int, seed: int, shuffle: bool = True):
+    def __init__(self, dataset: Dataset, num_replicas: int, rank: int, seed: int, shuffle: bool = True,
+                 block: int = 1):
+        if isinstance(block, bool) or int(block) != block or block < 1 or len(dataset) % block:
+            raise ValueError(f"block must be an integer >= 1 that divides the {len(dataset)} items, got {block!r}")
         super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed)
-        self.skip = 0
+        self.skip, self.block = 0, int(block)
+        if self.block > 1:    # every rank gets the same number of whole blocks (the first ones repeat)
+            self.num_samples = math.ceil(len(dataset) // self.block / num_replicas) * self.block
+            self.total_size = self.num_samples * num_replicas
 
     def set_position(self, epoch: int, batches_done: int, batch_size: int) -> None:
         self.set_epoch(epoch)
         self.skip = batches_done * batch_size
 
     def __iter__(self) -> Iterator[int]:
-        return iter(list(super().__iter__())[self.skip:])
+        if self.block == 1:
+            return iter(list(super().__iter__())[self.skip:])
+        n = len(self.dataset) // self.block
+        if self.shuffle:
+            blocks = torch.randperm(n, generator=torch.Generator().manual_seed(self.seed + self.epoch)).tolist()
+        else:
+            blocks = list(range(n))
+        blocks = (blocks * math.ceil(self.total_size // self.block / n))[:self.total_size // self.block]
+        mine = blocks[self.rank::self.num_replicas]
+        return iter([b * self.block + j for b in mine for j in range(self.block)][self.skip:])
 
     def __len__(self) -> int:
         return max(self.num_samples - self.skip, 0)

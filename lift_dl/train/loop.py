@@ -155,6 +155,19 @@ def check_config(cfg: DictConfig) -> None:
     fraction = cfg.trainer.get("initialiser_fraction", 0.0)
     if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 <= fraction < 1:
         raise ValueError(f"trainer.initialiser_fraction must be a number in [0, 1), got {fraction!r}")
+    reuse = cfg.data.get("scene_reuse", 1)
+    if isinstance(reuse, bool) or not isinstance(reuse, int) or not 1 <= reuse <= 8:
+        raise ValueError(f"data.scene_reuse must be an integer in 1..8 (the 8 dihedral transforms), got {reuse!r}")
+    if reuse > 1 and not cfg.data.on_the_fly:
+        raise ValueError(f"data.scene_reuse={reuse} reuses scenes rendered on the fly: set data.on_the_fly=true")
+    if reuse > 1 and cfg.data.n_train % reuse:
+        raise ValueError(f"data.n_train={cfg.data.n_train} must be a multiple of data.scene_reuse={reuse}")
+    fused = cfg.optim.optimizer.get("fused", False)
+    if not isinstance(fused, bool):
+        raise ValueError(f"optim.optimizer.fused must be true or false, got {fused!r}")
+    if fused and tuple(int(v) for v in torch.__version__.split(".")[:2]) < (2, 4):
+        raise ValueError(f"optim.optimizer.fused=true needs torch >= 2.4 (fused Adam on the CPU); this is "
+                         f"torch {torch.__version__}: set optim.optimizer.fused=false")
     if not isinstance(cfg.trainer.get("channels_last", False), bool):
         raise ValueError(f"trainer.channels_last must be true or false, got {cfg.trainer.channels_last!r}")
     if not float(cfg.trainer.get("joint_lr_ratio", 1.0)) > 0:
@@ -345,7 +358,8 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
 
     splits = build_splits(cfg, geometry, run_dir, ctx)
     batch_size = int(cfg.data.batch_size)
-    sampler = D.ResumableSampler(splits.train, ctx.world_size, ctx.rank, seed=int(cfg.seed))
+    sampler = D.ResumableSampler(splits.train, ctx.world_size, ctx.rank, seed=int(cfg.seed),
+                                 block=getattr(splits.train, "scene_reuse", 1))
     loader = DataLoader(splits.train, batch_size=batch_size, sampler=sampler,
                         num_workers=int(cfg.data.num_workers), pin_memory=ctx.device.type == "cuda")
     steps_per_epoch = math.ceil(sampler.num_samples / batch_size)
