@@ -276,6 +276,10 @@ def test_scene_reuse_measures_each_scene_under_distinct_dihedral_transforms(op):
     alone = noisy.batch([6, 13])                             # an item never depends on its batch mates
     assert torch.equal(alone[0], mn[[6, 13]]) and torch.equal(alone[1], xn[[6, 13]])
     assert not torch.equal(mn[0] - m[0], mn[1] - m[1])       # each copy its own noise
+    again = SyntheticPairs(G, "mnist_style", NoiseModel(50), length=16, seed=2, scene_reuse=4).batch(range(16))
+    assert torch.equal(again[0], mn)                         # a function of the seed
+    other = SyntheticPairs(G, "mnist_style", NoiseModel(50), length=16, seed=3, scene_reuse=4).batch(range(16))
+    assert not torch.equal(other[1], xn)
     noisy.set_epoch(1)
     assert not torch.equal(noisy.batch([0])[1], xn[:1])
 

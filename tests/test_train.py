@@ -177,22 +177,27 @@ def test_resumable_sampler_keeps_blocks_whole():
         ResumableSampler(data, 1, 0, seed=3, block=5)
 
 
-def test_scene_reuse_and_fused_adam_train_and_resume_bit_identically(shared_data, tmp_path, crash_after_checkpoints):
-    """data.scene_reuse=2 with optim.optimizer.fused=true: a run killed after a checkpoint resumes to the
-    uninterrupted weights; the pairs differ from scene_reuse=1's (the copies are transformed)."""
+@pytest.mark.slow
+def test_scene_reuse_and_fused_adam_train_and_resume_bit_identically(shared_data, tmp_path, crash_after_checkpoints,
+                                                                    monkeypatch):
+    """data.scene_reuse=2 with optim.optimizer.fused=true: every batch holds both copies of its scenes, and a
+    run killed after a checkpoint resumes to the uninterrupted weights."""
+    from lift_dl.data.synthetic import SyntheticPairs
     args = [f"data.dir={shared_data}", "eval.baselines=false", "data.on_the_fly=true", "data.scene_reuse=2",
             "optim.optimizer.fused=true"]
+    batches, batch = [], SyntheticPairs.batch
+    monkeypatch.setattr(SyntheticPairs, "batch", lambda self, idx: batches.append((self.scene_reuse, list(idx)))
+                        or batch(self, idx))
     run(make_cfg(tmp_path / "whole", *args))
+    assert len(batches) == 12 and all(k == 2 for k, _ in batches)
+    assert all(i[0::2] == [j - 1 for j in i[1::2]] and i[0] % 2 == 0 for _, i in batches)   # scene copies together
+    assert sorted(i for _, b in batches[:6] for i in b) == list(range(48))
     whole = load_checkpoint(tmp_path / "whole" / "checkpoints" / "last.ckpt")
     assert whole["optimizer"]["param_groups"][0]["fused"] is True
     with crash_after_checkpoints(5):
         run(make_cfg(tmp_path / "crashed", *args))
     run(make_cfg(tmp_path / "crashed", *args, "resume=auto"))
     assert same_weights(weights(tmp_path / "crashed" / "checkpoints" / "last.ckpt"), whole["model"])
-    run(make_cfg(tmp_path / "once", *args[:-2], "trainer.max_epochs=1"))
-    run(make_cfg(tmp_path / "twice", *args[:-1], "trainer.max_epochs=1"))
-    assert not same_weights(weights(tmp_path / "once" / "checkpoints" / "last.ckpt"),
-                            weights(tmp_path / "twice" / "checkpoints" / "last.ckpt"))
 
 
 @pytest.mark.parametrize("override, message", [
