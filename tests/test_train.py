@@ -340,9 +340,33 @@ def test_evaluate_reads_the_checkpoint_once_and_scores_its_weights(finished_run,
     best = run_dir / "checkpoints" / "best.ckpt"
     reads, load = [], torch.load
     monkeypatch.setattr(torch, "load", lambda f, *a, **k: reads.append(Path(f)) or load(f, *a, **k))
+    import lift_dl.train.data as train_data
+    import lift_dl.train.loop as loop
+    infos = []
+    for module in (train_data, loop):       # every reader of the files' info in a run
+        if hasattr(module, "read_info"):
+            real = module.read_info
+            monkeypatch.setattr(module, "read_info", lambda p, real=real: infos.append(Path(p).name) or real(p))
     again = run(make_cfg(tmp_path, f"data.dir={shared_data}", f"evaluate={best}", "eval.baselines=false",
                          "eval.bar_widths=[]"))
     assert reads == [best] and again["dann"]["psnr"] == metrics["dann"]["psnr"]   # its weights, read once
+    assert sorted(infos) == ["test.h5", "train.h5", "val.h5"] and again["test_split"] == metrics["test_split"]
+
+
+def test_test_families_of_a_file_whose_source_cannot_be_rebuilt_are_the_runs(finished_run, shared_data, tmp_path):
+    """A test file recording a source this LIFT-DL cannot build (an option it does not know), read
+    with data.allow_other_source: its frames' families come from the run's own source."""
+    import shutil
+    import h5py
+    data = tmp_path / "data"
+    shutil.copytree(shared_data, data)
+    with h5py.File(data / "test.h5", "a") as f:
+        source = json.loads(f.attrs["source"])
+        f.attrs["source"] = json.dumps({**source, "no_such_option": 1})
+    run_dir, metrics = finished_run
+    again = run(make_cfg(tmp_path / "run", f"data.dir={data}", f"evaluate={run_dir / 'checkpoints' / 'best.ckpt'}",
+                         "data.allow_other_source=true", "eval.baselines=false", "eval.bar_widths=[]"))
+    assert again["test_split"] == metrics["test_split"]
 
 
 def test_fresh_run_refuses_to_overwrite_and_foreign_resume_fails(finished_run, shared_data):
@@ -354,6 +378,58 @@ def test_fresh_run_refuses_to_overwrite_and_foreign_resume_fails(finished_run, s
     with pytest.raises(CheckpointError, match="different model"):
         run(make_cfg(run_dir, f"data.dir={shared_data}", "resume=auto", "trainer.max_epochs=3",
                      "model.unet.base_width=8"))
+
+
+def test_metrics_csv_goes_through_the_one_csv_writer(tmp_path, monkeypatch):
+    """metrics.csv: files.atomic_write_csv, the header CSV_FIELDS and one row per epoch as given;
+    a row with a key outside the columns is an error, not a silently dropped figure."""
+    import csv
+    import lift_dl.train.loop as loop
+    calls, real = [], loop.atomic_write_csv
+    monkeypatch.setattr(loop, "atomic_write_csv", lambda path, *a, **k: calls.append(path) or real(path, *a, **k))
+    writers = loop._Writers(tmp_path, 0, enabled=False)
+    history = [{"epoch": e, "global_step": 6 * e, "train_loss": 0.5 / e, "val_loss": 0.25 / e, "val_psnr": 20.0 + e,
+                "val_ssim": 0.7, "lr": 1e-3, "epoch_s": 1.5, "images_per_s": 32.0} for e in (1, 2)]
+    writers.epoch(history)
+    assert calls == [tmp_path / "metrics.csv"]
+    with open(tmp_path / "metrics.csv", newline="") as f:
+        reader = csv.DictReader(f)
+        assert tuple(reader.fieldnames) == loop.CSV_FIELDS
+        assert list(reader) == [{k: str(v) for k, v in row.items()} for row in history]
+    with pytest.raises(ValueError, match="extra"):
+        writers.epoch([{**history[0], "extra": 1}])
+    assert len((tmp_path / "metrics.csv").read_text().splitlines()) == 3     # the earlier file kept
+
+
+def test_resume_accepts_a_key_added_since_at_its_default_only(finished_run, shared_data, tmp_path, caplog):
+    """A run saved before a config key existed (trainer.channels_last) resumes where the run holds
+    the key's default, saying so; the key set otherwise, or a changed value, is refused naming both."""
+    import shutil
+    from lift_dl.train.record import check_same_config, default_values
+    run_dir = tmp_path / "old"
+    shutil.copytree(finished_run[0], run_dir)
+    last = run_dir / "checkpoints" / "last.ckpt"
+    state = load_checkpoint(last)
+    del state["config"]["trainer"]["channels_last"]
+    save_checkpoint(last, {k: v for k, v in state.items() if k not in ("format", "version")})
+    args = (f"data.dir={shared_data}", "resume=auto")
+    with caplog.at_level(logging.INFO, logger="lift_dl.train.record"):
+        again = run(make_cfg(run_dir, *args))        # complete: its metrics, after the config check
+    assert again["dann"]["psnr"] == finished_run[1]["dann"]["psnr"]
+    assert "before the config had trainer.channels_last: accepted, as this run holds the default " \
+           "(trainer.channels_last=False)" in caplog.text
+    with pytest.raises(ValueError, match=r"trainer.channels_last unset \(the saved config predates it; its "
+                                         r"default False\) -> True"):
+        run(make_cfg(run_dir, *args, "trainer.channels_last=true"))
+    with pytest.raises(ValueError, match=r"trainer.mc_weight 0.0 -> 0.5"):
+        run(make_cfg(run_dir, *args, "trainer.mc_weight=0.5"))
+    old = OmegaConf.to_container(make_cfg(run_dir), resolve=True)
+    old["trainer"]["brand_new"] = 1          # a key the configs no longer have: a difference
+    with pytest.raises(ValueError, match=r"trainer.brand_new 1 -> '<unset>'"):
+        check_same_config(old, make_cfg(run_dir), run_dir)
+    with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):   # Hydra already initialised
+        assert default_values(["trainer.channels_last", "model.unet.depth", "no.such"]) == \
+            {"trainer.channels_last": False, "model.unet.depth": 3}
 
 
 def test_dataset_of_another_camera_is_refused(tmp_path, shared_data, finished_run):

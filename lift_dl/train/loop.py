@@ -26,8 +26,6 @@ up to float rounding, a faster step on a CPU; checkpoints, evaluation and export
 """
 from __future__ import annotations
 
-import csv
-import io
 import json
 import logging
 import math
@@ -49,17 +47,17 @@ from ..progress import tqdm
 
 from ..cores import busy_cores_warning
 from ..errors import ExpectedError
+from ..files import atomic_write_csv, atomic_write_text
 from ..geometry import LiftGeometry
-from ..data import LiftDataset, read_info
+from ..data import LiftDataset
 from ..data.noise import NoiseModel
-from ..data.sources import make_source
 from ..models import LiftModel, model_from_config
 from ..models.dann import unet_config
 from ..operator import LiftOperator
 from . import distributed as D
-from .checkpoints import (CheckpointError, atomic_write, capture_rng, load_checkpoint, load_model,
+from .checkpoints import (CheckpointError, capture_rng, load_checkpoint, load_model,
                           model_from_checkpoint, restore_rng, save_checkpoint)
-from .data import build_splits, file_source
+from .data import build_splits, file_source, split_source
 from .losses import LOSSES, MeasurementOnlyLoss, SupervisedLoss, check_supervised_options, ema_update, make_teacher
 from .record import check_same_config, config_hash, save_hydra_record
 from ..recon import fbp, fista
@@ -134,13 +132,25 @@ def check_config(cfg: DictConfig) -> None:
         if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
             raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
 
+    positive_int(cfg.seed, "seed", 0)
     positive_int(cfg.trainer.max_epochs, "trainer.max_epochs")
     positive_int(cfg.trainer.checkpoint_every_n_steps, "trainer.checkpoint_every_n_steps", 0)
+    positive_int(cfg.trainer.log_every_n_steps, "trainer.log_every_n_steps")
     positive_int(cfg.data.batch_size, "data.batch_size")
+    positive_int(cfg.data.get("num_workers", 0), "data.num_workers", 0)
+    for key in ("batch_size", "fista_max_iter", "tune_frames"):
+        positive_int(cfg.eval[key], f"eval.{key}")
+    clip = cfg.trainer.get("gradient_clip_val") or 0.0
+    if isinstance(clip, bool) or not isinstance(clip, (int, float)) or not 0 <= clip < math.inf:
+        raise ValueError(f"trainer.gradient_clip_val must be a finite number >= 0 (0: no clipping), got {clip!r}")
     for split in ("n_train", "n_val", "n_test"):
         positive_int(cfg.data[split], f"data.{split}")
     if cfg.optim.scheduler not in SCHEDULERS:
         raise ValueError(f"optim.scheduler must be one of {SCHEDULERS}, got {cfg.optim.scheduler!r}")
+    positive_int(cfg.optim.get("warmup_steps", 0), "optim.warmup_steps", 0)
+    low = cfg.optim.get("min_lr_ratio", 0.0)
+    if isinstance(low, bool) or not isinstance(low, (int, float)) or not 0 <= low <= 1:
+        raise ValueError(f"optim.min_lr_ratio must be a number in [0, 1], got {low!r}")
     if cfg.get("evaluate") is not None and not Path(str(cfg.evaluate)).is_file():
         raise ValueError(f"evaluate must be null or an existing checkpoint file, got {cfg.evaluate!r}")
     if cfg.resume not in (None, "auto") and not Path(str(cfg.resume)).is_file():
@@ -252,11 +262,7 @@ class _Writers:
             self.tb.add_scalar(tag, value, step)
 
     def epoch(self, history: list[dict[str, Any]]) -> None:
-        buf = io.StringIO()
-        writer = csv.DictWriter(buf, fieldnames=CSV_FIELDS)
-        writer.writeheader()
-        writer.writerows(history)
-        atomic_write(self.csv_path, lambda f: f.write(buf.getvalue().encode()))
+        atomic_write_csv(self.csv_path, history, CSV_FIELDS)
         row = history[-1]
         for key in ("train_loss", "val_loss", "val_psnr", "val_ssim", "lr"):
             self.scalar(f"epoch/{key}", row[key], row["global_step"])
@@ -329,7 +335,10 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
                          "trainer.initialiser_fraction=0")
     if cfg.get("evaluate") is not None:
         return _evaluate_checkpoint(cfg, ctx, geometry, model, Path(str(cfg.evaluate)))
-    optimizer = instantiate(cfg.optim.optimizer)(model.parameters())
+    try:
+        optimizer = instantiate(cfg.optim.optimizer)(model.parameters())
+    except (TypeError, ValueError) as err:    # torch's own checks (a negative or text lr) name no key
+        raise ValueError(f"optim.optimizer: {err}") from None
     progress, history = Progress(), []
 
     resume_from = _checkpoint_to_resume(cfg, ckpt_dir)
@@ -475,7 +484,7 @@ def _run(cfg: DictConfig, ctx: D.DistContext) -> dict[str, Any]:
     metrics["train"] = {"epochs": progress.epoch, "steps": progress.global_step, "train_s": round(progress.train_s, 2),
                         "best_val_psnr": progress.best_psnr if math.isfinite(progress.best_psnr) else None, "world_size": ctx.world_size,
                         "device": str(ctx.device)}
-    atomic_write(metrics_path, lambda f: f.write(json.dumps(metrics, indent=2).encode()))
+    atomic_write_text(metrics_path, json.dumps(metrics, indent=2))
     log.info("test split (%d frames), %s:%s", splits.test[0].shape[0], metrics_path, summary(metrics))
     return metrics
 
@@ -494,7 +503,7 @@ def _evaluate_checkpoint(cfg: DictConfig, ctx: D.DistContext, geometry: LiftGeom
     trained = model_from_checkpoint(state, path, map_location=ctx.device)
     metrics = {**final_evaluation(cfg, geometry, trained, splits, ctx.device), "evaluated": str(path),
                "config_hash": config_hash(OmegaConf.to_container(cfg, resolve=True))}
-    atomic_write(run_dir / "metrics.json", lambda f: f.write(json.dumps(metrics, indent=2).encode()))
+    atomic_write_text(run_dir / "metrics.json", json.dumps(metrics, indent=2))
     log.info("%s on the test split (%d frames), %s:%s", path, splits.test[0].shape[0], run_dir / "metrics.json",
              summary(metrics))
     return metrics
@@ -515,7 +524,7 @@ def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, model: LiftModel, 
                 "image_size": geometry.image_size, "n_test": int(y_test.shape[0])}
     wedge = missing_wedge(geometry)
     op = LiftOperator(geometry)
-    groups = _test_groups(cfg, splits.dir / "test.h5", geometry)
+    groups = _test_groups(cfg, splits, geometry)
     out: dict[str, Any] = {model.kind: evaluate_model(model, y_test, x_test, int(ev.batch_size), device, show,
                                                       wedge, groups)}
     if ev.baselines:
@@ -542,18 +551,20 @@ def final_evaluation(cfg: DictConfig, geometry: LiftGeometry, model: LiftModel, 
     return out
 
 
-def _test_groups(cfg: DictConfig, path: Path, geometry: LiftGeometry) -> list[str] | None:
+def _test_groups(cfg: DictConfig, splits, geometry: LiftGeometry) -> list[str] | None:
     """The family of every test frame (:func:`split_groups`), from the file's labels and the
-    source the file records (read with ``data.allow_other_source``, it may not be the run's; the
-    run's where the record cannot be built); None for a captured source (its labels name no family)."""
+    source the file records (``splits.test_info``; read with ``data.allow_other_source``, it may
+    not be the run's; the run's where the record cannot be built); None for a captured source
+    (its labels name no family)."""
     if cfg.source.name == "captured":
         return None
+    info = splits.test_info
     try:
-        source = file_source(read_info(path))
+        source = file_source(info)
     except (ValueError, TypeError, OSError):
         opts = OmegaConf.to_container(cfg.source, resolve=True)
-        source = make_source(opts.pop("name"), geometry.image_size, **opts)
-    ds = LiftDataset(path, geometry=geometry, with_labels=True)
+        source = split_source(opts.pop("name"), opts, geometry.image_size, info.get("split"))
+    ds = LiftDataset(splits.dir / "test.h5", geometry=geometry, with_labels=True)
     try:
         labels = ds.batch(range(len(ds)))[2]
     finally:
