@@ -31,7 +31,7 @@ data:
   on_the_fly: true
 trainer:
   max_epochs: 6
-  channels_last: true    # NHWC weights: 180.7 against 191.2 CPU ms per step at 1 thread (session 13; re-time at 2)
+  channels_last: true    # NHWC weights: 95.9 against 102.2 ms wall per step at 2 threads (session 13); this command 16 min 41 s quiet
   checkpoint_every_n_steps: 100
   mc_weight: 0.0         # no |g A (f(y) - x)|^2 term: 1.0 cost 0.6 dB at 8,000 pairs, and the captures'
                          # residual is no higher without it (helix / straight fibre 1.36x / 1.55x FISTA's;
