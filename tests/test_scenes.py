@@ -211,6 +211,7 @@ def test_bad_input_one_clear_line(tmp_path, capsys, args, message):
     assert not (tmp_path / "o").exists()
 
 
+@needs_data    # the scene's input is a shared capture
 def test_an_output_that_is_a_file_is_refused_before_any_stage(tmp_path, capsys):
     (tmp_path / "o").write_text("kept")
     rc, _, err = _lift_run([*DOF_HELICAL, "scene=transient", f"output={tmp_path / 'o'}", "--dry-run"], capsys)
