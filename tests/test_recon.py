@@ -12,7 +12,7 @@ from lift_dl.operator import LiftOperator
 from lift_dl.phantoms import ellipse_projections, rasterize_ellipses, shepp_logan_ellipses
 from lift_dl.recon import (PsfBlur, angular_weights, blur, data_scale, fbp, fista, gradient,
                            gradient_adjoint, prox_l1, prox_tv, ramp_filter, ramp_kernel,
-                           richardson_lucy, smooth_tv_gradient, tv_norm)
+                           richardson_lucy, smooth_tv_gradient, tv_norm, weighted_prox_tv)
 
 
 def op_for(name="lift7_limited", n=32, **fields):
@@ -152,6 +152,30 @@ def test_prox_tv_matches_chambolle_and_is_nonnegative():
     torch.testing.assert_close(prox_tv(torch.tensor(z), 0.0)[0], torch.tensor(z).clamp_min(0))
     with pytest.raises(ValueError, match="dual must have shape"):
         prox_tv(torch.tensor(z), 0.1, dual=torch.zeros(24, 24))
+
+
+def test_weighted_prox_tv_is_prox_tv_at_a_constant_weight_and_splits_where_the_weight_is_zero():
+    """float64: a constant weight gives prox_tv's FGP iterates exactly; on a step image (left 4 columns 0,
+    right 4 columns 1, 8 x 8) with weight w the converged prox raises the left region by w / 4 and lowers
+    the right by w / 4; a zero weight on column 1 cuts the left region there, so only its columns 2-3 rise,
+    by w / 2 (the TV of a region's boundary spread over its area); the result is differentiable in the weight."""
+    z = torch.rand(2, 12, 12, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    for n in (1, 2, 7):
+        torch.testing.assert_close(weighted_prox_tv(z, torch.full_like(z, 0.15), n),
+                                   prox_tv(z, 0.15, n_iter=n, nonneg=False)[0], rtol=0, atol=1e-14)
+    step = torch.zeros(8, 8, dtype=torch.float64)
+    step[:, 4:] = 1.0
+    w = torch.full_like(step, 0.2)
+    want = step + torch.tensor([0.05] * 4 + [-0.05] * 4, dtype=torch.float64)
+    torch.testing.assert_close(weighted_prox_tv(step, w, 3000), want, rtol=0, atol=1e-6)
+    w[:, 1] = 0.0
+    want = step + torch.tensor([0, 0, 0.1, 0.1] + [-0.05] * 4, dtype=torch.float64)
+    torch.testing.assert_close(weighted_prox_tv(step, w, 3000), want, rtol=0, atol=1e-6)
+    torch.testing.assert_close(weighted_prox_tv(step, torch.zeros_like(step), 4), step, rtol=0, atol=0)
+    weight = torch.full((1, 6, 6), 0.1, dtype=torch.float64).add(0.05 * torch.rand(1, 6, 6, dtype=torch.float64))
+    assert torch.autograd.gradcheck(lambda wt: weighted_prox_tv(z[:1, :6, :6], wt, 4), (weight.requires_grad_(),))
+    with pytest.raises(ValueError, match="n_iter >= 1"):
+        weighted_prox_tv(step, w, 0)
 
 
 def test_prox_l1():

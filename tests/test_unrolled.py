@@ -12,7 +12,7 @@ from lift_dl.geometry import LiftGeometry
 from lift_dl.models import DANN, Unrolled, model_from_config
 from lift_dl.models.unrolled import TV_EPS, TV_STAGE_INIT, TVStage
 from lift_dl.operator import LiftOperator
-from lift_dl.recon import smooth_tv_gradient
+from lift_dl.recon import smooth_tv_gradient, weighted_prox_tv
 from lift_dl.train import load_checkpoint, load_model, run
 from lift_dl.train.checkpoints import CheckpointError
 
@@ -32,10 +32,11 @@ def _perturbed(model, amount=0.05):
     return model.eval()
 
 
-@pytest.mark.parametrize("tv, memory, tv_stages", [(0, 0, 0), (1, 0, 0), (0, 3, 0), (0, 3, 2)])
-def test_shapes_homogeneity_inputs_and_gradients(tv, memory, tv_stages):
+@pytest.mark.parametrize("tv, memory, tv_stages, tv_prox", [(0, 0, 0, 0), (1, 0, 0, 0), (0, 3, 0, 0), (0, 3, 2, 0),
+                                                           (0, 3, 2, 3)])
+def test_shapes_homogeneity_inputs_and_gradients(tv, memory, tv_stages, tv_prox):
     torch.manual_seed(0)
-    m = Unrolled(G32, UNET, **SMALL, tv=tv, memory=memory, tv_stages=tv_stages)
+    m = Unrolled(G32, UNET, **SMALL, tv=tv, memory=memory, tv_stages=tv_stages, tv_prox=tv_prox)
     y = LiftOperator(G32).A(torch.rand(2, 3, 32, 32))
     out = m(y)
     assert out.shape == (2, 3, 32, 32)
@@ -127,17 +128,54 @@ def test_a_tv_stage_is_a_weighted_tv_gradient_step():
     torch.testing.assert_close(stage(x, r), x - k["step"] * (r + lam * tv))
 
 
-def test_tv_stage_gradcheck_float64():
-    """Gradients of a TV stage with respect to x, the data gradient r and its learned scalars."""
+def test_a_proximal_tv_stage_is_the_weighted_tv_prox_of_a_gradient_step():
+    """tv_prox=n: a constant weight map (CNN zeroed) gives s * weighted_prox_tv(x0 - a r, a lambda, n) with
+    r = c A^T (A x0 - y / s) (float64); a spatial map enters pixel by pixel; the stage has no eps."""
+    m = Unrolled(G32, UNET, stages=0, width=8, fold=2, tv_stages=1, tv_prox=4).double().eval()
+    stage = m.tv_stages[0]
+    assert {k: round(float(v.detach()), 6) for k, v in stage.scalars().items()} == {
+        k: v for k, v in TV_STAGE_INIT.items() if k != "eps"} and not hasattr(stage, "raw_eps")
+    with torch.no_grad():
+        for c in stage.weight:
+            if isinstance(c, torch.nn.Conv2d):
+                c.weight.zero_()
+        stage.raw_step.fill_(0.4)
+        stage.raw_level.fill_(-1.0)
+    op = LiftOperator(G32)
+    y = op.A(torch.rand(3, 32, 32, dtype=torch.float64))
+    dann = DANN(G32, UNET).double().eval()
+    dann.load_state_dict({k: v for k, v in m.state_dict().items() if not k.startswith(("tv_stages", "project"))})
+    s = m.adjoint.back_project(y).abs().mean(dim=(-3, -2, -1))[:, None, None]
+    x0 = dann(y) / s
+    k = stage.scalars()
+    r = m.adjoint.calibration * op.A_adjoint(op.A(x0) - y / s)
+    want = s * weighted_prox_tv(x0 - k["step"] * r, (k["step"] * k["level"]).expand_as(x0), 4)
+    torch.testing.assert_close(m(y), want, rtol=1e-6, atol=1e-9)   # float32 operator blocks
+    assert float((m(y) - s * (x0 - k["step"] * r)).abs().max()) > 1e-3 * float(want.abs().max())   # the prox acts
+    torch.manual_seed(2)
+    x, r = torch.randn(2, 4, 16, 16, dtype=torch.float64), torch.randn(2, 4, 16, 16, dtype=torch.float64)
+    for c in stage.weight:
+        if isinstance(c, torch.nn.Conv2d):
+            c.weight.data.normal_(0, 0.5)
+    lam = torch.nn.functional.softplus(stage.weight(torch.cat([x, r], 1)) + stage.raw_level)
+    shuffle, unshuffle = torch.nn.functional.pixel_shuffle, torch.nn.functional.pixel_unshuffle
+    want = unshuffle(weighted_prox_tv(shuffle(x - k["step"] * r, 2), shuffle(k["step"] * lam, 2), 4), 2)
+    torch.testing.assert_close(stage(x, r), want)
+
+
+@pytest.mark.parametrize("prox", [0, pytest.param(3, marks=pytest.mark.slow)])
+def test_tv_stage_gradcheck_float64(prox):
+    """Gradients of a TV stage (gradient or proximal form) with respect to x, the data gradient r and its
+    learned scalars."""
     torch.manual_seed(3)
-    stage = TVStage(width=4, layers=2, fold=2).double()
+    stage = TVStage(width=4, layers=2, fold=2, prox=prox).double()
     with torch.no_grad():
         for p in stage.parameters():
             p.add_(0.3 * torch.randn_like(p))
     x = torch.randn(1, 4, 4, 4, dtype=torch.float64, requires_grad=True)
     r = torch.randn(1, 4, 4, 4, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(stage, (x, r), eps=1e-6, atol=1e-5)
-    names = [f"raw_{k}" for k in TV_STAGE_INIT]
+    names = [f"raw_{k}" for k in stage.scalars()]
     raw = tuple(getattr(stage, n).detach().clone().requires_grad_() for n in names)
     assert torch.autograd.gradcheck(lambda *ps: torch.func.functional_call(
         stage, dict(zip(names, ps)), (x.detach(), r.detach()), strict=False), raw, eps=1e-6, atol=1e-5)
@@ -162,7 +200,7 @@ def test_memory_starts_at_zero_and_carries_to_later_stages():
 
 
 def test_config_round_trip_and_bad_options():
-    m = _perturbed(Unrolled(G32, UNET, **SMALL, tv=1, memory=2, tv_stages=1))
+    m = _perturbed(Unrolled(G32, UNET, **SMALL, tv=1, memory=2, tv_stages=1, tv_prox=2))
     again = model_from_config(json.loads(json.dumps(m.config())))
     assert isinstance(again, Unrolled) and again.config() == m.config()
     again.load_state_dict(m.state_dict())
@@ -178,6 +216,10 @@ def test_config_round_trip_and_bad_options():
         Unrolled(G32, UNET, tv_stages=-1)
     with pytest.raises(ValueError, match="tv_stages must be an integer >= 0"):
         Unrolled(G32, UNET, tv_stages=1.5)
+    with pytest.raises(ValueError, match="tv_prox must be an integer >= 0"):
+        Unrolled(G32, UNET, tv_stages=1, tv_prox=-2)
+    with pytest.raises(ValueError, match="tv_prox=3 needs tv_stages > 0"):
+        Unrolled(G32, UNET, tv_prox=3)
     with pytest.raises(ValueError, match="tv must be 0 or 1"):
         Unrolled(G32, UNET, tv=2)
     with pytest.raises(ValueError, match="not divisible by model.unrolled.fold=3"):
@@ -186,15 +228,16 @@ def test_config_round_trip_and_bad_options():
         Unrolled(G32, {"depth": 4, "downscale": 4})
 
 
-@pytest.mark.parametrize("tv, memory, tv_stages", [(0, 0, 0), (1, 0, 0), (0, 3, 0), (0, 3, 2)])
-def test_exports_with_dense_ops_only_and_matches_torch(tmp_path, tv, memory, tv_stages):
-    m = _perturbed(Unrolled(G32, UNET, **SMALL, tv=tv, memory=memory, tv_stages=tv_stages))
+@pytest.mark.parametrize("tv, memory, tv_stages, tv_prox", [(0, 0, 0, 0), (1, 0, 0, 0), (0, 3, 0, 0), (0, 3, 2, 0),
+                                                           (0, 0, 2, 3)])
+def test_exports_with_dense_ops_only_and_matches_torch(tmp_path, tv, memory, tv_stages, tv_prox):
+    m = _perturbed(Unrolled(G32, UNET, **SMALL, tv=tv, memory=memory, tv_stages=tv_stages, tv_prox=tv_prox))
     path = tmp_path / "unrolled.onnx"
     frames = LiftOperator(G32).A(torch.rand(9, 32, 32))
     assert export_onnx(m, path, verify_frames=frames)["max_abs_diff"] <= 1e-4
     ops = {n.op_type for n in onnx.load(str(path)).graph.node}
     allowed = DENSE_OPS | {"BatchNormalization", "MaxPool", "ConvTranspose", "SpaceToDepth", "Sub", "Squeeze",
-                           "Pad", "Sqrt", "Softplus"}
+                           "Pad", "Sqrt", "Softplus", "Max", "Clip"}
     assert ops <= allowed, ops - allowed
     more = LiftOperator(G32).A(torch.rand(5, 32, 32)) * 2.0
     with torch.no_grad():

@@ -19,3 +19,4 @@ unrolled:
   tv: 0             # 1: each stage also sees the smoothed-TV gradient of x (TV-like structure inside stages)
   memory: 0         # state channels the stages carry from one to the next, as learned primal-dual (0: none)
   tv_stages: 0      # learned, spatially weighted TV-gradient steps at full resolution after the stages (0: none)
+  tv_prox: 0        # n > 0: those stages are proximal steps, n weighted-TV dual (FGP) iterations each (0: gradient steps)

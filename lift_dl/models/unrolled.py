@@ -25,6 +25,11 @@ With ``tv_stages=K'`` K' learned, spatially weighted TV-gradient steps follow at
 with a per-pixel weight map ``Lambda_k >= 0`` from a small CNN on ``[x, c A^T (A x - y)]`` (at
 1/fold resolution, its fold**2 outputs the full-resolution map; softplus) and learned scalars
 ``a_k, eps_k > 0``: the network decides where TV keeps edges sharp and where it stays off.
+With ``tv_prox=n`` as well, each is a proximal-gradient step instead, the weighted TV prox by n
+unrolled FGP iterations whose dual is clipped to |p| <= a_k Lambda_k pixel by pixel
+(:func:`~lift_dl.recon.weighted_prox_tv`; no eps):
+
+    x <- argmin_u 0.5 |u - (x - a_k c A^T (A x - y))|^2 + a_k sum Lambda_k |grad u|.
 """
 from __future__ import annotations
 
@@ -37,14 +42,14 @@ from torch import nn
 
 from ..geometry import LiftGeometry
 from ..operator import TiledForward
-from ..recon.regularizers import smooth_tv_gradient
+from ..recon.regularizers import smooth_tv_gradient, weighted_prox_tv
 from .adjoint import AdjointLayer
 from .base import LiftModel, integer_options
 from .dann import unet_config
 from .unet import UNet
 
 UNROLLED_OPTIONS = {"stages": 3, "width": 32, "layers": 3, "fold": 4, "tv": 0, "memory": 0,
-                    "tv_stages": 0}   # as configs/model/unrolled.yaml
+                    "tv_stages": 0, "tv_prox": 0}   # as configs/model/unrolled.yaml
 #: smoothing of the stages' TV input (``tv=1``), in the model's normalised units (x / mean |c A^T y|)
 TV_EPS = 0.05
 #: a TV stage's step a, weight level and eps at initialisation, in normalised units (|c A^T A| is 1.03 for
@@ -57,9 +62,11 @@ TV_STAGE_INIT = {"step": 1.0, "level": 0.03, "eps": TV_EPS}
 def unrolled_config(options: Mapping[str, Any] | None) -> dict[str, int]:
     """Every stage option, the given ones over the defaults; raises on unknown or bad values."""
     cfg = integer_options("unrolled", options, UNROLLED_OPTIONS,
-                          {"stages": 0, "layers": 2, "tv": 0, "memory": 0, "tv_stages": 0})
+                          {"stages": 0, "layers": 2, "tv": 0, "memory": 0, "tv_stages": 0, "tv_prox": 0})
     if cfg["tv"] > 1:
         raise ValueError(f"unrolled tv must be 0 or 1, got {cfg['tv']}")
+    if cfg["tv_prox"] and not cfg["tv_stages"]:
+        raise ValueError(f"unrolled tv_prox={cfg['tv_prox']} needs tv_stages > 0 (the TV stages it makes proximal)")
     return cfg
 
 
@@ -85,24 +92,31 @@ def _inverse_softplus(v: float) -> float:
 class TVStage(nn.Module):
     """One learned, spatially weighted smoothed-TV gradient step at full resolution on the folded x:
     ``x - a [r + Lambda * grad TV_eps(x)]`` with ``Lambda = softplus(CNN([x, r]) + level)`` per pixel and
-    ``a = softplus(.)``, ``eps = softplus(.)`` learned scalars. (M, f*f, N/f, N/f) x 2 -> the same."""
+    ``a = softplus(.)``, ``eps = softplus(.)`` learned scalars. With ``prox=n > 0`` the proximal step
+    ``weighted_prox_tv(x - a r, a Lambda, n)`` instead (no eps). (M, f*f, N/f, N/f) x 2 -> the same."""
 
-    def __init__(self, width: int, layers: int, fold: int):
+    def __init__(self, width: int, layers: int, fold: int, prox: int = 0):
         super().__init__()
-        self.fold = fold
+        self.fold, self.prox = fold, prox
         self.weight = _stage(width, layers, fold)                     # [x, r] -> the map's logits
-        for name, v in TV_STAGE_INIT.items():                         # raw values, through softplus
-            setattr(self, f"raw_{name}", nn.Parameter(torch.tensor(_inverse_softplus(v))))
+        for name in self._scalar_names():                             # raw values, through softplus
+            setattr(self, f"raw_{name}", nn.Parameter(torch.tensor(_inverse_softplus(TV_STAGE_INIT[name]))))
+
+    def _scalar_names(self) -> list[str]:
+        return [k for k in TV_STAGE_INIT if not (self.prox and k == "eps")]
 
     def scalars(self) -> dict[str, torch.Tensor]:
-        """The positive scalars ``{"step": a, "level": softplus(level), "eps": eps}``."""
-        return {k: nn.functional.softplus(getattr(self, f"raw_{k}")) for k in TV_STAGE_INIT}
+        """The positive scalars ``{"step": a, "level": softplus(level), "eps": eps}`` (no eps with ``prox``)."""
+        return {k: nn.functional.softplus(getattr(self, f"raw_{k}")) for k in self._scalar_names()}
 
     def forward(self, x: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
         f, soft = self.fold, nn.functional.softplus
         lam = soft(self.weight(torch.cat([x, r], dim=1)) + self.raw_level)           # (M, f*f, N/f, N/f) >= 0
+        a = soft(self.raw_step)
+        if self.prox:
+            return _refold(weighted_prox_tv(_refold(x - a * r, f, 1), _refold(a * lam, f, 1), self.prox), 1, f)
         tv = _refold(smooth_tv_gradient(_refold(x, f, 1), soft(self.raw_eps)), 1, f)
-        return x - soft(self.raw_step) * (r + lam * tv)
+        return x - a * (r + lam * tv)
 
 
 def _refold(x: torch.Tensor, have: int, want: int) -> torch.Tensor:
@@ -127,6 +141,7 @@ class Unrolled(LiftModel):
         tv: 1: every stage also gets the smoothed-TV gradient of x as input (0: not).
         memory: state channels (at 1/fold resolution) the stages carry from one to the next (0: none).
         tv_stages: learned, spatially weighted TV-gradient steps after the stages (:class:`TVStage`; 0: none).
+        tv_prox: n > 0: the TV stages are proximal steps, n dual iterations each (0: gradient steps).
 
     Shape:
         sinogram ``(..., V, B)`` or sensor line ``(..., sensor_length)`` -> ``(..., N, N)``.
@@ -149,7 +164,8 @@ class Unrolled(LiftModel):
         self.stages = nn.ModuleList([_stage(self._cfg["width"], self._cfg["layers"], self._cfg["fold"],
                                             2 + self._cfg["tv"], self._cfg["memory"])
                                      for _ in range(self._cfg["stages"])])
-        self.tv_stages = nn.ModuleList([TVStage(self._cfg["width"], self._cfg["layers"], self._cfg["fold"])
+        self.tv_stages = nn.ModuleList([TVStage(self._cfg["width"], self._cfg["layers"], self._cfg["fold"],
+                                                self._cfg["tv_prox"])
                                         for _ in range(self._cfg["tv_stages"])])
         self._skip_stages = False
         self._keep_geometry()

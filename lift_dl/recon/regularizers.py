@@ -62,17 +62,55 @@ def tv_norm(x: torch.Tensor) -> torch.Tensor:
     return _magnitude(gradient(x)).sum((-1, -2))
 
 
+def _differences(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`gradient` out of place (pads and subtractions: differentiable, exports to ONNX):
+    (..., N, N) -> its row and column components, each (..., N, N)."""
+    pad = torch.nn.functional.pad
+    return pad(x[..., 1:, :] - x[..., :-1, :], (0, 0, 0, 1)), pad(x[..., :, 1:] - x[..., :, :-1], (0, 1))
+
+
+def _differences_adjoint(pr: torch.Tensor, pc: torch.Tensor) -> torch.Tensor:
+    """:func:`gradient_adjoint` out of place, of a field's row and column components (..., N, N) each
+    (the last row of ``pr`` and the last column of ``pc`` do not enter). -> (..., N, N)."""
+    pad = torch.nn.functional.pad
+    pr, pc = pr[..., :-1, :], pc[..., :, :-1]
+    return pad(pr, (0, 0, 1, 0)) - pad(pr, (0, 0, 0, 1)) + pad(pc, (1, 0)) - pad(pc, (0, 1))
+
+
 def smooth_tv_gradient(x: torch.Tensor, eps: float) -> torch.Tensor:
     """The gradient of the smoothed TV, sum over pixels of sqrt(|grad x|^2 + eps^2):
     ``gradient_adjoint(g / sqrt(|g|^2 + eps^2))`` with ``g = gradient(x)``, out of place, so it
     is differentiable and exports to ONNX (pads, subtractions, sqrt; no in-place writes).
     (..., N, N) -> (..., N, N)."""
-    pad = torch.nn.functional.pad
-    gr = pad(x[..., 1:, :] - x[..., :-1, :], (0, 0, 0, 1))
-    gc = pad(x[..., :, 1:] - x[..., :, :-1], (0, 1))
+    gr, gc = _differences(x)
     norm = (gr * gr + gc * gc + eps * eps).sqrt()
-    pr, pc = (gr / norm)[..., :-1, :], (gc / norm)[..., :, :-1]
-    return pad(pr, (0, 0, 1, 0)) - pad(pr, (0, 0, 0, 1)) + pad(pc, (1, 0)) - pad(pc, (0, 1))
+    return _differences_adjoint(gr / norm, gc / norm)
+
+
+def weighted_prox_tv(z: torch.Tensor, weight: torch.Tensor, n_iter: int) -> torch.Tensor:
+    """argmin_x 0.5 |x - z|^2 + sum over pixels of weight * |grad x|, by ``n_iter`` FGP iterations
+    (:func:`prox_tv`'s, without the nonnegativity, from a zero dual) with the dual clipped to
+    |p| <= weight pixel by pixel; out of place (pads, Max, Sqrt, Div), so it is differentiable, also in
+    ``weight``, and exports to ONNX. A constant weight tau gives ``prox_tv(z, tau, n_iter, nonneg=False)``.
+    z (..., N, N), weight >= 0 broadcastable to it -> (..., N, N)."""
+    if n_iter < 1:
+        raise ValueError(f"weighted_prox_tv needs n_iter >= 1, got {n_iter!r}")
+    w2 = (weight * weight).clamp_min(1e-30)           # > 0: no 0 / 0 where the weight is 0
+
+    def project(qr, qc):                              # q * w / max(w, |q|), at |q| = 0 too (finite gradient)
+        scale = weight / torch.maximum(w2, qr * qr + qc * qc).sqrt()
+        return qr * scale, qc * scale
+
+    pr, pc = project(*(g / 8.0 for g in _differences(z)))    # the first iteration, from p = 0
+    rr, rc, t = pr, pc, (1.0 + 5.0 ** 0.5) / 2.0
+    for _ in range(n_iter - 1):
+        gr, gc = _differences(z - _differences_adjoint(rr, rc))
+        qr, qc = project(rr + gr / 8.0, rc + gc / 8.0)
+        t_next = (1.0 + (1.0 + 4.0 * t * t) ** 0.5) / 2.0
+        beta = (t - 1.0) / t_next
+        rr, rc = qr + beta * (qr - pr), qc + beta * (qc - pc)
+        pr, pc, t = qr, qc, t_next
+    return z - _differences_adjoint(pr, pc)
 
 
 def l1_norm(x: torch.Tensor) -> torch.Tensor:
