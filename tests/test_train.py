@@ -315,6 +315,13 @@ def test_evaluate_a_checkpoint_on_its_splits_and_on_a_larger_test_split(finished
         run(make_cfg(tmp_path / "missing", f"evaluate={tmp_path / 'nowhere.ckpt'}"))
 
 
+def relative_drift(a: dict, b: dict) -> float:
+    """|a - b| / |b| over all floating-point tensors of two state dicts, as one vector."""
+    keys = [k for k, v in b.items() if v.is_floating_point()]
+    flat = lambda sd: torch.cat([sd[k].double().flatten() for k in keys])        # noqa: E731
+    return float((flat(a) - flat(b)).norm() / flat(b).norm())
+
+
 def test_channels_last_trains_the_same_model_and_resumes_bit_identically(finished_run, shared_data, tmp_path,
                                                                          crash_after_checkpoints):
     args = [f"data.dir={shared_data}", "eval.baselines=false", "trainer.channels_last=true"]
@@ -324,8 +331,11 @@ def test_channels_last_trains_the_same_model_and_resumes_bit_identically(finishe
     assert conv.is_contiguous(memory_format=torch.channels_last) and not conv.is_contiguous()
     plain = weights(finished_run[0] / "checkpoints" / "last.ckpt")
     assert last.keys() == plain.keys()
-    for k, v in plain.items():                                            # the same training up to rounding
-        torch.testing.assert_close(last[k], v, rtol=1e-3, atol=1e-4)
+    # the same training up to rounding. Adam turns a rounding-level change of a near-zero gradient into a
+    # step of lr, so a single small weight can drift far more than rounding (1 thread: 9 % of one bias);
+    # all weights together drift 5e-4 at 1 thread, 1e-7 at 2; the same run with seed=1 drifts 0.77
+    assert [k for k, v in plain.items() if not v.is_floating_point() and not torch.equal(last[k], v)] == []
+    assert relative_drift(last, plain) < 5e-3
     with crash_after_checkpoints(5):
         run(make_cfg(tmp_path / "crashed", *args))
     run(make_cfg(tmp_path / "crashed", *args, "resume=auto"))
