@@ -2,7 +2,8 @@
 
 Also under ``torchrun --standalone --nproc-per-node=K train.py ...`` (DDP). Expected errors
 (bad config, dataset, resume, checkpoint or device) end with one line and exit status 1
-(:mod:`lift_dl.errors`); ``HYDRA_FULL_ERROR=1`` shows their traceback.
+(:mod:`lift_dl.errors`); ``HYDRA_FULL_ERROR=1`` shows their traceback. A refused run's folder is
+removed when it holds nothing but the empty log Hydra made for it.
 """
 import sys
 
@@ -16,7 +17,8 @@ from lift_dl.train.distributed import hydra_overrides_for_rank
 def main(cfg: DictConfig) -> None:
     from lift_dl.errors import user_errors
     from lift_dl.train import run
-    with user_errors("train.py"):
+    from lift_dl.train.record import discard_if_empty
+    with user_errors("train.py", on_error=lambda: discard_if_empty(cfg.run_dir)):
         run(cfg)
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+from typing import Callable
 
 
 class ExpectedError(Exception):
@@ -32,15 +33,18 @@ def one_line(err: BaseException) -> str:
 
 
 @contextlib.contextmanager
-def user_errors(program: str):
+def user_errors(program: str, on_error: Callable[[], None] | None = None):
     """Turn an expected error raised in the block into one line on stderr and ``exit(1)``.
 
+    ``on_error`` runs first (e.g. removing the empty folder Hydra made for a refused run).
     Inside a Hydra multirun the error is re-raised (the launcher records the failed
     job); under ``HYDRA_FULL_ERROR=1`` too, with its traceback.
     """
     try:
         yield
     except expected_errors() as err:
+        if on_error is not None:
+            on_error()
         if os.environ.get("HYDRA_FULL_ERROR") == "1" or _in_multirun():
             raise
         print(f"{program}: error: {one_line(err)}", file=sys.stderr)

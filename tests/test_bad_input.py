@@ -170,10 +170,14 @@ def test_dataset_counts_name_the_override(tiny_run, tmp_path):
 # ------------------------------------------------------------------ 7-12: readable errors
 @pytest.mark.slow
 def test_train_py_errors_are_one_line_and_leave_the_run_record(tmp_path):
-    """A refused run exits 1 with one line, and leaves the finished run's .hydra/ as it was."""
-    def train(*extra, env=None):
-        return subprocess.run([sys.executable, str(ROOT / "train.py"), *TINY, *extra, f"hydra.run.dir={tmp_path}"],
+    """A refused run exits 1 with one line, and leaves the finished run's .hydra/ as it was; in a new
+    folder it leaves no folder."""
+    def train(*extra, env=None, run_dir=tmp_path):
+        return subprocess.run([sys.executable, str(ROOT / "train.py"), *TINY, *extra, f"hydra.run.dir={run_dir}"],
                               capture_output=True, text=True, env={**os.environ, **(env or {})}, timeout=300)
+    fresh = tmp_path.parent / f"{tmp_path.name}_fresh" / "run"
+    out = train("trainer.log_every_n_steps=0", run_dir=fresh)
+    assert out.returncode == 1 and "trainer.log_every_n_steps" in out.stderr and not fresh.exists()
     assert train().returncode == 0
     record = {p.name: p.read_text() for p in (tmp_path / ".hydra").iterdir()}
     assert set(record) == {"config.yaml", "hydra.yaml", "overrides.yaml"}
@@ -186,6 +190,21 @@ def test_train_py_errors_are_one_line_and_leave_the_run_record(tmp_path):
     assert {p.name: p.read_text() for p in (tmp_path / ".hydra").iterdir()} == record
     full = train("camera.image_size=abc", env={"HYDRA_FULL_ERROR": "1"})
     assert full.returncode == 1 and "Traceback" in full.stderr
+
+
+def test_a_refused_runs_folder_is_removed_only_when_it_holds_nothing_but_empty_logs(tmp_path):
+    from lift_dl.train.record import discard_if_empty
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "train.log").touch()
+    assert discard_if_empty(empty) and not empty.exists()
+    assert not discard_if_empty(empty)                                   # gone already: nothing to do
+    for name, text in (("train.log", "a line"), ("notes.txt", "")):      # a log with lines, any other file
+        kept = tmp_path / name
+        kept.mkdir()
+        (kept / name).write_text(text)
+        (kept / "train.log").touch()
+        assert not discard_if_empty(kept) and sorted(p.name for p in kept.iterdir()) == sorted({name, "train.log"})
 
 
 @pytest.mark.parametrize("overrides, msg", [

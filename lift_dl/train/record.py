@@ -119,6 +119,23 @@ def check_same_config(old: dict | None, cfg: DictConfig, run_dir: Path) -> None:
                  ", ".join(added), "s" if len(added) > 1 else "", ", ".join(f"{k}={defaults[k]!r}" for k in added))
 
 
+def discard_if_empty(run_dir: str | Path) -> bool:
+    """Remove ``run_dir`` if it holds nothing but empty ``*.log`` files: what Hydra makes before
+    the task, so a refused run leaves no folder behind. Returns whether it was removed."""
+    folder = Path(run_dir)
+    try:
+        entries = list(folder.iterdir())
+        if not all(p.suffix == ".log" and p.is_file() and not p.is_symlink() and p.stat().st_size == 0
+                   for p in entries):
+            return False
+        for p in entries:
+            p.unlink()
+        folder.rmdir()
+    except OSError:                 # gone already (another rank), or not ours to remove: leave it
+        return False
+    return True
+
+
 def save_hydra_record(cfg: DictConfig, run_dir: Path) -> None:
     """Write ``run_dir/.hydra/{config,hydra,overrides}.yaml`` as Hydra would (no-op outside Hydra)."""
     from hydra.core.hydra_config import HydraConfig
