@@ -1,5 +1,6 @@
 """`lift report generalisation`: the test sets and the report files."""
 import csv
+import json
 from pathlib import Path
 
 import numpy as np
@@ -92,21 +93,31 @@ def test_one_set_and_the_report_share_one_home_for_their_defaults():
         assert {k: params[k].default for k in home} == home, fn.__name__
 
 
-def test_the_command_line_takes_the_reports_defaults_without_importing_torch():
-    """``lift report generalisation`` parses with the defaults of run() from their one home, and
-    building its parser imports no torch (lift report --help stays fast)."""
+def test_the_report_command_lines_take_the_run_defaults_without_importing_torch():
+    """``lift report generalisation``, ``error-runtime`` and ``captures`` parse with the defaults of
+    their run() from one home (lift_dl/report/defaults.py), and building the parser imports no torch
+    (lift report --help stays fast)."""
     import inspect
     import subprocess
     import sys
-    code = ("import sys; from lift_dl.report.cli import build_parser; "
-            "a = build_parser().parse_args(['generalisation', '--model', 'm', '--output', 'o']); "
-            "print(a.frames, a.tune_frames, a.photons, a.fista_iter, ' '.join(a.sets), 'torch' in sys.modules)")
+    from lift_dl.report import captures, error_runtime
+    keys = {"generalisation": (run, ["--model", "m"], ("frames", "tune_frames", "photons", "fista_iter", "sets")),
+            "error-runtime": (error_runtime.run, ["--checkpoint", "c", "--data", "d"], ("frames", "repeat", "threads")),
+            "captures": (captures.run, ["--model", "m", "--captures", "c"],
+                         ("every", "threads", "refine", "rl_iterations"))}
+    code = ("import json, sys; from lift_dl.report.cli import build_parser; p = build_parser(); "
+            f"keys = {({k: (v[1], v[2]) for k, v in keys.items()})!r}; "
+            "print(json.dumps([{k: vars(p.parse_args([what, *args, '--output', 'o']))[k] for k in names} "
+            "for what, (args, names) in keys.items()] + ['torch' in sys.modules]))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                           cwd=Path(__file__).resolve().parents[1])
     assert done.returncode == 0, done.stderr
-    params = inspect.signature(run).parameters
-    expect = [params[k].default for k in ("frames", "tune_frames", "photons", "fista_iter")]
-    assert done.stdout.split() == [*map(str, expect), *params["sets"].default, "False"]
+    *parsed, torch_imported = json.loads(done.stdout)
+    assert not torch_imported
+    for (what, (fn, _, names)), got in zip(keys.items(), parsed):
+        params = inspect.signature(fn).parameters
+        expect = {k: list(params[k].default) if k == "sets" else params[k].default for k in names}
+        assert got == expect, what
 
 
 def test_fista_tuning_steps_beyond_the_end_of_the_grid():

@@ -38,6 +38,7 @@ from ..infer import make_reconstructor
 from ..infer.flow import capture_psf
 from ..operator import LiftOperator
 from ..recon import richardson_lucy
+from .defaults import CP_EVERY, CP_REFINE, CP_RL_ITERATIONS, CP_THREADS
 from .montage import finish_figure, pick_frames, summarize
 
 METHODS = ("fista", "fista_rl", "dann", "dann_rl")
@@ -249,8 +250,9 @@ def find_captures(folder: Path) -> list[Path]:
     return files
 
 
-def run(model: str, captures: str, output: str, *, rows: str | None = None, every: int = 1, threads: int = 2,
-        progress: bool = True, refine: int = 0, rl_iterations: int = 10) -> list[dict]:
+def run(model: str, captures: str, output: str, *, rows: str | None = None, every: int = CP_EVERY,
+        threads: int = CP_THREADS, progress: bool = True, refine: int = CP_REFINE,
+        rl_iterations: int = CP_RL_ITERATIONS) -> list[dict]:
     """Write captures.csv / .md / PNGs for every capture under ``captures``; returns the rows."""
     from tqdm.auto import tqdm
     from ..infer.flow import parse_rows

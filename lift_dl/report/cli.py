@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 
 from ..errors import one_line
-from . import generalisation_defaults as G
+from . import defaults as D
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -15,11 +15,12 @@ def build_parser() -> argparse.ArgumentParser:
     er.add_argument("--data", required=True, help="test split .h5 of the model's geometry")
     er.add_argument("--output", required=True, help="folder for error_runtime.csv/.md/.png")
     er.add_argument("--onnx", help="exported model (default: export the checkpoint into --output)")
-    er.add_argument("--frames", type=int, default=200)
-    er.add_argument("--repeat", type=int, default=3, help="time each method this many times, keep the best")
+    er.add_argument("--frames", type=int, default=D.ER_FRAMES, help=f"test frames (default {D.ER_FRAMES})")
+    er.add_argument("--repeat", type=int, default=D.ER_REPEAT,
+                    help=f"time each method this many times, keep the best (default {D.ER_REPEAT})")
     er.add_argument("--fista-weight", type=float, help="default: the weight tuned by the training run")
-    er.add_argument("--threads", type=int, default=1, help="CPU threads for every method, torch and onnxruntime "
-                                                           "(default 1: stable timings on a shared machine)")
+    er.add_argument("--threads", type=int, default=D.ER_THREADS, help="CPU threads for every method, torch and "
+                    f"onnxruntime (default {D.ER_THREADS}: stable timings on a shared machine)")
     ab = sub.add_parser("ablation", help="one table and plots from a train.py -m sweep folder")
     ab.add_argument("sweep", help="the sweep folder (hydra.sweep.dir)")
     ab.add_argument("--output", required=True, help="folder for ablation.csv/.md/.png")
@@ -28,20 +29,21 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--captures", required=True, help="folder of captures (with Calib_Res.mat, or each its own)")
     cp.add_argument("--output", required=True, help="folder for captures.csv/.md and one PNG per capture")
     cp.add_argument("--rows", help="time rows a:b of every capture (default all)")
-    cp.add_argument("--every", type=int, default=1, help="reconstruct every k-th of those rows (default 1: all)")
-    cp.add_argument("--threads", type=int, default=2, help="onnxruntime threads")
-    cp.add_argument("--refine", type=int, default=0, help="also DANN + K data-consistency iterations "
-                    "(FISTA-L1 warm-started from the DANN), with and without RL")
-    cp.add_argument("--rl-iterations", type=int, default=10, help="Richardson-Lucy iterations of the + RL "
-                    "methods (default 10, the authors')")
+    cp.add_argument("--every", type=int, default=D.CP_EVERY,
+                    help=f"reconstruct every k-th of those rows (default {D.CP_EVERY}; 1: all)")
+    cp.add_argument("--threads", type=int, default=D.CP_THREADS, help=f"onnxruntime threads (default {D.CP_THREADS})")
+    cp.add_argument("--refine", type=int, default=D.CP_REFINE, help="also DANN + K data-consistency iterations "
+                    f"(FISTA-L1 warm-started from the DANN), with and without RL (default {D.CP_REFINE}: none)")
+    cp.add_argument("--rl-iterations", type=int, default=D.CP_RL_ITERATIONS, help="Richardson-Lucy iterations of "
+                    f"the + RL methods (default {D.CP_RL_ITERATIONS}, the authors')")
     ge = sub.add_parser("generalisation", help="learned models and tuned FISTA-TV on scenes no model trains on")
     ge.add_argument("--model", action="append", required=True, help="a training checkpoint (repeat for more)")
     ge.add_argument("--output", required=True, help="folder for generalisation.csv/.md/.png, generalisation_errors.png")
-    ge.add_argument("--frames", type=int, default=G.FRAMES, help="test frames per set")
-    ge.add_argument("--tune-frames", type=int, default=G.TUNE_FRAMES, help="frames per set that tune FISTA-TV's weight")
-    ge.add_argument("--photons", type=float, default=G.PHOTONS, help="photons per measurement pixel (0: noiseless)")
-    ge.add_argument("--fista-iter", type=int, default=G.FISTA_ITER)
-    ge.add_argument("--sets", nargs="+", default=list(G.SETS), help=f"default: all ({' '.join(G.SETS)})")
+    ge.add_argument("--frames", type=int, default=D.FRAMES, help="test frames per set")
+    ge.add_argument("--tune-frames", type=int, default=D.TUNE_FRAMES, help="frames per set that tune FISTA-TV's weight")
+    ge.add_argument("--photons", type=float, default=D.PHOTONS, help="photons per measurement pixel (0: noiseless)")
+    ge.add_argument("--fista-iter", type=int, default=D.FISTA_ITER)
+    ge.add_argument("--sets", nargs="+", default=list(D.SETS), help=f"default: all ({' '.join(D.SETS)})")
     return p
 
 

@@ -21,6 +21,7 @@ import torch
 
 from ..bench import best_time
 from ..files import atomic_savefig, atomic_write_csv, atomic_write_text
+from .defaults import ER_FRAMES, ER_REPEAT, ER_THREADS
 
 FISTA_ITERATIONS = (5, 10, 20, 50, 100, 200)
 FIELDS = ("method", "iterations", "psnr", "ssim", "ms_per_frame")
@@ -149,8 +150,8 @@ def write_report(rows: list[dict], output: Path, title: str, notes: tuple[str, .
     return paths
 
 
-def run(checkpoint: str, data: str, output: str, onnx: str | None = None, frames: int = 200,
-        fista_weight: float | None = None, repeat: int = 3, threads: int = 1) -> list[dict]:
+def run(checkpoint: str, data: str, output: str, onnx: str | None = None, frames: int = ER_FRAMES,
+        fista_weight: float | None = None, repeat: int = ER_REPEAT, threads: int = ER_THREADS) -> list[dict]:
     """The whole report for a training checkpoint and a dataset file of its geometry; every
     argument is checked before any work."""
     from ..data import LiftDataset

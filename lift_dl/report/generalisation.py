@@ -42,7 +42,7 @@ from ..operator import LiftOperator
 from ..phantoms import random_ellipses, rasterize_ellipses, shepp_logan_ellipses
 from ..recon import fista
 from ..train.evaluation import missing_wedge, score, timed_batches, tune_fista, wedge_error
-from .generalisation_defaults import BATCH_SIZE, FISTA_ITER, FISTA_WEIGHTS, FRAMES, PHOTONS, SEED, SETS, TUNE_FRAMES
+from .defaults import BATCH_SIZE, FISTA_ITER, FISTA_WEIGHTS, FRAMES, PHOTONS, SEED, SETS, TUNE_FRAMES
 
 NATURAL = ("camera", "astronaut", "coins", "brick", "grass", "gravel", "moon", "clock", "coffee", "chelsea")
 FIELDS = ("set", "method", "psnr", "ssim", "ms_per_frame")
