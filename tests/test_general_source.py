@@ -125,3 +125,32 @@ def test_experiment_lpd_general_builds_training_pairs():
     y, x, lab = ds.batch(range(8))
     assert y.shape == (8, g.n_views, g.n_bins) and x.shape == (8, 32, 32) and torch.isfinite(y).all()
     np.testing.assert_array_equal(x.numpy(), ds.batch(range(8))[1].numpy())
+
+
+def test_experiment_lpd_general_long_continues_the_recipe_and_needs_its_checkpoint(tmp_path):
+    """experiment=lpd_general_long: lpd_general's model with 3 TV stages (at 10 x the rate) and its data,
+    3000 joint steps at the recipe's joint rate (5e-4) after a warm-up, fresh pairs (seed 3) on the recipe's
+    val/test files (data.seed 0); without trainer.init_from it is refused before any work, naming the key."""
+    from hydra import compose, initialize_config_dir
+
+    from lift_dl.train.loop import check_config, initialiser_steps, phase_learning_rate
+
+    configs = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "configs"))
+    start = tmp_path / "best.ckpt"
+    start.write_bytes(b"")
+    with initialize_config_dir(config_dir=configs, version_base=None):
+        recipe = compose("train", overrides=["experiment=lpd_general"])
+        bare = compose("train", overrides=["experiment=lpd_general_long"])
+        cfg = compose("train", overrides=["experiment=lpd_general_long", f"trainer.init_from={start}"])
+    assert cfg.source == recipe.source and cfg.trainer.image_loss == "frame_db"
+    assert cfg.model.unrolled.tv_stages == 3 and dict(cfg.trainer.lr_ratios) == {"tv_stages": 10}
+    recipe.model.unrolled.tv_stages = 3
+    assert cfg.model == recipe.model
+    total = cfg.trainer.max_epochs * cfg.data.n_train // cfg.data.batch_size
+    assert (initialiser_steps(cfg, total), total, cfg.seed, cfg.data.seed) == (0, 3000, 3, 0)
+    joint = recipe.optim.optimizer.lr * recipe.trainer.joint_lr_ratio
+    assert phase_learning_rate(cfg, cfg.optim.warmup_steps - 1, total) == pytest.approx(joint)
+    assert phase_learning_rate(cfg, 0, total) < 0.02 * joint and phase_learning_rate(cfg, total - 1, total) < 1e-9
+    check_config(cfg)
+    with pytest.raises(ValueError, match="trainer.init_from must be null or an existing checkpoint file, got 'required"):
+        check_config(bare)

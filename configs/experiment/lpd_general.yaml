@@ -32,7 +32,8 @@ model:
     memory: 16          # 0 (1000 joint steps): 0.01-0.45 dB less on every set, 0.20 dB on the test split, 17 % less CPU
     tv_stages: 0        # 3 (docs/learned.md, "Learned, spatially adaptive TV stages"; fine-tunes of the seed-0 model
                         # only, against the same fine-tune without): +0.04 to +0.20 dB on every set (500 steps, two
-                        # seeds), +0.03 to +0.09 (1000, a small start), +52 % onnxruntime time; not trained from random weights
+                        # seeds), +0.03 to +0.09 (1000, a small start), +52 % onnxruntime time; not trained from random weights;
+                        # with 3000 more joint steps at the joint rate: experiment=lpd_general_long (+0.21 to +1.58 dB)
 trainer:
   image_loss: frame_db  # mse (6 stages): 0.04-1.10 dB less on five sets; frame_db_l1 or edge_weight=1: 0.2-0.6 dB less on five
   max_epochs: 10        # 5000 steps of 16 pairs; 7 (1500 joint steps): 0.16-1.42 dB less on every set, 48 % less CPU
