@@ -284,6 +284,53 @@ def test_scene_reuse_measures_each_scene_under_distinct_dihedral_transforms(op):
     assert not torch.equal(noisy.batch([0])[1], xn[:1])
 
 
+FAMILY_MIX = {"name": "mix", "components": [{"name": "transient", "weight": 0.4}, {"name": "mnist_style", "weight": 0.3},
+                                            {"name": "fashion_style", "weight": 0.3}]}   # labels 0-5, 6-15, 16-25
+
+
+def test_scene_transforms_family_keeps_each_copy_in_its_family(op):
+    """scene_transforms="family", scene_reuse=3: a transient scene's copies are three distinct dihedral
+    transforms of it (the same ones "all" draws), a garment's the scene, its left-right mirror and a fresh
+    garment, a digit's the digit and two fresh digits, each fresh scene a function of (seed, epoch, item)."""
+    kw = dict(noise=None, length=96, seed=4, with_labels=True, scene_reuse=3)
+    fam = SyntheticPairs(G, FAMILY_MIX, scene_transforms="family", **kw)
+    m, x, lab = fam.batch(range(96))
+    _, xa, laba = SyntheticPairs(G, FAMILY_MIX, **kw).batch(range(96))      # the default: "all"
+    assert torch.equal(m, op.A(x)) and torch.equal(x[0::3], xa[0::3]) and torch.equal(lab[0::3], laba[0::3])
+    seen = set()
+    for s in range(32):
+        first, copies = x[3 * s].numpy(), x[3 * s + 1:3 * s + 3]
+        if not first.any():
+            continue
+        match = [[d for d in range(8) if np.array_equal(c.numpy(), dihedral(first, d))] for c in copies]
+        kind = ("transient", "digit", "garment")[int(np.searchsorted([6, 16], int(lab[3 * s]), side="right"))]
+        seen.add(kind)
+        if kind == "transient":
+            assert all(match) and torch.equal(lab[3 * s:3 * s + 3], lab[3 * s].repeat(3))
+            assert torch.equal(copies, xa[3 * s + 1:3 * s + 3])     # the transforms "all" draws for it
+        elif kind == "garment":
+            assert 5 in match[0] and not match[1] and 16 <= lab[3 * s + 2] <= 25
+        else:
+            assert not match[0] and not match[1] and all(6 <= int(v) <= 15 for v in lab[3 * s + 1:3 * s + 3])
+            assert not torch.equal(copies[0], copies[1])
+    assert seen == {"transient", "digit", "garment"}
+    alone = fam.batch([5, 40, 41])                                       # an item never depends on its batch mates
+    assert torch.equal(alone[1], x[[5, 40, 41]]) and torch.equal(alone[2], lab[[5, 40, 41]])
+    assert torch.equal(SyntheticPairs(G, FAMILY_MIX, scene_transforms="family", **kw).batch(range(96))[1], x)
+    fam.set_epoch(1)
+    assert not torch.equal(fam.batch(range(96))[1], x)
+
+
+def test_sources_name_the_transforms_that_keep_their_families():
+    labels = np.arange(26)
+    sym = make_source("mix", 24, **{k: v for k, v in FAMILY_MIX.items() if k != "name"}).symmetries(labels)
+    assert sym[:6].all() and (sym[6:16] == np.eye(8, dtype=bool)[0]).all()
+    assert (sym[16:] == np.isin(np.arange(8), (0, 5))).all()            # garments: and the left-right mirror
+    pic = np.arange(12.0).reshape(3, 4)
+    assert np.array_equal(dihedral(pic, 5), pic[:, ::-1]) and np.array_equal(dihedral(pic, 7), pic[::-1])
+    assert (make_source("shepp_logan", 24).symmetries([0]) == np.eye(8, dtype=bool)[0]).all()
+
+
 def test_dihedral_transforms():
     a = np.arange(12.0).reshape(1, 3, 4)
     assert np.array_equal(dihedral(a, 0), a) and np.array_equal(dihedral(a, 1), np.rot90(a, 1, (-2, -1)))
@@ -308,3 +355,5 @@ def test_synthetic_pairs_errors():
             SyntheticPairs(G, "mnist_style", None, 12, scene_reuse=bad)
     with pytest.raises(ValueError, match=r"length \(10\) must be a multiple of scene_reuse \(4\)"):
         SyntheticPairs(G, "mnist_style", None, 10, scene_reuse=4)
+    with pytest.raises(ValueError, match=r"scene_transforms must be one of \('all', 'family'\), got 'isotropic'"):
+        SyntheticPairs(G, "mnist_style", None, 12, scene_reuse=2, scene_transforms="isotropic")

@@ -178,13 +178,14 @@ def test_resumable_sampler_keeps_blocks_whole():
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("transforms", ["all", "family"])
 def test_scene_reuse_and_fused_adam_train_and_resume_bit_identically(shared_data, tmp_path, crash_after_checkpoints,
-                                                                    monkeypatch):
+                                                                    monkeypatch, transforms):
     """data.scene_reuse=2 with optim.optimizer.fused=true: every batch holds both copies of its scenes, and a
-    run killed after a checkpoint resumes to the uninterrupted weights."""
+    run killed after a checkpoint resumes to the uninterrupted weights (family: the digits' copies fresh digits)."""
     from lift_dl.data.synthetic import SyntheticPairs
     args = [f"data.dir={shared_data}", "eval.baselines=false", "data.on_the_fly=true", "data.scene_reuse=2",
-            "optim.optimizer.fused=true"]
+            "optim.optimizer.fused=true", f"data.scene_transforms={transforms}"]
     batches, batch = [], SyntheticPairs.batch
     monkeypatch.setattr(SyntheticPairs, "batch", lambda self, idx: batches.append((self.scene_reuse, list(idx)))
                         or batch(self, idx))
@@ -205,6 +206,7 @@ def test_scene_reuse_and_fused_adam_train_and_resume_bit_identically(shared_data
     ("data.scene_reuse=true", "data.scene_reuse must be an integer in 1..8"),
     ("data.scene_reuse=5", "data.n_train=48 must be a multiple of data.scene_reuse=5"),
     ("optim.optimizer.fused=1", "optim.optimizer.fused must be true or false"),
+    ("data.scene_transforms=isotropic", r"data.scene_transforms must be one of \('all', 'family'\)"),
 ])
 def test_scene_reuse_and_fused_errors(tmp_path, override, message):
     with pytest.raises(ValueError, match=message):

@@ -18,6 +18,9 @@ on_the_fly: false       # training pairs rendered on the fly (SyntheticPairs, n_
 fresh_each_epoch: true  # on the fly: new pairs every epoch (false: the same n_train pairs)
 scene_reuse: 1          # on the fly: pairs per rendered scene (1..8; n_train a multiple): the copies after the
                         # first under distinct 90-degree rotations / flips, each with its own noise
+scene_transforms: all   # with scene_reuse > 1: all (any rotation / flip) or family (only those that keep the scene
+                        # in its family: all 8 for transient scenes, the left-right mirror for garments, none for
+                        # digits; a copy left without one is a freshly drawn scene of the same family)
 measurements: null      # measurement-only data (no images; needs trainer.loss=measurement_only): an .h5
                         # holding `measurements`, a capture .mat or a folder of captures (camera=capture_*)
 deconvolve: false       # true: scenes blurred by the capture camera's calibrated PSF before they are

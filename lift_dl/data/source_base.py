@@ -49,6 +49,7 @@ class ImageSource:
 
     name = "source"
     class_names: tuple[str, ...] = ("image",)
+    in_family: tuple[int, ...] = (0,)   # dihedral transforms that keep a sample a scene of this source
 
     def __init__(self, image_size: int):
         if isinstance(image_size, bool) or int(image_size) != image_size or image_size < 8:
@@ -77,6 +78,19 @@ class ImageSource:
         """One sample per generator, rendered as one batch."""
         _check_n(len(rngs))
         return self.render(concat_params([self.draw(1, r) for r in rngs]))
+
+    def symmetries(self, labels: np.ndarray) -> np.ndarray:
+        """(n, 8) bool: the dihedral transforms (:func:`~lift_dl.data.synthetic.dihedral`, 0 the
+        identity) that map each sample, known by its label, to a scene its family could have drawn.
+        A source names its own in ``in_family``; the base trusts the identity alone."""
+        out = np.zeros((len(labels), 8), bool)
+        out[:, list(self.in_family)] = True
+        return out
+
+    def sample_like(self, labels: np.ndarray, rngs: Sequence[np.random.Generator]) -> tuple[np.ndarray, np.ndarray]:
+        """One fresh sample per generator, each from the family of its label (a mix: the label's
+        component); a single-family source: :meth:`sample_each`."""
+        return self.sample_each(rngs)
 
     def for_split(self, split: str) -> "ImageSource":
         if split not in SPLITS:

@@ -93,7 +93,7 @@ class DigitSource(CanvasSource):
     """
 
     name = "mnist_style"
-    class_names = digits.CLASS_NAMES
+    class_names = digits.CLASS_NAMES   # in_family: the identity alone (no digit is drawn mirrored or turned)
 
     def __init__(self, image_size: int, width=(0.6, 1.25), slant: float = 0.35, rotation: float = 12.0,
                  jitter: float = 0.05, **display_kw):
@@ -117,6 +117,7 @@ class GarmentSource(CanvasSource):
 
     name = "fashion_style"
     class_names = garments.CLASS_NAMES
+    in_family = (0, 5)   # and the left-right mirror: outlines are symmetric, shoes and bags drawn facing both ways
 
     def draw_canvas(self, n, rng):
         return garments.draw_garments(n, rng)
@@ -180,6 +181,13 @@ class IDXSource(CanvasSource):
             raise ValueError(f"{self.name} split {self.split!r} is empty ({n} images, val_fraction "
                              f"{self.val_fraction})")
         return data, targets, idx
+
+    def symmetries(self, labels):
+        """Real FashionMNIST: the left-right mirror too, but for the shoes (all face left); MNIST: the identity."""
+        out = super().symmetries(labels)
+        if self.name == "fashion_mnist":
+            out[:, 5] = ~np.isin(labels, (5, 7, 9))
+        return out
 
     def for_split(self, split):
         super().for_split(split)
@@ -282,6 +290,31 @@ class MixSource(ImageSource):
                 labels[sel] = lab + self.offsets[k]
         return images, labels
 
+    def family_of(self, labels: np.ndarray) -> np.ndarray:
+        """Component index of each label (of :class:`GeneralSource`: its family in ``general.FAMILIES``)."""
+        return np.searchsorted(self.offsets, np.asarray(labels), side="right") - 1
+
+    def symmetries(self, labels):
+        labels = np.asarray(labels)
+        comp, out = self.family_of(labels), np.zeros((len(labels), 8), bool)
+        for k, s in enumerate(self.components):
+            sel = comp == k
+            if sel.any():
+                out[sel] = s.symmetries(labels[sel] - self.offsets[k])
+        return out
+
+    def sample_like(self, labels, rngs):
+        _check_n(len(rngs))
+        comp = self.family_of(labels)
+        images = np.empty((len(rngs), self.image_size, self.image_size), np.float32)
+        out = np.empty(len(rngs), np.int64)
+        for k, s in enumerate(self.components):
+            sel = np.flatnonzero(comp == k)
+            if sel.size:
+                images[sel], lab = s.sample_like(np.asarray(labels)[sel] - self.offsets[k], [rngs[i] for i in sel])
+                out[sel] = lab + self.offsets[k]
+        return images, out
+
     def sample_each(self, rngs):
         _check_n(len(rngs))
         comp = np.array([r.choice(len(self.components), p=self.weights) for r in rngs])
@@ -331,10 +364,6 @@ class GeneralSource(MixSource):
         ImageSource.for_split(self, split)       # every family is synthetic: one source for all splits
         return self
 
-    def family_of(self, labels: np.ndarray) -> np.ndarray:
-        """Family index (into ``general.FAMILIES``) of each label."""
-        return np.searchsorted(self.offsets, np.asarray(labels), side="right") - 1
-
     def draw(self, n, rng):
         return {**super().draw(n, rng), "look": self.look.draw(n, rng)}
 
@@ -344,6 +373,10 @@ class GeneralSource(MixSource):
 
     def sample_each(self, rngs):
         images, labels = super().sample_each(rngs)
+        return self.look.apply(images, concat_params([self.look.draw(1, r) for r in rngs])), labels
+
+    def sample_like(self, labels, rngs):
+        images, labels = super().sample_like(labels, rngs)
         return self.look.apply(images, concat_params([self.look.draw(1, r) for r in rngs])), labels
 
 

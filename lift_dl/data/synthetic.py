@@ -12,6 +12,11 @@ than a U-net consumes them. Call ``set_epoch(e)`` between epochs to draw new pai
 dihedral transforms (90-degree rotations and flips of the image, :func:`dihedral`), each
 measured with its own noise. A batch renders each scene it holds once, so keep the copies
 together (``ResumableSampler(..., block=k)``); the scenes, not A, are most of a batch's cost.
+``scene_transforms="family"`` draws a copy's transform only among those that keep the scene one
+of its family (the source's :meth:`~lift_dl.data.source_base.ImageSource.symmetries`: all 8 for the
+transient families, the left-right mirror for garments, none for digits); a copy left without one
+is a freshly drawn scene of the same family (seeded by ``(seed, epoch, item)``), so the mix's shares
+stay as drawn. ``"all"`` (the default) transforms every scene.
 
 Example::
 
@@ -46,11 +51,15 @@ class SyntheticPairs(Dataset):
         psf: a 2D PSF (h, w) that blurs each scene before it is measured while the image
             stays sharp (a model trained on such pairs outputs the deconvolved image), or None.
         scene_reuse: k in 1..8, pairs per scene (see module doc); ``length`` must be a multiple.
+        scene_transforms: ``"all"`` (any of the 8 dihedral transforms) or ``"family"`` (only those
+            that keep a scene in its family, see module doc); used when ``scene_reuse`` > 1.
     """
+
+    SCENE_TRANSFORMS = ("all", "family")
 
     def __init__(self, geometry: LiftGeometry, source: ImageSource | str | dict[str, Any],
                  noise: NoiseModel | dict | None = None, length: int = 10000, seed: int = 0,
-                 with_labels: bool = False, psf=None, scene_reuse: int = 1):
+                 with_labels: bool = False, psf=None, scene_reuse: int = 1, scene_transforms: str = "all"):
         if not isinstance(geometry, LiftGeometry):
             raise TypeError(f"geometry must be a LiftGeometry, got {type(geometry).__name__}")
         if isinstance(source, str):
@@ -72,8 +81,10 @@ class SyntheticPairs(Dataset):
             raise ValueError(f"scene_reuse must be an integer in 1..8 (the 8 dihedral transforms), got {scene_reuse!r}")
         if length % scene_reuse:
             raise ValueError(f"length ({length}) must be a multiple of scene_reuse ({scene_reuse})")
+        if scene_transforms not in self.SCENE_TRANSFORMS:
+            raise ValueError(f"scene_transforms must be one of {self.SCENE_TRANSFORMS}, got {scene_transforms!r}")
         self.geometry, self.source, self.length, self.seed = geometry, source, int(length), int(seed)
-        self.scene_reuse = int(scene_reuse)
+        self.scene_reuse, self.scene_transforms = int(scene_reuse), scene_transforms
         self.with_labels, self.epoch = bool(with_labels), 0
         self.psf = None if psf is None else torch.as_tensor(np.asarray(psf, dtype=np.float32))
         self._op: LiftOperator | None = None
@@ -107,9 +118,15 @@ class SyntheticPairs(Dataset):
             scenes, where = np.unique(idx // self.scene_reuse, return_inverse=True)
             scene_seqs = [np.random.SeedSequence([self.seed, self.epoch, int(s)]).spawn(2) for s in scenes]
             images, labels = self.source.sample_each([np.random.default_rng(c[0]) for c in scene_seqs])
-            order = [self.transforms(c[1]) for c in scene_seqs]
-            images = np.stack([dihedral(images[w], order[w][i % self.scene_reuse]) for w, i in zip(where, idx)])
+            allowed = self.source.symmetries(labels) if self.scene_transforms == "family" else [None] * len(scenes)
+            order = [self.transforms(c[1], a) for c, a in zip(scene_seqs, allowed)]
+            copy = np.array([order[w][i % self.scene_reuse] for w, i in zip(where, idx)])
+            images = np.stack([dihedral(images[w], max(d, 0)) for w, d in zip(where, copy)])
             labels = labels[where]
+            fresh = np.flatnonzero(copy < 0)   # no transform left in the family: a new scene of it
+            if fresh.size:
+                images[fresh], labels[fresh] = self.source.sample_like(labels[fresh], [np.random.default_rng(
+                    np.random.SeedSequence([self.seed, self.epoch, int(idx[j])], spawn_key=(2,))) for j in fresh])
         images = self.geometry.visible(images)
         x = torch.from_numpy(np.ascontiguousarray(images))
         with torch.no_grad():
@@ -122,10 +139,15 @@ class SyntheticPairs(Dataset):
         out = (meas, x)
         return out + (torch.from_numpy(labels),) if self.with_labels else out
 
-    def transforms(self, seq: np.random.SeedSequence) -> np.ndarray:
+    def transforms(self, seq: np.random.SeedSequence, allowed: np.ndarray | None = None) -> np.ndarray:
         """(scene_reuse,) the dihedral transform of each copy of a scene: 0 (as drawn), then
-        distinct others drawn from ``seq``."""
-        return np.concatenate([[0], np.random.default_rng(seq).permutation(np.arange(1, 8))[:self.scene_reuse - 1]])
+        distinct others drawn from ``seq``, only among ``allowed`` ((8,) bool; None: all), and -1
+        for the copies left when those run out (each a freshly drawn scene)."""
+        others = np.random.default_rng(seq).permutation(np.arange(1, 8))
+        if allowed is not None:
+            others = others[allowed[others]]
+        out = np.concatenate([[0], others[:self.scene_reuse - 1]])
+        return np.concatenate([out, np.full(self.scene_reuse - out.size, -1)]).astype(np.int64)
 
     def __getitem__(self, i: int):
         return tuple(t[0] for t in self.batch([i]))
@@ -141,6 +163,6 @@ class SyntheticPairs(Dataset):
 
 def dihedral(image: np.ndarray, d: int) -> np.ndarray:
     """``image`` (..., N, N) under dihedral transform d in 0..7: rotated by 90 * (d % 4)
-    degrees, then transposed when d >= 4 (0: unchanged)."""
+    degrees, then transposed when d >= 4 (0: unchanged, 5: mirrored left-right, 7: upside down)."""
     out = np.rot90(image, int(d) % 4, axes=(-2, -1))
     return np.swapaxes(out, -1, -2) if d >= 4 else out

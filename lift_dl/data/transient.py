@@ -55,6 +55,7 @@ class TransientSource(ImageSource):
 
     name = "transient"
     class_names = FAMILIES
+    in_family = tuple(range(8))   # every family is isotropic in the round field: all 8 transforms
 
     def __init__(self, image_size: int, weights=None, width=(0.8, 4.0), field: float = 0.9,
                  glow: float = 0.0, glow_width=(15.0, 60.0)):

@@ -179,7 +179,8 @@ def build_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path, ctx: Di
     option, unless ``data.allow_other_source``: :func:`check_provenance`) differs from the
     config, or that holds NaN or Inf, is refused before training starts.
     With ``data.on_the_fly`` training pairs come from :class:`SyntheticPairs`
-    (``data.n_train`` per epoch, ``data.scene_reuse`` pairs per scene) and only val/test files are made.
+    (``data.n_train`` per epoch, ``data.scene_reuse`` pairs per scene under ``data.scene_transforms``) and
+    only val/test files are made.
     """
     data = cfg.data
     if data.get("measurements"):
@@ -212,7 +213,8 @@ def build_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path, ctx: Di
                                         OmegaConf.to_container(cfg.noise, resolve=True),
                                         length=int(data.n_train), seed=int(cfg.seed),
                                         psf=camera_psf(OmegaConf.to_container(cfg.camera, resolve=True))
-                                        if data.get("deconvolve") else None, scene_reuse=int(data.get("scene_reuse", 1)))
+                                        if data.get("deconvolve") else None, scene_reuse=int(data.get("scene_reuse", 1)),
+                                        scene_transforms=str(data.get("scene_transforms", "all")))
     else:
         train = LiftDataset(folder / "train.h5", geometry=geometry)
         train.check_finite(progress=ctx.is_main and bool(cfg.trainer.progress))  # every rank: none waits

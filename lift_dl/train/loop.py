@@ -51,7 +51,7 @@ from ..cores import busy_cores_warning
 from ..errors import ExpectedError
 from ..files import atomic_write_csv, atomic_write_text
 from ..geometry import LiftGeometry
-from ..data import LiftDataset
+from ..data import LiftDataset, SyntheticPairs
 from ..data.noise import NoiseModel
 from ..models import LiftModel, model_from_config
 from ..models.dann import unet_config
@@ -175,6 +175,10 @@ def check_config(cfg: DictConfig) -> None:
         raise ValueError(f"data.scene_reuse={reuse} reuses scenes rendered on the fly: set data.on_the_fly=true")
     if reuse > 1 and cfg.data.n_train % reuse:
         raise ValueError(f"data.n_train={cfg.data.n_train} must be a multiple of data.scene_reuse={reuse}")
+    transforms = cfg.data.get("scene_transforms", "all")
+    if transforms not in SyntheticPairs.SCENE_TRANSFORMS:
+        raise ValueError(f"data.scene_transforms must be one of {SyntheticPairs.SCENE_TRANSFORMS} (the copies of a "
+                         f"scene under any dihedral transform, or only those that keep it in its family), got {transforms!r}")
     fused = cfg.optim.optimizer.get("fused", False)
     if not isinstance(fused, bool):
         raise ValueError(f"optim.optimizer.fused must be true or false, got {fused!r}")
