@@ -9,6 +9,7 @@ from lift_dl.data import make_source, structure_stats
 from lift_dl.data.digits import draw_digits, render_digits
 from lift_dl.data.garments import draw_garments, render_garments
 from lift_dl.data.render import display, draw_strokes, fill_polygons, spline_matrix
+from lift_dl.data.synthetic import dihedral
 
 
 # ------------------------------------------------------------------ rasterisers
@@ -234,6 +235,25 @@ def test_real_idx_files_read_through_torchvision(tmp_path, name, kind):
         s = src.for_split(split)
         pools[split] = set(s.draw(200, np.random.default_rng(0))["index"].tolist())
     assert pools["train"] == set(range(22)) and pools["val"] == {22, 23} and pools["test"] == set(range(6))
+
+
+def test_sources_name_the_dihedral_transforms_that_keep_their_families(tmp_path):
+    """symmetries: transient scenes all 8 (isotropic), garments and the left-right mirror (5), digits and
+    fixed images the identity alone; a mix asks each label's component; real FashionMNIST shoes face left."""
+    only = lambda *d: np.isin(np.arange(8), d)   # noqa: E731
+    mix = make_source("mix", 24, components=[{"name": "transient", "weight": 1}, {"name": "mnist_style", "weight": 1},
+                                             {"name": "fashion_style", "weight": 1}])
+    sym = mix.symmetries(np.arange(26))                                  # labels 0-5, 6-15, 16-25
+    assert sym[:6].all() and (sym[6:16] == only(0)).all() and (sym[16:] == only(0, 5)).all()
+    pic = np.arange(12.0).reshape(3, 4)
+    assert np.array_equal(dihedral(pic, 5), pic[:, ::-1]) and np.array_equal(dihedral(pic, 7), pic[::-1])
+    assert (make_source("shepp_logan", 24).symmetries([0]) == only(0)).all()
+    real = make_source("fashion_mnist", 28, root=str(fake_idx(tmp_path, "FashionMNIST")))
+    assert real.symmetries(np.arange(10))[:, 5].tolist() == [True] * 5 + [False, True, False, True, False]
+    assert (make_source("mnist", 28, root=str(fake_idx(tmp_path))).symmetries([3]) == only(0)).all()
+    # a fresh sample of a label's family: a digit for a digit label, a garment for a garment label
+    images, labels = mix.sample_like(np.array([7, 20, 2]), [np.random.default_rng(i) for i in range(3)])
+    assert images.shape == (3, 24, 24) and 6 <= labels[0] <= 15 and 16 <= labels[1] <= 25 and labels[2] <= 5
 
 
 def test_real_idx_missing_files_name_the_expected_paths(tmp_path):

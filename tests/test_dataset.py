@@ -321,16 +321,6 @@ def test_scene_transforms_family_keeps_each_copy_in_its_family(op):
     assert not torch.equal(fam.batch(range(96))[1], x)
 
 
-def test_sources_name_the_transforms_that_keep_their_families():
-    labels = np.arange(26)
-    sym = make_source("mix", 24, **{k: v for k, v in FAMILY_MIX.items() if k != "name"}).symmetries(labels)
-    assert sym[:6].all() and (sym[6:16] == np.eye(8, dtype=bool)[0]).all()
-    assert (sym[16:] == np.isin(np.arange(8), (0, 5))).all()            # garments: and the left-right mirror
-    pic = np.arange(12.0).reshape(3, 4)
-    assert np.array_equal(dihedral(pic, 5), pic[:, ::-1]) and np.array_equal(dihedral(pic, 7), pic[::-1])
-    assert (make_source("shepp_logan", 24).symmetries([0]) == np.eye(8, dtype=bool)[0]).all()
-
-
 def test_dihedral_transforms():
     a = np.arange(12.0).reshape(1, 3, 4)
     assert np.array_equal(dihedral(a, 0), a) and np.array_equal(dihedral(a, 1), np.rot90(a, 1, (-2, -1)))

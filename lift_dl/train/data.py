@@ -213,7 +213,8 @@ def build_splits(cfg: DictConfig, geometry: LiftGeometry, run_dir: Path, ctx: Di
                                         OmegaConf.to_container(cfg.noise, resolve=True),
                                         length=int(data.n_train), seed=int(cfg.seed),
                                         psf=camera_psf(OmegaConf.to_container(cfg.camera, resolve=True))
-                                        if data.get("deconvolve") else None, scene_reuse=int(data.get("scene_reuse", 1)),
+                                        if data.get("deconvolve") else None,
+                                        scene_reuse=int(data.get("scene_reuse", 1)),
                                         scene_transforms=str(data.get("scene_transforms", "all")))
     else:
         train = LiftDataset(folder / "train.h5", geometry=geometry)

@@ -177,8 +177,9 @@ def check_config(cfg: DictConfig) -> None:
         raise ValueError(f"data.n_train={cfg.data.n_train} must be a multiple of data.scene_reuse={reuse}")
     transforms = cfg.data.get("scene_transforms", "all")
     if transforms not in SyntheticPairs.SCENE_TRANSFORMS:
-        raise ValueError(f"data.scene_transforms must be one of {SyntheticPairs.SCENE_TRANSFORMS} (the copies of a "
-                         f"scene under any dihedral transform, or only those that keep it in its family), got {transforms!r}")
+        raise ValueError(f"data.scene_transforms must be one of {SyntheticPairs.SCENE_TRANSFORMS} (a scene's copies "
+                         "under any dihedral transform, or only those that keep it in its family), "
+                         f"got {transforms!r}")
     fused = cfg.optim.optimizer.get("fused", False)
     if not isinstance(fused, bool):
         raise ValueError(f"optim.optimizer.fused must be true or false, got {fused!r}")
