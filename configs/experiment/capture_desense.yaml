@@ -12,9 +12,11 @@
 # (+3.59 dB); the 300-frame splits of seeds 0 / 1 (train.py ... seed=S data.n_test=300
 # data.dir=SPLIT evaluate=RUN/checkpoints/best.ckpt) 34.72 / 33.57 against 31.75 / 30.57
 # (+2.97 / +3.01). Replicates of the same recipe (float rounding only, threads=1 or without NHWC):
-# +2.995 / +3.08 and +3.11 / +3.14 (seed 0), +3.06 (seed 1 on its split); the 1 x 1 head with 24,000
+# +2.995 / +3.08 and +3.11 / +3.14 (seed 0), +2.999 / +3.06 (seed 1); the 1 x 1 head with 24,000
 # pairs led by +2.95 / +2.90 (docs/capture.md). Captures (--every 4): helix largest piece 0.99,
 # residual 1.25x FISTA-L1's, the DANN alone finds the spot pattern's 9 spots.
+# Two pairs per scene (data.scene_reuse=2, data.scene_transforms=all or family) did not gain: -0.57 to
+# +0.04 dB paired against these models (sessions 13-14, docs/capture.md).
 # On a GPU raise data.n_train and trainer.max_epochs (e.g. data.n_train=50000 trainer.max_epochs=20).
 defaults:
   - override /camera: capture_desense
