@@ -93,6 +93,25 @@ def test_a_tv_stage_sees_the_smoothed_tv_gradient_of_x():
     torch.testing.assert_close(m(y), x0 - beta * s * smooth_tv_gradient(x0 / s, TV_EPS), rtol=1e-6, atol=1e-9)
 
 
+def _one_tv_stage_after_the_dann(m):
+    """For ``m`` (float64, no stages, one TV stage): zero the stage's weight CNN (a constant map), set its
+    step, and return data y, the scale s, the DANN part's normalised output x0, the data gradient
+    r = c A^T (A x0 - y / s) and the stage's scalars."""
+    stage = m.tv_stages[0]
+    with torch.no_grad():
+        for c in stage.weight:
+            if isinstance(c, torch.nn.Conv2d):
+                c.weight.zero_()
+        stage.raw_step.fill_(0.4)
+    op = LiftOperator(G32)
+    y = op.A(torch.rand(3, 32, 32, dtype=torch.float64))
+    dann = DANN(G32, UNET).double().eval()
+    dann.load_state_dict({k: v for k, v in m.state_dict().items() if not k.startswith(("tv_stages", "project"))})
+    s = m.adjoint.back_project(y).abs().mean(dim=(-3, -2, -1))[:, None, None]
+    x0 = dann(y) / s
+    return y, s, x0, m.adjoint.calibration * op.A_adjoint(op.A(x0) - y / s), stage.scalars()
+
+
 def test_a_tv_stage_is_a_weighted_tv_gradient_step():
     """tv_stages=1 after no stages: a constant weight map (CNN zeroed) gives
     x0 - s a [c A^T (A x0 / s - y / s) + lambda grad TV_eps(x0 / s)] with the learned scalars (float64);
@@ -101,19 +120,8 @@ def test_a_tv_stage_is_a_weighted_tv_gradient_step():
     stage = m.tv_stages[0]
     assert {k: round(float(v.detach()), 6) for k, v in stage.scalars().items()} == TV_STAGE_INIT   # softplus round trip
     with torch.no_grad():
-        for c in stage.weight:
-            if isinstance(c, torch.nn.Conv2d):
-                c.weight.zero_()
-        stage.raw_step.fill_(0.4)
         stage.raw_eps.fill_(-2.0)
-    op = LiftOperator(G32)
-    y = op.A(torch.rand(3, 32, 32, dtype=torch.float64))
-    dann = DANN(G32, UNET).double().eval()
-    dann.load_state_dict({k: v for k, v in m.state_dict().items() if not k.startswith(("tv_stages", "project"))})
-    s = m.adjoint.back_project(y).abs().mean(dim=(-3, -2, -1))[:, None, None]
-    x0 = dann(y) / s
-    k = stage.scalars()
-    r = m.adjoint.calibration * op.A_adjoint(op.A(x0) - y / s)
+    y, s, x0, r, k = _one_tv_stage_after_the_dann(m)
     want = s * (x0 - k["step"] * (r + k["level"] * smooth_tv_gradient(x0, k["eps"])))
     torch.testing.assert_close(m(y), want, rtol=1e-6, atol=1e-9)   # float32 operator blocks
     torch.manual_seed(2)
@@ -136,19 +144,8 @@ def test_a_proximal_tv_stage_is_the_weighted_tv_prox_of_a_gradient_step():
     assert {k: round(float(v.detach()), 6) for k, v in stage.scalars().items()} == {
         k: v for k, v in TV_STAGE_INIT.items() if k != "eps"} and not hasattr(stage, "raw_eps")
     with torch.no_grad():
-        for c in stage.weight:
-            if isinstance(c, torch.nn.Conv2d):
-                c.weight.zero_()
-        stage.raw_step.fill_(0.4)
         stage.raw_level.fill_(-1.0)
-    op = LiftOperator(G32)
-    y = op.A(torch.rand(3, 32, 32, dtype=torch.float64))
-    dann = DANN(G32, UNET).double().eval()
-    dann.load_state_dict({k: v for k, v in m.state_dict().items() if not k.startswith(("tv_stages", "project"))})
-    s = m.adjoint.back_project(y).abs().mean(dim=(-3, -2, -1))[:, None, None]
-    x0 = dann(y) / s
-    k = stage.scalars()
-    r = m.adjoint.calibration * op.A_adjoint(op.A(x0) - y / s)
+    y, s, x0, r, k = _one_tv_stage_after_the_dann(m)
     want = s * weighted_prox_tv(x0 - k["step"] * r, (k["step"] * k["level"]).expand_as(x0), 4)
     torch.testing.assert_close(m(y), want, rtol=1e-6, atol=1e-9)   # float32 operator blocks
     assert float((m(y) - s * (x0 - k["step"] * r)).abs().max()) > 1e-3 * float(want.abs().max())   # the prox acts
