@@ -112,6 +112,16 @@ def _one_tv_stage_after_the_dann(m):
     return y, s, x0, m.adjoint.calibration * op.A_adjoint(op.A(x0) - y / s), stage.scalars()
 
 
+def _random_weight_map(stage):
+    """Folded x and r (2, 4, 16, 16) and the stage's weight map for them, its CNN drawn at random (seeded)."""
+    torch.manual_seed(2)
+    x, r = torch.randn(2, 4, 16, 16, dtype=torch.float64), torch.randn(2, 4, 16, 16, dtype=torch.float64)
+    for c in stage.weight:
+        if isinstance(c, torch.nn.Conv2d):
+            c.weight.data.normal_(0, 0.5)
+    return x, r, torch.nn.functional.softplus(stage.weight(torch.cat([x, r], 1)) + stage.raw_level)
+
+
 def test_a_tv_stage_is_a_weighted_tv_gradient_step():
     """tv_stages=1 after no stages: a constant weight map (CNN zeroed) gives
     x0 - s a [c A^T (A x0 / s - y / s) + lambda grad TV_eps(x0 / s)] with the learned scalars (float64);
@@ -124,12 +134,7 @@ def test_a_tv_stage_is_a_weighted_tv_gradient_step():
     y, s, x0, r, k = _one_tv_stage_after_the_dann(m)
     want = s * (x0 - k["step"] * (r + k["level"] * smooth_tv_gradient(x0, k["eps"])))
     torch.testing.assert_close(m(y), want, rtol=1e-6, atol=1e-9)   # float32 operator blocks
-    torch.manual_seed(2)
-    x, r = torch.randn(2, 4, 16, 16, dtype=torch.float64), torch.randn(2, 4, 16, 16, dtype=torch.float64)
-    for c in stage.weight:
-        if isinstance(c, torch.nn.Conv2d):
-            c.weight.data.normal_(0, 0.5)
-    lam = torch.nn.functional.softplus(stage.weight(torch.cat([x, r], 1)) + stage.raw_level)
+    x, r, lam = _random_weight_map(stage)
     assert float(lam.min()) >= 0 and float(lam.std()) > 0.1 * float(lam.mean())    # a spatial map
     tv = torch.nn.functional.pixel_unshuffle(smooth_tv_gradient(torch.nn.functional.pixel_shuffle(x, 2),
                                                                 k["eps"]), 2)
@@ -149,12 +154,7 @@ def test_a_proximal_tv_stage_is_the_weighted_tv_prox_of_a_gradient_step():
     want = s * weighted_prox_tv(x0 - k["step"] * r, (k["step"] * k["level"]).expand_as(x0), 4)
     torch.testing.assert_close(m(y), want, rtol=1e-6, atol=1e-9)   # float32 operator blocks
     assert float((m(y) - s * (x0 - k["step"] * r)).abs().max()) > 1e-3 * float(want.abs().max())   # the prox acts
-    torch.manual_seed(2)
-    x, r = torch.randn(2, 4, 16, 16, dtype=torch.float64), torch.randn(2, 4, 16, 16, dtype=torch.float64)
-    for c in stage.weight:
-        if isinstance(c, torch.nn.Conv2d):
-            c.weight.data.normal_(0, 0.5)
-    lam = torch.nn.functional.softplus(stage.weight(torch.cat([x, r], 1)) + stage.raw_level)
+    x, r, lam = _random_weight_map(stage)
     shuffle, unshuffle = torch.nn.functional.pixel_shuffle, torch.nn.functional.pixel_unshuffle
     want = unshuffle(weighted_prox_tv(shuffle(x - k["step"] * r, 2), shuffle(k["step"] * lam, 2), 4), 2)
     torch.testing.assert_close(stage(x, r), want)
