@@ -304,26 +304,24 @@ class MixSource(ImageSource):
         return out
 
     def sample_like(self, labels, rngs):
-        _check_n(len(rngs))
-        comp = self.family_of(labels)
-        images = np.empty((len(rngs), self.image_size, self.image_size), np.float32)
-        out = np.empty(len(rngs), np.int64)
-        for k, s in enumerate(self.components):
-            sel = np.flatnonzero(comp == k)
-            if sel.size:
-                images[sel], lab = s.sample_like(np.asarray(labels)[sel] - self.offsets[k], [rngs[i] for i in sel])
-                out[sel] = lab + self.offsets[k]
-        return images, out
+        labels = np.asarray(labels)
+        return self._by_component(self.family_of(labels), rngs,
+                                  lambda k, s, sel: s.sample_like(labels[sel] - self.offsets[k], [rngs[i] for i in sel]))
 
     def sample_each(self, rngs):
-        _check_n(len(rngs))
         comp = np.array([r.choice(len(self.components), p=self.weights) for r in rngs])
+        return self._by_component(comp, rngs, lambda k, s, sel: s.sample_each([rngs[i] for i in sel]))
+
+    def _by_component(self, comp: np.ndarray, rngs, sample) -> tuple[np.ndarray, np.ndarray]:
+        """Images (n, N, N) and labels (n,) of n = len(rngs) samples, component ``comp[i]`` for sample i:
+        ``sample(k, source_k, indices)`` gives those of component k (labels in the component's own range)."""
+        _check_n(len(rngs))
         images = np.empty((len(rngs), self.image_size, self.image_size), np.float32)
         labels = np.empty(len(rngs), np.int64)
         for k, s in enumerate(self.components):
             sel = np.flatnonzero(comp == k)
             if sel.size:
-                images[sel], lab = s.sample_each([rngs[i] for i in sel])
+                images[sel], lab = sample(k, s, sel)
                 labels[sel] = lab + self.offsets[k]
         return images, labels
 
@@ -372,11 +370,13 @@ class GeneralSource(MixSource):
         return self.look.apply(images, params["look"]), labels
 
     def sample_each(self, rngs):
-        images, labels = super().sample_each(rngs)
-        return self.look.apply(images, concat_params([self.look.draw(1, r) for r in rngs])), labels
+        return self._with_look(*super().sample_each(rngs), rngs)
 
     def sample_like(self, labels, rngs):
-        images, labels = super().sample_like(labels, rngs)
+        return self._with_look(*super().sample_like(labels, rngs), rngs)
+
+    def _with_look(self, images, labels, rngs):
+        """The samples under a look per frame, each drawn from its own generator."""
         return self.look.apply(images, concat_params([self.look.draw(1, r) for r in rngs])), labels
 
 
