@@ -117,6 +117,22 @@ def test_transient_scenes_are_reproducible_and_inside_the_field():
         make_source("transient", 64, weights={"comet": 1.0})
 
 
+def test_transient_render_of_the_few_gaussian_families_equals_every_gaussian_rendered():
+    """Spots, blobs and empty frames are rendered from their first Gaussians only; a mistake in that cut
+    (a weighted Gaussian left out, a sample put in the wrong group) changes their frames."""
+    from lift_dl.data.transient import _gaussians
+    src = make_source("transient", 64)
+    p = src.draw(60, np.random.default_rng(7))
+    got, labels = src.render(p)
+    assert {FAMILIES.index(f) for f in ("spots", "blobs", "empty", "curved")} <= set(labels)
+    xy, peak = torch.from_numpy(p["points"]).float(), torch.from_numpy(p["peak"]).float()
+    full = _gaussians(xy, torch.from_numpy(p["sigma"]).float(),
+                      torch.from_numpy(p["weight"]).float() * (xy.norm(dim=-1) <= 0.9 * 32), 64)   # all K
+    top = full.flatten(1).amax(1).clamp(min=1e-12)
+    want = full / top[:, None, None] * (peak * (top > 1e-9))[:, None, None]
+    np.testing.assert_allclose(got, want.clamp(0, 1).numpy(), rtol=0, atol=1e-6)
+
+
 def test_glow_adds_a_faint_halo_to_the_lit_families_only():
     plain = make_source("transient", 96)
     glow = make_source("transient", 96, glow=0.05, glow_width=(20, 20))

@@ -70,6 +70,21 @@ def test_noise_is_deterministic_and_noiseless_is_exact():
     assert torch.equal(NoiseModel(None).apply(clean, gen()), clean)
 
 
+@pytest.mark.parametrize("kw", [{"photons": 20}, {"photons": (50, 130), "read_noise": 20.0, "view_gain": 0.25},
+                                {"photons": (10, 300), "read_noise": 3.0, "background": 2.0, "view_gain": 0.1,
+                                 "offset": 8.0, "view_shift": 0.5, "sensor_blur": 0.7}])
+def test_apply_each_equals_each_sample_with_its_own_generator_bit_for_bit(kw):
+    """The batched form SyntheticPairs uses: every option's draws come from the sample's own generator."""
+    clean = torch.rand(5, 7, 30)
+    nm = NoiseModel(**kw)
+    each = nm.apply_each(clean, [gen(10 + j) for j in range(5)])
+    alone = torch.cat([nm.apply(clean[j:j + 1], gen(10 + j)) for j in range(5)])
+    assert torch.equal(each, alone)
+    assert not torch.equal(each, nm.apply(clean, gen(10)))       # one generator for the batch draws otherwise
+    with pytest.raises(ValueError, match="one generator per sample: 4 generators for 5 samples"):
+        nm.apply_each(clean, [gen(j) for j in range(4)])
+
+
 @pytest.mark.parametrize("kw,msg", [
     ({"photons": -5}, "photons must be"), ({"photons": 0}, "photons must be"),
     ({"photons": (100, 10)}, "photons must be"), ({"photons": float("nan")}, "photons must be"),

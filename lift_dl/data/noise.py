@@ -24,7 +24,7 @@ sinogram before the gains and the noise, as one 7-tap kernel per view.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -100,31 +100,58 @@ class NoiseModel:
 
     def apply(self, clean: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         """Noisy copy of clean measurements (n, ...), one photon scale per sample (first axis)."""
+        return self._apply(clean, [generator])
+
+    def apply_each(self, clean: torch.Tensor, generators: Sequence[torch.Generator]) -> torch.Tensor:
+        """Noisy copy of clean measurements (n, ...), sample j drawn from ``generators[j]`` alone:
+        equal, bit for bit, to ``apply(clean[j:j + 1], generators[j])`` for every j (so a sample never
+        depends on its batch mates), with the arithmetic done once for the whole batch."""
+        if len(generators) != len(clean):
+            raise ValueError(f"apply_each needs one generator per sample: {len(generators)} generators for "
+                             f"{len(clean)} samples")
+        return self._apply(clean, list(generators))
+
+    def _apply(self, clean: torch.Tensor, generators: list[torch.Generator]) -> torch.Tensor:
+        """``apply`` (one generator for the batch) or ``apply_each`` (one per sample): every random
+        draw goes through ``draw``, in the same order for either."""
         if not isinstance(clean, torch.Tensor) or not clean.is_floating_point() or clean.dim() < 2:
             raise ValueError("clean measurements must be a floating torch tensor (n, ...) with a sample axis")
         if not all_finite(clean):
             raise ValueError("clean measurements contain NaN or Inf")
         n = clean.shape[0]
+
+        def draw(make, like: torch.Tensor | None = None) -> torch.Tensor:
+            """``make(rows, generator)`` for the whole batch, or each sample's rows of ``like`` from its own
+            generator."""
+            if len(generators) == 1:
+                return make(like if like is not None else n, generators[0])
+            return torch.cat([make(like[j:j + 1] if like is not None else 1, g) for j, g in enumerate(generators)])
+
         per_view = [k for k in ("view_shift", "sensor_blur", "view_gain") if getattr(self, k)]
         if per_view and clean.dim() != 3:
             raise ValueError(f"{per_view[0]} needs sinograms (n, views, bins), got shape {tuple(clean.shape)}")
+        views = clean.shape[1] if clean.dim() > 1 else 1
         if self.view_shift or self.sensor_blur:
-            clean = _shift_blur(clean, self.view_shift, self.sensor_blur, generator)
+            d = draw(lambda m, g: torch.rand(m, views, 1, generator=g, dtype=torch.float64))
+            sigma = draw(lambda m, g: torch.rand(m, views, 1, generator=g, dtype=torch.float64))
+            clean = _shift_blur(clean, (2 * d - 1) * self.view_shift, sigma * self.sensor_blur)
         if self.view_gain:
-            u = torch.rand(n, clean.shape[1], 1, generator=generator, dtype=torch.float64)
+            u = draw(lambda m, g: torch.rand(m, views, 1, generator=g, dtype=torch.float64))
             clean = clean * (1 + self.view_gain * (2 * u - 1)).to(clean.dtype)
         if self.noiseless:
             return clean.clone()
         dims = tuple(range(1, clean.dim()))
         mean = clean.double().mean(dims).clamp(min=1e-12)
-        shape = (n,) + (1,) * (clean.dim() - 1)
-        scale = (self.photon_levels(n, generator) / mean).to(clean.dtype).reshape(shape)
+        shape = (1,) * (clean.dim() - 1)
+        scale = (draw(self.photon_levels) / mean).to(clean.dtype).reshape((n,) + shape)
         rate = (clean * scale).clamp(min=0) + self.background
         if self.offset:
-            rate = rate + (self.offset * torch.rand(shape, generator=generator, dtype=torch.float64)).to(rate.dtype)
-        counts = torch.poisson(rate, generator=generator)
+            u = draw(lambda m, g: torch.rand((m,) + shape, generator=g, dtype=torch.float64))
+            rate = rate + (self.offset * u).to(rate.dtype)
+        counts = draw(lambda r, g: torch.poisson(r, generator=g), like=rate)
         if self.read_noise > 0:
-            counts = counts + self.read_noise * torch.randn(clean.shape, generator=generator, dtype=clean.dtype)
+            counts = counts + self.read_noise * draw(
+                lambda c, g: torch.randn(c.shape, generator=g, dtype=clean.dtype), like=clean)
         return (counts - self.background) / scale
 
     __call__ = apply
@@ -137,13 +164,10 @@ _OPTIONS = ("photons", "read_noise", "background", "view_gain", "offset", "view_
 _TAPS = torch.arange(-3, 4, dtype=torch.float64)
 
 
-def _shift_blur(clean: torch.Tensor, shift: float, blur: float, generator: torch.Generator) -> torch.Tensor:
-    """Each view of sinograms (n, V, B) moved by a shift uniform in [-shift, shift] bins and
-    blurred by a Gaussian of sigma uniform in [0, blur] bins: one normalised 7-tap kernel per
-    view (linear interpolation blended into the Gaussian, so sigma 0 is a pure shift)."""
-    n, v, _ = clean.shape
-    d = (2 * torch.rand(n, v, 1, generator=generator, dtype=torch.float64) - 1) * shift
-    sigma = torch.rand(n, v, 1, generator=generator, dtype=torch.float64) * blur
+def _shift_blur(clean: torch.Tensor, d: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+    """Each view of sinograms (n, V, B) moved by ``d`` bins and blurred by a Gaussian of ``sigma``
+    bins (both (n, V, 1) float64): one normalised 7-tap kernel per view (linear interpolation
+    blended into the Gaussian, so sigma 0 is a pure shift)."""
     linear = (1 - (_TAPS - d).abs()).clamp_min(0)                     # exact sub-pixel shift at sigma 0
     gauss = torch.exp(-0.5 * ((_TAPS - d) / sigma.clamp_min(1e-6)) ** 2)
     mix = (sigma / 0.5).clamp(max=1)                                  # Gaussian from sigma 0.5 on

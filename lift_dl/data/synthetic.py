@@ -134,8 +134,8 @@ class SyntheticPairs(Dataset):
             if self.noise.noiseless:
                 meas = clean
             else:   # one noise stream per item, so item i never depends on its batch mates
-                meas = torch.cat([self.noise.apply(clean[j:j + 1], torch.Generator().manual_seed(
-                    int(s.generate_state(1, np.uint64)[0]))) for j, s in enumerate(seqs)])
+                meas = self.noise.apply_each(clean, [torch.Generator().manual_seed(
+                    int(s.generate_state(1, np.uint64)[0])) for s in seqs])
         out = (meas, x)
         return out + (torch.from_numpy(labels),) if self.with_labels else out
 

@@ -6,8 +6,8 @@ all. :class:`TransientSource` (``transient``) draws those families with configur
 weights; ``configs/source/transient_mix.yaml`` mixes it with digits and garments.
 
 Every family is a set of K isotropic Gaussians (x, y, sigma, weight) per sample,
-rendered for the whole batch with one separable batched matmul (no loop over pixels or
-points). A fibre is a densely sampled curve whose Gaussians overlap into a tube with a
+rendered for the whole batch with a separable batched matmul (no loop over pixels or
+points; spots, blobs and empty frames, at most 9 weighted Gaussians, with those alone). A fibre is a densely sampled curve whose Gaussians overlap into a tube with a
 Gaussian cross-section of width sigma and brightness falling along it; its points
 outside the field of view (the inscribed disc, radius ``field`` * N/2) weigh 0.
 
@@ -39,6 +39,7 @@ FAMILIES = ("curved", "straight", "spots", "pulse", "blobs", "empty")
 DEFAULT_WEIGHTS = {"curved": 0.3, "straight": 0.2, "spots": 0.12, "pulse": 0.2, "blobs": 0.1, "empty": 0.08}
 _PER_SPAN = 100                       # curve samples per spline span (5 points: 4 spans)
 K = 4 * _PER_SPAN + 1                 # Gaussians per sample
+_FEW = 9                              # most Gaussians of a spots, blobs or empty sample
 
 
 class TransientSource(ImageSource):
@@ -159,15 +160,16 @@ class TransientSource(ImageSource):
         xy = torch.from_numpy(params["points"]).float()             # centred pixel units, y up
         sig = torch.from_numpy(params["sigma"]).float()
         w = torch.from_numpy(params["weight"]).float()
-        inside = xy.norm(dim=-1) <= self.field * N / 2
-        w = w * inside
-        c = torch.arange(N, dtype=torch.float32) - (N - 1) / 2
-        s2 = 2 * sig[..., None] ** 2
-        gx = torch.exp((-(c - xy[..., 0:1]) ** 2 / s2).clamp(min=-30))                      # (n, K, W)
-        gy = torch.exp((-(c.flip(0) - xy[..., 1:2]) ** 2 / s2).clamp(min=-30)) * w[..., None]  # rows: y down
-        img = gy.transpose(1, 2) @ gx                                                        # (n, H, W)
+        w = w * (xy.norm(dim=-1) <= self.field * N / 2)
+        # Spots, blobs and empty frames weigh only their first Gaussians: render those alone.
+        few = ~(w[:, _FEW:] != 0).any(1)
+        img = torch.empty(len(w), N, N)
+        for sel, k in ((few, _FEW), (~few, K)):
+            if sel.any():
+                img[sel] = _gaussians(xy[sel, :k], sig[sel, :k], w[sel, :k], N)
         if "glow" in params:
             g = torch.from_numpy(params["glow"]).float()                                     # (n, 4)
+            c = _centres(N)
             s2 = 2 * g[:, 2:3] ** 2
             hx = torch.exp(-(c - g[:, 0:1]) ** 2 / s2)                                       # (n, W)
             hy = torch.exp(-(c.flip(0) - g[:, 1:2]) ** 2 / s2)                               # (n, H)
@@ -177,3 +179,19 @@ class TransientSource(ImageSource):
         peak = torch.from_numpy(params["peak"]).float() * (top > 1e-9)
         img = img / top[:, None, None] * peak[:, None, None]
         return img.clamp_(0, 1).numpy(), params["labels"].astype(np.int64)
+
+
+def _gaussians(xy: torch.Tensor, sigma: torch.Tensor, weight: torch.Tensor, size: int) -> torch.Tensor:
+    """(n, size, size) sum of the weighted isotropic Gaussians at ``xy`` (n, k, 2) (centred pixel
+    units, y up) of ``sigma`` and ``weight`` (n, k): a separable batched matmul."""
+    c = _centres(size)
+    s2 = 2 * sigma[..., None] ** 2
+    # In place, exp(max(-d^2 / s2, -30)): the far tails would otherwise be slow float32 denormals.
+    gx = (c - xy[..., 0:1]).square_().div_(s2).neg_().clamp_(min=-30).exp_()                        # (n, k, W)
+    gy = (c.flip(0) - xy[..., 1:2]).square_().div_(s2).neg_().clamp_(min=-30).exp_().mul_(weight[..., None])  # y down
+    return gy.transpose(1, 2) @ gx
+
+
+def _centres(size: int) -> torch.Tensor:
+    """(size,) pixel centres, centred pixel units."""
+    return torch.arange(size, dtype=torch.float32) - (size - 1) / 2
