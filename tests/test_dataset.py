@@ -343,7 +343,7 @@ def test_synthetic_pairs_errors():
     for bad in (0, 9, True, 1.5):
         with pytest.raises(ValueError, match="scene_reuse must be an integer in 1..8"):
             SyntheticPairs(G, "mnist_style", None, 12, scene_reuse=bad)
-    with pytest.raises(ValueError, match=r"length \(10\) must be a multiple of scene_reuse \(4\)"):
+    with pytest.raises(ValueError, match="length=10 must be a multiple of scene_reuse=4"):
         SyntheticPairs(G, "mnist_style", None, 10, scene_reuse=4)
-    with pytest.raises(ValueError, match=r"scene_transforms must be one of \('all', 'family'\), got 'isotropic'"):
+    with pytest.raises(ValueError, match=r"scene_transforms must be one of \('all', 'family'\) .*got 'isotropic'"):
         SyntheticPairs(G, "mnist_style", None, 12, scene_reuse=2, scene_transforms="isotropic")

@@ -77,12 +77,7 @@ class SyntheticPairs(Dataset):
             raise ValueError(f"length must be a positive integer, got {length!r}")
         if isinstance(seed, bool) or int(seed) != seed or seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-        if isinstance(scene_reuse, bool) or int(scene_reuse) != scene_reuse or not 1 <= scene_reuse <= 8:
-            raise ValueError(f"scene_reuse must be an integer in 1..8 (the 8 dihedral transforms), got {scene_reuse!r}")
-        if length % scene_reuse:
-            raise ValueError(f"length ({length}) must be a multiple of scene_reuse ({scene_reuse})")
-        if scene_transforms not in self.SCENE_TRANSFORMS:
-            raise ValueError(f"scene_transforms must be one of {self.SCENE_TRANSFORMS}, got {scene_transforms!r}")
+        check_scene_reuse(scene_reuse, length, scene_transforms)
         self.geometry, self.source, self.length, self.seed = geometry, source, int(length), int(seed)
         self.scene_reuse, self.scene_transforms = int(scene_reuse), scene_transforms
         self.with_labels, self.epoch = bool(with_labels), 0
@@ -159,6 +154,18 @@ class SyntheticPairs(Dataset):
         state = dict(self.__dict__)
         state["_op"] = None
         return state
+
+
+def check_scene_reuse(reuse, length: int, transforms, prefix: str = "", length_name: str = "length") -> None:
+    """Clear errors for ``scene_reuse`` (1..8, dividing ``length``) and ``scene_transforms``; ``prefix``
+    and ``length_name`` name them as the caller's user knows them (``data.``, ``data.n_train``)."""
+    if isinstance(reuse, bool) or not isinstance(reuse, (int, np.integer)) or not 1 <= reuse <= 8:
+        raise ValueError(f"{prefix}scene_reuse must be an integer in 1..8 (the 8 dihedral transforms), got {reuse!r}")
+    if length % reuse:
+        raise ValueError(f"{length_name}={length} must be a multiple of {prefix}scene_reuse={reuse}")
+    if transforms not in SyntheticPairs.SCENE_TRANSFORMS:
+        raise ValueError(f"{prefix}scene_transforms must be one of {SyntheticPairs.SCENE_TRANSFORMS} (a scene's copies "
+                         f"under any dihedral transform, or only those that keep it in its family), got {transforms!r}")
 
 
 def dihedral(image: np.ndarray, d: int) -> np.ndarray:

@@ -51,7 +51,8 @@ from ..cores import busy_cores_warning
 from ..errors import ExpectedError
 from ..files import atomic_write_csv, atomic_write_text
 from ..geometry import LiftGeometry
-from ..data import LiftDataset, SyntheticPairs
+from ..data import LiftDataset
+from ..data.synthetic import check_scene_reuse
 from ..data.noise import NoiseModel
 from ..models import LiftModel, model_from_config
 from ..models.dann import unet_config
@@ -169,17 +170,9 @@ def check_config(cfg: DictConfig) -> None:
     if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 <= fraction < 1:
         raise ValueError(f"trainer.initialiser_fraction must be a number in [0, 1), got {fraction!r}")
     reuse = cfg.data.get("scene_reuse", 1)
-    if isinstance(reuse, bool) or not isinstance(reuse, int) or not 1 <= reuse <= 8:
-        raise ValueError(f"data.scene_reuse must be an integer in 1..8 (the 8 dihedral transforms), got {reuse!r}")
+    check_scene_reuse(reuse, cfg.data.n_train, cfg.data.get("scene_transforms", "all"), "data.", "data.n_train")
     if reuse > 1 and not cfg.data.on_the_fly:
         raise ValueError(f"data.scene_reuse={reuse} reuses scenes rendered on the fly: set data.on_the_fly=true")
-    if reuse > 1 and cfg.data.n_train % reuse:
-        raise ValueError(f"data.n_train={cfg.data.n_train} must be a multiple of data.scene_reuse={reuse}")
-    transforms = cfg.data.get("scene_transforms", "all")
-    if transforms not in SyntheticPairs.SCENE_TRANSFORMS:
-        raise ValueError(f"data.scene_transforms must be one of {SyntheticPairs.SCENE_TRANSFORMS} (a scene's copies "
-                         "under any dihedral transform, or only those that keep it in its family), "
-                         f"got {transforms!r}")
     fused = cfg.optim.optimizer.get("fused", False)
     if not isinstance(fused, bool):
         raise ValueError(f"optim.optimizer.fused must be true or false, got {fused!r}")
