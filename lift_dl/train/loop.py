@@ -232,11 +232,8 @@ def _init_weights(state: dict[str, Any], model: LiftModel, path: Path) -> None:
     """``trainer.init_from``: the checkpoint's weights into ``model``. A checkpoint of another
     kind (a DANN for ``model=unrolled``) or with other options (fewer stages, no TV stages) fills
     the parts it has; every one of its tensors must exist in the model with the same shape."""
-    try:
-        _check_compatible(state, model, path)
-    except CheckpointError:
-        _check_compatible(state, model, path, same_model=False)     # the camera must still match
-    else:
+    _check_compatible(state, model, path, same_model=False)     # the camera must match either way
+    if _model_differences(state, model) is None:
         model.load_state_dict(state["model"])
         return
     ours = model.state_dict()
@@ -249,22 +246,27 @@ def _init_weights(state: dict[str, Any], model: LiftModel, path: Path) -> None:
     log.info("%s: %d tensors from the checkpoint, %d start fresh", path, len(state["model"]), len(missing))
 
 
-def _check_compatible(state: dict[str, Any], model: LiftModel, path: Path, same_model: bool = True) -> None:
-    theirs, ours = dict(state["model_config"]), model.config()
+def _model_differences(state: dict[str, Any], model: LiftModel) -> str | None:
+    """None when the checkpoint's model options (the camera aside) are ``model``'s, else both, shown."""
+    theirs = dict(state["model_config"])
     if theirs.get("name", "dann") in ("dann", "unrolled"):   # options added later take their defaults
         theirs["unet"] = unet_config(theirs.get("unet"))
     if theirs.get("name") == "unrolled":
         theirs["unrolled"] = unrolled_config(theirs.get("unrolled"))
-    fp = LiftGeometry.from_dict(theirs["geometry"]).fingerprint()
+    theirs, ours = ({k: v for k, v in c.items() if k != "geometry"} for c in (theirs, model.config()))
+    return None if theirs == ours else f"a different model ({theirs}) than this run's ({ours})"
+
+
+def _check_compatible(state: dict[str, Any], model: LiftModel, path: Path, same_model: bool = True) -> None:
+    theirs = state["model_config"]["geometry"]
+    fp = LiftGeometry.from_dict(theirs).fingerprint()
     if fp != model.geometry.fingerprint():
-        raise CheckpointError(f"checkpoint {path} was trained for geometry {theirs['geometry'].get('name')} ({fp}); "
+        raise CheckpointError(f"checkpoint {path} was trained for geometry {theirs.get('name')} ({fp}); "
                               f"this run's camera is {model.geometry.name} ({model.geometry.fingerprint()}): "
-                              f"{LiftGeometry.from_dict(theirs['geometry']).differences(model.geometry)}")
-    if same_model and ({k: v for k, v in theirs.items() if k != "geometry"}
-                       != {k: v for k, v in ours.items() if k != "geometry"}):
-        show = lambda c: {k: v for k, v in c.items() if k != "geometry"}  # noqa: E731
-        raise CheckpointError(f"checkpoint {path} holds a different model ({show(theirs)}) than this run's "
-                              f"({show(ours)})")
+                              f"{LiftGeometry.from_dict(theirs).differences(model.geometry)}")
+    differences = _model_differences(state, model) if same_model else None
+    if differences is not None:
+        raise CheckpointError(f"checkpoint {path} holds {differences}")
 
 
 class _Writers:
