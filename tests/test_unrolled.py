@@ -119,7 +119,8 @@ def _random_weight_map(stage):
     for c in stage.weight:
         if isinstance(c, torch.nn.Conv2d):
             c.weight.data.normal_(0, 0.5)
-    return x, r, torch.nn.functional.softplus(stage.weight(torch.cat([x, r], 1)) + stage.raw_level)
+    with torch.no_grad():
+        return x, r, torch.nn.functional.softplus(stage.weight(torch.cat([x, r], 1)) + stage.raw_level)
 
 
 def test_a_tv_stage_is_a_weighted_tv_gradient_step():
@@ -153,7 +154,8 @@ def test_a_proximal_tv_stage_is_the_weighted_tv_prox_of_a_gradient_step():
     y, s, x0, r, k = _one_tv_stage_after_the_dann(m)
     want = s * weighted_prox_tv(x0 - k["step"] * r, (k["step"] * k["level"]).expand_as(x0), 4)
     torch.testing.assert_close(m(y), want, rtol=1e-6, atol=1e-9)   # float32 operator blocks
-    assert float((m(y) - s * (x0 - k["step"] * r)).abs().max()) > 1e-3 * float(want.abs().max())   # the prox acts
+    with torch.no_grad():                                                                  # the prox acts
+        assert float((m(y) - s * (x0 - k["step"] * r)).abs().max()) > 1e-3 * float(want.abs().max())
     x, r, lam = _random_weight_map(stage)
     shuffle, unshuffle = torch.nn.functional.pixel_shuffle, torch.nn.functional.pixel_unshuffle
     want = unshuffle(weighted_prox_tv(shuffle(x - k["step"] * r, 2), shuffle(k["step"] * lam, 2), 4), 2)
