@@ -94,6 +94,8 @@ def export_onnx(model: torch.nn.Module, path: str | os.PathLike, layout: str = "
             # the TorchScript exporter is deprecated upstream but is the one that keeps
             # the graph to plain ops and a dynamic frames axis here
             warnings.simplefilter("ignore", DeprecationWarning)
+            # strided slices (stride-f folds) stay as Slice ops: the exporter says so once per slice
+            warnings.filterwarnings("ignore", message="Constant folding - Only steps=1", category=UserWarning)
             torch.onnx.export(model, (example,), tmp, input_names=["data"], output_names=["image"],
                               dynamic_axes={"data": {0: "frames"}, "image": {0: "frames"}},
                               opset_version=opset, dynamo=False)
