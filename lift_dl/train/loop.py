@@ -51,7 +51,8 @@ from ..cores import busy_cores_warning
 from ..errors import ExpectedError
 from ..files import atomic_write_csv, atomic_write_text
 from ..geometry import LiftGeometry
-from ..data import LiftDataset, SyntheticPairs
+from ..data import LiftDataset
+from ..data.synthetic import check_scene_reuse
 from ..data.noise import NoiseModel
 from ..models import LiftModel, model_from_config
 from ..models.dann import unet_config
@@ -169,17 +170,9 @@ def check_config(cfg: DictConfig) -> None:
     if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 <= fraction < 1:
         raise ValueError(f"trainer.initialiser_fraction must be a number in [0, 1), got {fraction!r}")
     reuse = cfg.data.get("scene_reuse", 1)
-    if isinstance(reuse, bool) or not isinstance(reuse, int) or not 1 <= reuse <= 8:
-        raise ValueError(f"data.scene_reuse must be an integer in 1..8 (the 8 dihedral transforms), got {reuse!r}")
+    check_scene_reuse(reuse, cfg.data.n_train, cfg.data.get("scene_transforms", "all"), "data.", "data.n_train")
     if reuse > 1 and not cfg.data.on_the_fly:
         raise ValueError(f"data.scene_reuse={reuse} reuses scenes rendered on the fly: set data.on_the_fly=true")
-    if reuse > 1 and cfg.data.n_train % reuse:
-        raise ValueError(f"data.n_train={cfg.data.n_train} must be a multiple of data.scene_reuse={reuse}")
-    transforms = cfg.data.get("scene_transforms", "all")
-    if transforms not in SyntheticPairs.SCENE_TRANSFORMS:
-        raise ValueError(f"data.scene_transforms must be one of {SyntheticPairs.SCENE_TRANSFORMS} (a scene's copies "
-                         "under any dihedral transform, or only those that keep it in its family), "
-                         f"got {transforms!r}")
     fused = cfg.optim.optimizer.get("fused", False)
     if not isinstance(fused, bool):
         raise ValueError(f"optim.optimizer.fused must be true or false, got {fused!r}")
@@ -239,11 +232,8 @@ def _init_weights(state: dict[str, Any], model: LiftModel, path: Path) -> None:
     """``trainer.init_from``: the checkpoint's weights into ``model``. A checkpoint of another
     kind (a DANN for ``model=unrolled``) or with other options (fewer stages, no TV stages) fills
     the parts it has; every one of its tensors must exist in the model with the same shape."""
-    try:
-        _check_compatible(state, model, path)
-    except CheckpointError:
-        _check_compatible(state, model, path, same_model=False)     # the camera must still match
-    else:
+    _check_compatible(state, model, path, same_model=False)     # the camera must match either way
+    if _model_differences(state, model) is None:
         model.load_state_dict(state["model"])
         return
     ours = model.state_dict()
@@ -256,22 +246,27 @@ def _init_weights(state: dict[str, Any], model: LiftModel, path: Path) -> None:
     log.info("%s: %d tensors from the checkpoint, %d start fresh", path, len(state["model"]), len(missing))
 
 
-def _check_compatible(state: dict[str, Any], model: LiftModel, path: Path, same_model: bool = True) -> None:
-    theirs, ours = dict(state["model_config"]), model.config()
+def _model_differences(state: dict[str, Any], model: LiftModel) -> str | None:
+    """None when the checkpoint's model options (the camera aside) are ``model``'s, else both, shown."""
+    theirs = dict(state["model_config"])
     if theirs.get("name", "dann") in ("dann", "unrolled"):   # options added later take their defaults
         theirs["unet"] = unet_config(theirs.get("unet"))
     if theirs.get("name") == "unrolled":
         theirs["unrolled"] = unrolled_config(theirs.get("unrolled"))
-    fp = LiftGeometry.from_dict(theirs["geometry"]).fingerprint()
+    theirs, ours = ({k: v for k, v in c.items() if k != "geometry"} for c in (theirs, model.config()))
+    return None if theirs == ours else f"a different model ({theirs}) than this run's ({ours})"
+
+
+def _check_compatible(state: dict[str, Any], model: LiftModel, path: Path, same_model: bool = True) -> None:
+    theirs = state["model_config"]["geometry"]
+    fp = LiftGeometry.from_dict(theirs).fingerprint()
     if fp != model.geometry.fingerprint():
-        raise CheckpointError(f"checkpoint {path} was trained for geometry {theirs['geometry'].get('name')} ({fp}); "
+        raise CheckpointError(f"checkpoint {path} was trained for geometry {theirs.get('name')} ({fp}); "
                               f"this run's camera is {model.geometry.name} ({model.geometry.fingerprint()}): "
-                              f"{LiftGeometry.from_dict(theirs['geometry']).differences(model.geometry)}")
-    if same_model and ({k: v for k, v in theirs.items() if k != "geometry"}
-                       != {k: v for k, v in ours.items() if k != "geometry"}):
-        show = lambda c: {k: v for k, v in c.items() if k != "geometry"}  # noqa: E731
-        raise CheckpointError(f"checkpoint {path} holds a different model ({show(theirs)}) than this run's "
-                              f"({show(ours)})")
+                              f"{LiftGeometry.from_dict(theirs).differences(model.geometry)}")
+    differences = _model_differences(state, model) if same_model else None
+    if differences is not None:
+        raise CheckpointError(f"checkpoint {path} holds {differences}")
 
 
 class _Writers:
