@@ -130,7 +130,7 @@ class NoiseModel:
         per_view = [k for k in ("view_shift", "sensor_blur", "view_gain") if getattr(self, k)]
         if per_view and clean.dim() != 3:
             raise ValueError(f"{per_view[0]} needs sinograms (n, views, bins), got shape {tuple(clean.shape)}")
-        views = clean.shape[1] if clean.dim() > 1 else 1
+        views = clean.shape[1]
         if self.view_shift or self.sensor_blur:
             d = draw(lambda m, g: torch.rand(m, views, 1, generator=g, dtype=torch.float64))
             sigma = draw(lambda m, g: torch.rand(m, views, 1, generator=g, dtype=torch.float64))
