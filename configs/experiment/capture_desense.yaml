@@ -10,7 +10,9 @@
 # batch (noise in one pass, spots/blobs/empty from their 9 Gaussians: rendering -16 % CPU, the step
 # about -5 %). Held out on the 300-frame splits of seeds 0 / 1 (train.py ... seed=S data.n_test=300
 # data.dir=SPLIT evaluate=RUN/checkpoints/best.ckpt), FISTA-TV tuned to 31.75 / 30.57:
-#   seed 0 (threads=1): 34.83 / 33.61 (+3.08 / +3.04); seed 1: 34.97 / 33.91 (+3.21 / +3.34);
+#   seed 0: 34.83 / 33.61 (+3.08 / +3.04) at threads=1, 34.76 / 33.61 (+3.005 / +3.04) for this command
+#   as is (28 min 29 s on session 15's machine, whose 2-thread step is 1.5x slower than session 12's);
+#   seed 1: 34.97 / 33.91 (+3.21 / +3.34);
 #   with 26,400 pairs (session 12, 18 min 28 s on 2 quiet cores): seed 0 +2.97 / +3.01, seed 1
 #   +3.00 / +3.06, rounding replicates +2.995 to +3.14 (docs/capture.md).
 # Captures (26,400 pairs, --every 4): helix largest piece 0.99, residual 1.25x FISTA-L1's, the DANN
