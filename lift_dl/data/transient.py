@@ -7,9 +7,10 @@ weights; ``configs/source/transient_mix.yaml`` mixes it with digits and garments
 
 Every family is a set of K isotropic Gaussians (x, y, sigma, weight) per sample,
 rendered for the whole batch with a separable batched matmul (no loop over pixels or
-points; spots, blobs and empty frames, at most 9 weighted Gaussians, with those alone). A fibre is a densely sampled curve whose Gaussians overlap into a tube with a
-Gaussian cross-section of width sigma and brightness falling along it; its points
-outside the field of view (the inscribed disc, radius ``field`` * N/2) weigh 0.
+points; spots, blobs and empty frames, at most 9 weighted Gaussians, with those alone).
+A fibre is a densely sampled curve whose Gaussians overlap into a tube with a Gaussian
+cross-section of width sigma and brightness falling along it; its points outside the
+field of view (the inscribed disc, radius ``field`` * N/2) weigh 0.
 
 =============  ==================================================================
 ``curved``     Catmull-Rom fibre through 5 random points, brightness exp(-s / L)
